@@ -1,0 +1,128 @@
+"""The paper's law: pseudoinverse + null-space projection (eq. 9) with the iterative
+null-space speed correction (Section III.B.3) and avoidance promotion (Section III.B.1).
+
+Formulation document: ``formulations/pinv.md``.
+
+    qdot^d = J^+ task + N u,          N v = v - J^+ (J v)            (eq. 9)
+    repeat: qdot^d += N (clip(qdot^d) - qdot^d)  until every unit is within its limit
+    finally: radial clip of every unit to its own limit
+
+The correction loop is an alternating projection between the affine set
+{J qdot = J qdot^d} and the product of the speed balls (ERRATA item 4: the printed
+``(I - J*J)`` is the projector ``I - J^+ J``). Nothing 3n x 3n is formed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..linalg import RowSpace
+from ..scenario import ControllerSettings
+from ..solution import StepSolution
+from ..step import StepProblem
+
+
+def clip_speeds(
+    qdot: NDArray[np.float64], vmax: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Radially clip each unit's velocity ``(n, 3)`` to its limit ``(n,)`` [m/s].
+
+    Returns the clipped velocities and the mask of units that were over their limit.
+    """
+    speed = np.sqrt(np.einsum("na,na->n", qdot, qdot))
+    over = speed > vmax
+    scale = np.ones_like(speed)
+    scale[over] = vmax[over] / speed[over]
+    return qdot * scale[:, None], over
+
+
+def promoted_units(
+    problem: StepProblem, rows: RowSpace, settings: ControllerSettings
+) -> NDArray[np.intp]:
+    """Units whose avoidance must become primary this step.
+
+    A unit is promoted when its clearance is below ``promote_distance`` and the null-space
+    projection of its own avoidance vector (zero for every other unit) keeps less than
+    ``promote_ratio`` of its norm: ||N e_i||^2 = |a_i|^2 - w_i^T (J J^T)^+ w_i with
+    w_i = J_i a_i, computed for all candidates at once.
+    """
+    a = problem.u_avoid
+    norm2 = np.einsum("na,na->n", a, a)
+    cand = np.flatnonzero((problem.clearance < settings.promote_distance) & (norm2 > 0.0))
+    if cand.size == 0:
+        return cand
+    n = problem.n
+    Jc = problem.J.reshape(problem.m, n, 3)[:, cand, :]
+    W = np.einsum("mca,ca->mc", Jc, a[cand])  # (m, candidates)
+    kept = norm2[cand] - np.einsum("mc,mc->c", W, rows.solve(W))
+    ratio = np.sqrt(np.clip(kept, 0.0, None) / norm2[cand])
+    return cand[ratio < settings.promote_ratio]
+
+
+def solve_pinv(problem: StepProblem, settings: ControllerSettings) -> StepSolution:
+    """Solve one step with the paper's law (eq. 9 + speed correction).
+
+    Args:
+        problem: The step data (see :func:`capswarm_qp.step.build_step`).
+        settings: Gains and options (promotion, iteration cap, tolerances).
+
+    Returns:
+        A :class:`StepSolution` whose every unit is within its own speed limit.
+    """
+    n, m = problem.n, problem.m
+    J, task = problem.J, problem.task
+    vmax = problem.max_speed
+    u = problem.u.reshape(-1).copy()
+    rows = RowSpace(J, settings.rcond)
+
+    unorm = float(np.linalg.norm(u))
+    null_ratio = float(np.linalg.norm(rows.project(u)) / unorm) if unorm > 0 else 1.0
+
+    promoted = np.zeros(0, dtype=np.intp)
+    J_eff, task_eff, rows_eff = J, task, rows
+    if settings.promote and m:
+        promoted = promoted_units(problem, rows, settings)
+        if promoted.size:
+            # Task-priority swap: the promoted units follow their avoidance vector (within
+            # their limits); the coverage task is met by the others, in the null space of
+            # the promoted units' motion.
+            x_p, _ = clip_speeds(problem.u_avoid[promoted], vmax[promoted])
+            J3 = J.reshape(m, n, 3).copy()
+            task_eff = task - np.einsum("mpa,pa->m", J3[:, promoted, :], x_p)
+            J3[:, promoted, :] = 0.0
+            J_eff = J3.reshape(m, 3 * n)
+            rows_eff = RowSpace(J_eff, settings.rcond)
+            u3 = u.reshape(n, 3)
+            u3[promoted] = x_p
+
+    qdot = rows_eff.pinv(task_eff) + rows_eff.project(u) if m else u
+    q3 = qdot.reshape(n, 3)
+
+    limit = vmax * (1.0 + settings.speed_tolerance)
+    iterations = 0
+    converged = False
+    while True:
+        speed = np.sqrt(np.einsum("na,na->n", q3, q3))
+        if not np.any(speed > limit):
+            converged = True
+            break
+        if iterations >= settings.max_iterations:
+            break
+        best, _ = clip_speeds(q3, vmax)
+        qdot = qdot + rows_eff.project((best - q3).reshape(-1))
+        q3 = qdot.reshape(n, 3)
+        iterations += 1
+
+    q3, over = clip_speeds(q3, vmax)
+    residual = float(np.linalg.norm(J @ q3.reshape(-1) - task)) if m else 0.0
+    status = "ok"
+    if not np.all(np.isfinite(q3)):
+        # Never command a non-finite velocity: hold position and report it.
+        q3 = np.zeros_like(q3)
+        converged, status = False, "nonfinite"
+    return StepSolution(
+        qdot=q3, iterations=iterations, converged=converged, task_residual=residual,
+        null_ratio=null_ratio, promoted=promoted, rank=rows.rank, inverse=rows.method,
+        clipped=bool(over.any()), status=status,
+    )

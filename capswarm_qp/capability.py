@@ -1,0 +1,59 @@
+"""Capability function of one unit at one objective point: paper eq. (1), (2), (5).
+
+Formulation document: ``formulations/capability_coverage.md``.
+
+With ERRATA items 1 and 2 applied: d is the 3-D Euclidean distance, and in the d < k
+branch the chain rule gives the factor pi / (2 k) (the paper prints pi / 2, which
+matches only for k = 1).
+
+    f(d) = G sin^M(pi/2 * d/k)             d <  k
+    f(d) = G sin(pi/2 * exp(A (k - d)))    d >= k
+
+f is C^1, peaks at d = k with value G, and vanishes at d = 0 and as d -> inf.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+_HALF_PI = 0.5 * np.pi
+
+
+def capability(
+    d: ArrayLike, G: ArrayLike, A: ArrayLike, k: ArrayLike, M: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Capability value and its derivative with respect to the distance.
+
+    All array arguments broadcast against each other (typically ``d`` is ``(m, n)`` and
+    the per-unit parameters are ``(n,)``).
+
+    Args:
+        d: Unit-objective distances [m], >= 0.
+        G: Peak capability (value at d = k) [capability units].
+        A: Decay rate of the far tail [1/m].
+        k: Distance of peak capability [m], > 0.
+        M: Exponent of the near branch [-], >= 1.
+
+    Returns:
+        ``(f, df_dd)``: the capability [capability units] and its derivative with respect
+        to d [capability units / m], both broadcast to the common shape.
+    """
+    d = np.asarray(d, dtype=float)
+    G = np.asarray(G, dtype=float)
+    A = np.asarray(A, dtype=float)
+    k = np.asarray(k, dtype=float)
+    near = d < k
+    # near branch
+    s = _HALF_PI * np.minimum(d, k) / k
+    sin_s = np.sin(s)
+    f_near = G * sin_s**M
+    df_near = G * M * sin_s ** (M - 1.0) * np.cos(s) * (_HALF_PI / k)
+    # far branch (exponent clipped at 0 so the near side never overflows)
+    e = np.exp(A * np.minimum(k - d, 0.0))
+    arg = _HALF_PI * e
+    f_far = G * np.sin(arg)
+    df_far = -A * G * np.cos(arg) * arg
+    f = np.where(near, f_near, f_far)
+    df = np.where(near, df_near, df_far)
+    return f, df

@@ -1,0 +1,59 @@
+"""Swarm coverage V(q) and its Jacobian: paper eq. (3), (4), (5).
+
+Formulation document: ``formulations/capability_coverage.md``.
+
+V_j = sum_i f(d_ij) and dV_j/dp_i = f'(d_ij) (p_i - o_j) / d_ij (ERRATA item 2: one ROW
+of J per objective). At d_ij = 0 the direction is undefined; the gradient is set to 0
+there (for M >= 2 it is 0 in the limit anyway).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .capability import capability
+
+
+@dataclass(frozen=True)
+class CoverageEval:
+    """Coverage and its Jacobian at one configuration, plus reusable intermediates.
+
+    Attributes:
+        V: Coverage per objective, shape ``(m,)``.
+        J: Jacobian, shape ``(m, n, 3)``; ``J[j, i, a] = dV_j / dp_i[a]`` [1/m].
+        f: Per-unit capability at each objective, shape ``(m, n)``.
+        diff: ``p_i - o_j``, shape ``(m, n, 3)`` [m].
+        dist: ``|p_i - o_j|``, shape ``(m, n)`` [m].
+    """
+
+    V: NDArray[np.float64]
+    J: NDArray[np.float64]
+    f: NDArray[np.float64]
+    diff: NDArray[np.float64]
+    dist: NDArray[np.float64]
+
+
+def evaluate_coverage(
+    positions: NDArray[np.float64],
+    objectives: NDArray[np.float64],
+    G: NDArray[np.float64],
+    A: NDArray[np.float64],
+    k: NDArray[np.float64],
+    M: float,
+) -> CoverageEval:
+    """Evaluate V and J for unit positions ``(n, 3)`` and objective points ``(m, 3)``.
+
+    Per-unit parameters are ``(n,)`` arrays (see :func:`capswarm_qp.capability.capability`).
+    Cost O(n m); no array larger than ``(m, n, 3)`` is formed.
+    """
+    diff = positions[None, :, :] - objectives[:, None, :]
+    dist = np.sqrt(np.einsum("mna,mna->mn", diff, diff))
+    f, df = capability(dist, G, A, k, M)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(dist > 0.0, df / dist, 0.0)
+    J = diff * scale[:, :, None]
+    V = f.sum(axis=1)
+    return CoverageEval(V=V, J=J, f=f, diff=diff, dist=dist)

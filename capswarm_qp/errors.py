@@ -1,0 +1,31 @@
+"""Exception hierarchy of capswarm-qp: every error the library raises derives from
+:class:`CapswarmError`, so callers can catch one type."""
+
+from __future__ import annotations
+
+
+class CapswarmError(Exception):
+    """Base class of every error raised by capswarm-qp."""
+
+
+class ScenarioError(CapswarmError, ValueError):
+    """A scenario file or scenario value is invalid.
+
+    The message names the file and the key path, e.g.
+    ``scenarios/x.toml: units[2].max_speed: must be > 0, got -1``.
+    """
+
+    def __init__(self, source: str, key: str, message: str) -> None:
+        self.source = source
+        self.key = key
+        self.detail = message
+        where = f"{source}: {key}" if key else source
+        super().__init__(f"{where}: {message}")
+
+
+class OptionError(CapswarmError, ValueError):
+    """An option passed to the controller, the simulator or the command line is invalid."""
+
+
+class ResultError(CapswarmError):
+    """A saved result cannot be read (missing, truncated or foreign file)."""

@@ -1,0 +1,98 @@
+"""One control step as plain arrays: :class:`StepProblem` and :func:`build_step`.
+
+Formulation document: ``formulations/pinv.md`` (the task and the secondary vector);
+the backends in ``capswarm_qp.backends`` solve a StepProblem, they never build one.
+
+    task = K (Vd - V) + dVd/dt                          [1/s]
+    u    = K_N (v_r + v_c + v_o + v_LOS)                [m/s]
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .coverage import evaluate_coverage
+from .fields import obstacle_repulsion, objective_repulsion, unit_repulsion
+from .scenario import Scenario
+from .shadows import shadow_field
+
+
+@dataclass
+class StepProblem:
+    """Everything a backend needs for one step; plain arrays, no solver objects.
+
+    Attributes:
+        t: Time [s].
+        positions: ``(n, 3)`` [m].
+        J: Coverage Jacobian, flat unit-major ``(m, 3n)``: column ``3*i + a`` is unit i, axis a.
+        V: Coverage ``(m,)``.
+        desired: Vd(t) ``(m,)``.
+        task: ``K (Vd - V) + dVd/dt`` ``(m,)`` [1/s].
+        u: Secondary velocity ``K_N v`` ``(n, 3)`` [m/s].
+        u_avoid: The collision-avoidance part of u (no line-of-sight term) ``(n, 3)`` [m/s].
+        max_speed: ``(n,)`` [m/s].
+        clearance: Per unit, the smallest of: centre distance to another unit, to an
+            objective, and distance to an obstacle surface ``(n,)`` [m].
+        f: Per-unit capability at each objective ``(m, n)``.
+        in_shadow: ``(n, m, c)`` mask of units in each widened shadow.
+    """
+
+    t: float
+    positions: NDArray[np.float64]
+    J: NDArray[np.float64]
+    V: NDArray[np.float64]
+    desired: NDArray[np.float64]
+    task: NDArray[np.float64]
+    u: NDArray[np.float64]
+    u_avoid: NDArray[np.float64]
+    max_speed: NDArray[np.float64]
+    clearance: NDArray[np.float64]
+    f: NDArray[np.float64]
+    in_shadow: NDArray[np.bool_] = field(repr=False)
+
+    @property
+    def n(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def m(self) -> int:
+        return int(self.V.shape[0])
+
+
+def build_step(sc: Scenario, positions: NDArray[np.float64], t: float) -> StepProblem:
+    """Evaluate coverage, Jacobian and secondary fields at ``positions`` and time ``t``."""
+    positions = np.asarray(positions, dtype=float)
+    n = sc.n_units
+    if positions.shape != (n, 3):
+        raise ValueError(f"positions must have shape ({n}, 3), got {positions.shape}")
+    c = sc.controller
+    cov = evaluate_coverage(positions, sc.objective_positions, sc.G, sc.A, sc.k, sc.M)
+    desired = sc.desired(t)
+    task = c.K * (desired - cov.V) + sc.desired_rate(t)
+
+    v_r, pairs, d_pairs = unit_repulsion(positions, c.rho)
+    v_c, d_obs = obstacle_repulsion(positions, sc.obstacles, c.obstacle_rho)
+    v_o = objective_repulsion(cov.diff, cov.dist, c.objective_rho)
+    v_avoid = v_r + v_c + v_o
+    if sc.shadows.enabled:
+        v_los, in_shadow = shadow_field(positions, sc.objective_positions, sc.obstacles,
+                                        sc.shadows.widening, sc.shadows.offset)
+    else:
+        v_los = np.zeros((n, 3))
+        in_shadow = np.zeros((n, sc.n_objectives, sc.obstacles.count), dtype=bool)
+
+    clearance = cov.dist.min(axis=0)
+    if d_obs.size:
+        clearance = np.minimum(clearance, d_obs.min(axis=1))
+    if pairs.shape[0]:
+        np.minimum.at(clearance, pairs[:, 0], d_pairs)
+        np.minimum.at(clearance, pairs[:, 1], d_pairs)
+
+    return StepProblem(
+        t=float(t), positions=positions, J=cov.J.reshape(cov.J.shape[0], 3 * n), V=cov.V,
+        desired=desired, task=task, u=c.K_N * (v_avoid + v_los), u_avoid=c.K_N * v_avoid,
+        max_speed=sc.max_speed, clearance=clearance, f=cov.f, in_shadow=in_shadow,
+    )
