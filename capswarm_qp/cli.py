@@ -1,0 +1,99 @@
+"""Command line: ``capswarm run SCENARIO`` and ``capswarm check SCENARIO``.
+
+Bad input prints one line naming the file and the key, and exits with code 2 (no
+traceback). An interrupted run (Ctrl-C) saves the partial result and exits with 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from .controller import BACKENDS
+from .errors import CapswarmError
+from .scenario import load_scenario
+
+EXIT_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="capswarm", description="Capability-driven swarm control.")
+    sub = p.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="simulate a scenario, print a summary, write results")
+    run.add_argument("scenario", help="scenario TOML file")
+    run.add_argument("--backend", default="pinv", choices=BACKENDS, help="default: pinv")
+    run.add_argument("--out", default=None,
+                     help="output folder (default: runs/<scenario name>)")
+    run.add_argument("--duration", type=float, default=None, help="override [sim].duration [s]")
+    run.add_argument("--dt", type=float, default=None, help="override [sim].dt [s]")
+    run.add_argument("--no-figures", action="store_true", help="do not write the figures")
+    run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    chk = sub.add_parser("check", help="validate a scenario file and print what it holds")
+    chk.add_argument("scenario", help="scenario TOML file")
+    return p
+
+
+def _error(message: str) -> int:
+    print(f"capswarm: error: {message}", file=sys.stderr)
+    return EXIT_INPUT
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "check":
+            return _check(args)
+        return _run(args)
+    except CapswarmError as exc:
+        return _error(str(exc))
+
+
+def _check(args: argparse.Namespace) -> int:
+    sc = load_scenario(args.scenario)
+    print(f"{args.scenario}: ok: {sc.name}: {sc.n_units} units, {sc.n_objectives} objectives, "
+          f"{sc.obstacles.count} obstacles, dt {sc.dt} s, duration {sc.duration} s")
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from .plots import save_figures
+    from .report import format_summary, summarize
+    from .simulate import SimulationInterrupted, simulate
+
+    sc = load_scenario(args.scenario)
+    out = Path(args.out) if args.out else Path("runs") / sc.name
+    bar = tqdm(total=1, disable=args.no_progress, unit="step", desc=sc.name, leave=False)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    try:
+        result = simulate(sc, args.backend, duration=args.duration, dt=args.dt,
+                          progress=progress)
+    except SimulationInterrupted as exc:
+        bar.close()
+        exc.result.save(out)
+        print(f"capswarm: interrupted at t = {exc.result.t[-1]:.3f} s; partial result "
+              f"({exc.result.n_steps} steps) saved to {out}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        bar.close()
+    result.save(out)
+    figures = [] if args.no_figures else save_figures(result, sc, out)
+    print(f"{sc.name}: {result.n_steps} steps of {result.meta['dt']} s with backend "
+          f"{args.backend}")
+    print(format_summary(summarize(result, sc)))
+    print(f"\nresult written to {out}/ (result.npz, meta.json"
+          + (", " + ", ".join(p.name for p in figures) if figures else "") + ")")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
