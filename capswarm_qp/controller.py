@@ -48,7 +48,7 @@ class Controller:
 
     def build(self, positions: NDArray[np.float64], t: float) -> StepProblem:
         """The step problem at ``positions`` ``(n, 3)`` [m] and time ``t`` [s]."""
-        return build_step(self.scenario, positions, t)
+        return build_step(self.scenario, positions, t, self.settings)
 
     def solve(self, problem: StepProblem) -> StepSolution:
         """Solve a step problem with this controller's backend."""

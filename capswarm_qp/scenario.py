@@ -35,6 +35,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "promote_distance": 0.3,
         "promote_ratio": 0.05,
         "rcond": 1e-12,
+        "feed_forward": True,
     },
     "capability": {"G": 1.0, "A": 0.3, "k": 1.0, "M": 2.0},
     "shadows": {"enabled": True, "widening": 0.1, "offset": 0.05},
@@ -102,6 +103,7 @@ class ControllerSettings:
         promote_distance: Critical distance for promotion [m].
         promote_ratio: Null-space ratio below which the projection "vanishes" [-].
         rcond: Relative eigenvalue cut-off of J J^T for the truncated inverse [-].
+        feed_forward: Whether the task includes dVd/dt (eq. 6, 9).
     """
 
     K: float = 0.2
@@ -115,6 +117,7 @@ class ControllerSettings:
     promote_distance: float = 0.3
     promote_ratio: float = 0.05
     rcond: float = 1e-12
+    feed_forward: bool = True
 
 
 @dataclass(frozen=True)
@@ -355,6 +358,7 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
         promote_ratio=r.number(c, "promote_ratio", "controller", dc["promote_ratio"],
                                minimum=0.0),
         rcond=r.number(c, "rcond", "controller", dc["rcond"], positive=True),
+        feed_forward=r.boolean(c, "feed_forward", "controller", dc["feed_forward"]),
     )
     if ctrl.speed_tolerance >= 1.0:
         raise r.fail("controller.speed_tolerance", f"must be < 1, got {ctrl.speed_tolerance}")

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from .coverage import evaluate_coverage
 from .fields import obstacle_repulsion, objective_repulsion, unit_repulsion
-from .scenario import Scenario
+from .scenario import ControllerSettings, Scenario
 from .shadows import shadow_field
 
 
@@ -62,16 +62,30 @@ class StepProblem:
         return int(self.V.shape[0])
 
 
-def build_step(sc: Scenario, positions: NDArray[np.float64], t: float) -> StepProblem:
-    """Evaluate coverage, Jacobian and secondary fields at ``positions`` and time ``t``."""
+def build_step(
+    sc: Scenario,
+    positions: NDArray[np.float64],
+    t: float,
+    settings: ControllerSettings | None = None,
+) -> StepProblem:
+    """Evaluate coverage, Jacobian and secondary fields at ``positions`` and time ``t``.
+
+    Args:
+        sc: The scenario.
+        positions: ``(n, 3)`` [m].
+        t: Time [s].
+        settings: Controller settings (gains, ranges); default: the scenario's own.
+    """
     positions = np.asarray(positions, dtype=float)
     n = sc.n_units
     if positions.shape != (n, 3):
         raise ValueError(f"positions must have shape ({n}, 3), got {positions.shape}")
-    c = sc.controller
+    c = settings if settings is not None else sc.controller
     cov = evaluate_coverage(positions, sc.objective_positions, sc.G, sc.A, sc.k, sc.M)
     desired = sc.desired(t)
-    task = c.K * (desired - cov.V) + sc.desired_rate(t)
+    task = c.K * (desired - cov.V)
+    if c.feed_forward:
+        task = task + sc.desired_rate(t)
 
     v_r, pairs, d_pairs = unit_repulsion(positions, c.rho)
     v_c, d_obs = obstacle_repulsion(positions, sc.obstacles, c.obstacle_rho)

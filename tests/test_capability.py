@@ -1,0 +1,78 @@
+"""Capability function (eq. 1, 5) and coverage Jacobian against independent references."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from capswarm_qp.capability import capability
+from capswarm_qp.coverage import evaluate_coverage
+
+
+def test_jacobian_matches_central_differences(rng: np.random.Generator) -> None:
+    worst = 0.0
+    for _ in range(120):
+        n, m = int(rng.integers(1, 7)), int(rng.integers(1, 5))
+        P = rng.uniform(-3, 3, (n, 3))
+        O = rng.uniform(-3, 3, (m, 3))
+        G = rng.uniform(0.5, 2.0, n)
+        A = rng.uniform(0.1, 1.0, n)
+        k = rng.uniform(0.5, 2.0, n)
+        M = float(rng.choice([2, 3, 4]))
+        J = evaluate_coverage(P, O, G, A, k, M).J
+        h = 1e-6
+        fd = np.zeros_like(J)
+        for i in range(n):
+            for a in range(3):
+                Pp, Pm = P.copy(), P.copy()
+                Pp[i, a] += h
+                Pm[i, a] -= h
+                fd[:, i, a] = (evaluate_coverage(Pp, O, G, A, k, M).V
+                               - evaluate_coverage(Pm, O, G, A, k, M).V) / (2 * h)
+        worst = max(worst, float(np.abs(J - fd).max()))
+    assert worst <= 1e-6
+
+
+@pytest.mark.parametrize("M", [1.0, 2.0, 3.0, 4.0])
+def test_peak_and_continuity_at_k(M: float) -> None:
+    G, A, k = 1.7, 0.4, 1.3
+    eps = 1e-9
+    f, df = capability(np.array([k - eps, k, k + eps]), G, A, k, M)
+    np.testing.assert_allclose(f, G, rtol=0, atol=1e-8)  # peak value G at d = k
+    np.testing.assert_allclose(df, 0.0, atol=1e-7)  # C^1: both branch slopes vanish at k
+
+
+def test_closed_form_values() -> None:
+    # d < k: G sin^M(pi/2 d/k); d >= k: G sin(pi/2 exp(A (k - d)))
+    f, _ = capability(np.array([0.5, 3.0]), 2.0, 0.3, 1.0, 3.0)
+    assert f[0] == pytest.approx(2.0 * np.sin(np.pi / 4) ** 3, rel=1e-14)
+    assert f[1] == pytest.approx(2.0 * np.sin(np.pi / 2 * np.exp(0.3 * (1.0 - 3.0))), rel=1e-14)
+
+
+def test_chain_rule_factor_for_k_not_one() -> None:
+    # ERRATA item 2: the near-branch derivative carries pi/(2k); check against the
+    # derivative of the closed form by differences in d.
+    G, A, k, M = 1.0, 0.3, 2.5, 2.0
+    d = np.linspace(0.1, 2.4, 9)
+    _, df = capability(d, G, A, k, M)
+    h = 1e-6
+    fd = (capability(d + h, G, A, k, M)[0] - capability(d - h, G, A, k, M)[0]) / (2 * h)
+    np.testing.assert_allclose(df, fd, rtol=1e-6, atol=1e-9)
+
+
+def test_unit_at_objective_has_zero_value_and_gradient() -> None:
+    P = np.array([[1.0, 0.0, 0.0], [3.0, 0.0, 0.0]])
+    O = np.array([[1.0, 0.0, 0.0]])
+    ev = evaluate_coverage(P, O, np.ones(2), np.full(2, 0.3), np.ones(2), 2.0)
+    assert ev.f[0, 0] == 0.0
+    assert np.all(ev.J[0, 0] == 0.0)
+    assert np.all(np.isfinite(ev.J))
+
+
+def test_paper_stacked_state_reading() -> None:
+    # q = [1 2 3 4 4 5 6 7 1 2 3 4]^T is [x..., y..., z...]: unit i at (i, i+3, i).
+    from conftest import example
+
+    q = np.array([1, 2, 3, 4, 4, 5, 6, 7, 1, 2, 3, 4], dtype=float)
+    sc = example("example_1")
+    np.testing.assert_array_equal(sc.initial_positions, q.reshape(3, 4).T)
