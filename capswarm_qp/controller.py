@@ -13,7 +13,7 @@ from .backends.pinv import solve_pinv
 from .errors import OptionError
 from .scenario import Scenario
 from .solution import StepSolution
-from .step import StepProblem, build_step
+from .step import StepBuilder, StepProblem
 
 BACKENDS = ("pinv",)
 
@@ -45,10 +45,11 @@ class Controller:
         self.backend = backend
         self.options = dict(options)
         self.settings = dataclasses.replace(scenario.controller, **options)
+        self.builder = StepBuilder(scenario, self.settings)
 
     def build(self, positions: NDArray[np.float64], t: float) -> StepProblem:
         """The step problem at ``positions`` ``(n, 3)`` [m] and time ``t`` [s]."""
-        return build_step(self.scenario, positions, t, self.settings)
+        return self.builder.build(positions, t)
 
     def solve(self, problem: StepProblem) -> StepSolution:
         """Solve a step problem with this controller's backend."""

@@ -91,13 +91,30 @@ class Cylinders:
         return dist < (self.radii + widen)
 
 
+#: Below this many points, pairs are found by one vectorised pass over the n(n-1)/2
+#: candidates (at most 496), which is faster than building a KD-tree.
+SMALL_N = 32
+_TRIU: dict[int, NDArray[np.intp]] = {}
+
+
+def _triu(n: int) -> NDArray[np.intp]:
+    if n not in _TRIU:
+        _TRIU[n] = np.column_stack(np.triu_indices(n, 1)).astype(np.intp)
+    return _TRIU[n]
+
+
 def neighbour_pairs(points: NDArray[np.float64], radius: float) -> NDArray[np.intp]:
     """All index pairs ``(i, j)``, ``i < j``, with ``|p_i - p_j| < radius``.
 
-    Uses a KD-tree, O(n log n + pairs). Returns shape ``(p, 2)``.
+    Uses a KD-tree, O(n log n + pairs), above ``SMALL_N`` points. Returns ``(p, 2)``.
     """
-    if points.shape[0] < 2 or radius <= 0.0:
+    n = points.shape[0]
+    if n < 2 or radius <= 0.0:
         return np.zeros((0, 2), dtype=np.intp)
+    if n <= SMALL_N:
+        cand = _triu(n)
+        diff = points[cand[:, 0]] - points[cand[:, 1]]
+        return cand[np.einsum("pa,pa->p", diff, diff) < radius * radius]
     tree = cKDTree(points)
     pairs = tree.query_pairs(radius, output_type="ndarray")
     return pairs.astype(np.intp, copy=False)

@@ -2,8 +2,9 @@
 
 Formulation document: ``formulations/pinv.md`` (section "Rank loss").
 
-J^+ = J^T (J J^T)^+ is applied through a factor of the m x m matrix J J^T:
-- Cholesky when J J^T is safely positive definite (the paper's J^T (J J^T)^-1), and
+J^+ = J^T (J J^T)^+ is applied through the m x m matrix J J^T:
+- its inverse from a Cholesky factor when J J^T is safely positive definite (the paper's
+  J^T (J J^T)^-1), and
 - otherwise (m > 3n, degenerate geometry, all units far away) an eigen-decomposition of
   J J^T truncated at ``rcond * lambda_max``: the exact Moore-Penrose pseudoinverse of the
   numerically rank-deficient J (equivalent to a truncated SVD of J).
@@ -20,6 +21,12 @@ from numpy.typing import NDArray
 class RowSpace:
     """Factorisation of J J^T for applying J^+ and the null-space projector.
 
+    When J J^T is safely positive definite (Cholesky succeeds and the squared smallest
+    pivot exceeds ``1e3 * rcond * trace``) its inverse is formed once from the Cholesky
+    factor: an m x m matrix, so that each later application costs three matrix-vector
+    products and no solver call (the speed-correction loop applies the projector up to
+    hundreds of times per step). Otherwise the truncated eigen-decomposition is used.
+
     Attributes:
         method: ``"cholesky"`` or ``"truncated"``.
         rank: Numerical rank used.
@@ -29,43 +36,39 @@ class RowSpace:
         self.J = J
         m = J.shape[0]
         gram = J @ J.T
-        scale = float(np.trace(gram))
-        self._chol = None
-        self._U: NDArray[np.float64] | None = None
-        self._w: NDArray[np.float64] | None = None
+        scale = float(np.trace(gram)) if m else 0.0
+        self._inv: NDArray[np.float64] | None = None
         if m and scale > 0.0 and np.isfinite(scale):
             try:
-                c, low = scipy.linalg.cho_factor(gram, check_finite=False)
-                diag = np.abs(np.diag(c))
-                if diag.min() ** 2 > rcond * scale * 1e3:
-                    self._chol = (c, low)
+                L = np.linalg.cholesky(gram)
+                if np.min(np.abs(np.diag(L))) ** 2 > rcond * scale * 1e3:
+                    Linv = scipy.linalg.solve_triangular(L, np.eye(m), lower=True,
+                                                         check_finite=False)
+                    self._inv = Linv.T @ Linv
             except np.linalg.LinAlgError:
                 pass
-        if self._chol is not None:
+        if self._inv is not None:
             self.method, self.rank = "cholesky", m
             return
         self.method = "truncated"
         if m == 0 or not (scale > 0.0 and np.isfinite(scale)):
-            self._U, self._w, self.rank = np.zeros((m, 0)), np.zeros(0), 0
+            self._inv, self.rank = np.zeros((m, m)), 0
             return
         w, U = np.linalg.eigh(gram)
         keep = w > rcond * w.max()
-        self._U, self._w = U[:, keep], w[keep]
+        Uk = U[:, keep]
+        self._inv = (Uk / w[keep]) @ Uk.T
         self.rank = int(keep.sum())
 
     def solve(self, b: NDArray[np.float64]) -> NDArray[np.float64]:
         """(J J^T)^+ b for b of shape ``(m,)`` or ``(m, k)``."""
-        if self._chol is not None:
-            return scipy.linalg.cho_solve(self._chol, b, check_finite=False)
-        assert self._U is not None and self._w is not None
-        coef = self._U.T @ b
-        coef = coef / (self._w if coef.ndim == 1 else self._w[:, None])
-        return self._U @ coef
+        assert self._inv is not None
+        return self._inv @ b
 
     def pinv(self, b: NDArray[np.float64]) -> NDArray[np.float64]:
         """J^+ b: from task space ``(m,)`` to a flat velocity ``(3n,)``."""
-        return self.J.T @ self.solve(b)
+        return self.J.T @ (self._inv @ b)  # type: ignore[operator]
 
     def project(self, v: NDArray[np.float64]) -> NDArray[np.float64]:
         """Null-space projection ``N v = v - J^+ (J v)`` of a flat ``(3n,)`` vector."""
-        return v - self.pinv(self.J @ v)
+        return v - self.J.T @ (self._inv @ (self.J @ v))  # type: ignore[operator]

@@ -32,6 +32,56 @@ def _wrap(angle: NDArray[np.float64]) -> NDArray[np.float64]:
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
+class ShadowGeometry:
+    """The static part of eq. (8): per (objective, obstacle) pair, computed once.
+
+    Attributes (all ``(m, c)``): ``D`` horizontal objective-axis distance [m], ``alpha_c``
+    direction of the obstacle from the objective [rad], ``beta`` widened half-angle [rad],
+    ``r_w`` equivalent widened radius [m], and the push directions of both sides.
+    """
+
+    def __init__(self, objectives: NDArray[np.float64], obstacles: Cylinders,
+                 widening: float, offset: float) -> None:
+        self.objectives_xy = objectives[:, :2].copy()
+        self.offset = offset
+        self.m, self.c = objectives.shape[0], obstacles.count
+        oc = obstacles.centers[None, :, :] - self.objectives_xy[:, None, :]  # (m, c, 2)
+        self.D = np.sqrt(np.einsum("mca,mca->mc", oc, oc))
+        self.alpha_c = np.arctan2(oc[..., 1], oc[..., 0])
+        half = np.arcsin(np.minimum(obstacles.radii[None, :] / np.maximum(self.D, 1e-300), 1.0))
+        self.beta = np.minimum(half + widening, 0.5 * np.pi)
+        self.r_w = self.D * np.sin(self.beta)
+        a_lo = self.alpha_c + offset - 0.5 * np.pi  # alpha_d when alpha_R <= alpha_o
+        a_hi = self.alpha_c + offset + 0.5 * np.pi  # alpha_d when alpha_R >  alpha_o
+        self.dir_lo = np.stack([np.cos(a_lo), np.sin(a_lo)], axis=-1)  # (m, c, 2)
+        self.dir_hi = np.stack([np.cos(a_hi), np.sin(a_hi)], axis=-1)
+
+    def field(self, positions: NDArray[np.float64]
+              ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """v_LOS ``(n, 3)`` [rad^3] and the in-shadow mask ``(n, m, c)``."""
+        n = positions.shape[0]
+        if self.c == 0 or self.m == 0:
+            return np.zeros((n, 3)), np.zeros((n, self.m, self.c), dtype=bool)
+        op = positions[:, None, :2] - self.objectives_xy[None, :, :]  # (n, m, 2)
+        rng = np.sqrt(np.einsum("nma,nma->nm", op, op))[:, :, None]
+        alpha_r = np.arctan2(op[..., 1], op[..., 0])
+        delta = _wrap(alpha_r[:, :, None] - self.alpha_c[None, :, :])  # (n, m, c)
+        # entry distance of the ray (objective -> unit) into the widened disk
+        s = self.D * np.sin(delta)
+        chord = np.sqrt(np.maximum(self.r_w**2 - s**2, 0.0))
+        t_enter = self.D * np.cos(delta) - chord
+        in_shadow = (np.abs(delta) < self.beta) & (rng > t_enter) & (rng > 0.0)
+        v = np.zeros((n, 3))
+        if not in_shadow.any():
+            return v, in_shadow
+        low = delta <= self.offset
+        alpha_e = np.where(low, delta + self.beta, self.beta - delta)
+        mag = np.where(in_shadow, alpha_e**3, 0.0)
+        v[:, :2] = (np.einsum("nmc,mca->na", mag * low, self.dir_lo)
+                    + np.einsum("nmc,mca->na", mag * ~low, self.dir_hi))
+        return v, in_shadow
+
+
 def shadow_field(
     positions: NDArray[np.float64],
     objectives: NDArray[np.float64],
@@ -52,35 +102,7 @@ def shadow_field(
         ``(v, in_shadow)``: v of shape ``(n, 3)`` [rad^3] and the boolean mask
         ``(n, m, c)`` of units in each (widened) shadow.
     """
-    n, m, c = positions.shape[0], objectives.shape[0], obstacles.count
-    if c == 0 or m == 0:
-        return np.zeros((n, 3)), np.zeros((n, m, c), dtype=bool)
-    oc = obstacles.centers[None, :, :] - objectives[:, None, :2]  # (m, c, 2)
-    D = np.sqrt(np.einsum("mca,mca->mc", oc, oc))
-    alpha_c = np.arctan2(oc[..., 1], oc[..., 0])
-    half = np.arcsin(np.minimum(obstacles.radii[None, :] / np.maximum(D, 1e-300), 1.0))
-    beta = np.minimum(half + widening, 0.5 * np.pi)  # (m, c)
-    r_w = D * np.sin(beta)
-
-    op = positions[:, None, :2] - objectives[None, :, :2]  # (n, m, 2)
-    rng = np.sqrt(np.einsum("nma,nma->nm", op, op))
-    alpha_r = np.arctan2(op[..., 1], op[..., 0])
-    delta = _wrap(alpha_r[:, :, None] - alpha_c[None, :, :])  # (n, m, c)
-
-    # entry distance of the ray (objective -> unit) into the widened disk
-    s = D[None] * np.sin(delta)
-    chord = np.sqrt(np.maximum(r_w[None] ** 2 - s**2, 0.0))
-    t_enter = D[None] * np.cos(delta) - chord
-    in_shadow = (np.abs(delta) < beta[None]) & (rng[:, :, None] > t_enter) & (rng[:, :, None] > 0.0)
-
-    low = delta <= offset
-    alpha_e = np.where(low, delta + beta[None], beta[None] - delta)
-    alpha_d = alpha_c[None] + offset + np.where(low, -0.5 * np.pi, 0.5 * np.pi)
-    mag = np.where(in_shadow, alpha_e**3, 0.0)
-    v = np.zeros((n, 3))
-    v[:, 0] = np.einsum("nmc,nmc->n", mag, np.cos(alpha_d))
-    v[:, 1] = np.einsum("nmc,nmc->n", mag, np.sin(alpha_d))
-    return v, in_shadow
+    return ShadowGeometry(objectives, obstacles, widening, offset).field(positions)
 
 
 def line_of_sight(

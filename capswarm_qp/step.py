@@ -15,9 +15,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .coverage import evaluate_coverage
-from .fields import obstacle_repulsion, objective_repulsion, unit_repulsion
+from .fields import objective_repulsion, obstacle_repulsion, unit_repulsion
 from .scenario import ControllerSettings, Scenario
-from .shadows import shadow_field
+from .shadows import ShadowGeometry
 
 
 @dataclass
@@ -62,13 +62,76 @@ class StepProblem:
         return int(self.V.shape[0])
 
 
+class StepBuilder:
+    """Builds the step problems of one scenario, with its static parts computed once
+    (shadow geometry of every objective-obstacle pair, constant desired values).
+
+    Args:
+        sc: The scenario.
+        settings: Controller settings (gains, ranges); default: the scenario's own.
+    """
+
+    def __init__(self, sc: Scenario, settings: ControllerSettings | None = None) -> None:
+        self.sc = sc
+        self.settings = settings if settings is not None else sc.controller
+        self.shadows = (ShadowGeometry(sc.objective_positions, sc.obstacles,
+                                       sc.shadows.widening, sc.shadows.offset)
+                        if sc.shadows.enabled and sc.obstacles.count else None)
+        constant = all(p.constant for p in sc.desired_profiles)
+        self._desired = sc.desired(0.0) if constant else None
+        self._no_shadow = np.zeros((sc.n_units, sc.n_objectives, sc.obstacles.count),
+                                   dtype=bool)
+
+    def build(self, positions: NDArray[np.float64], t: float) -> StepProblem:
+        """Evaluate coverage, Jacobian and secondary fields at ``positions`` ``(n, 3)`` [m]
+        and time ``t`` [s]."""
+        sc, c = self.sc, self.settings
+        positions = np.asarray(positions, dtype=float)
+        n = sc.n_units
+        if positions.shape != (n, 3):
+            raise ValueError(f"positions must have shape ({n}, 3), got {positions.shape}")
+        cov = evaluate_coverage(positions, sc.objective_positions, sc.G, sc.A, sc.k, sc.M)
+        if self._desired is not None:
+            desired = self._desired
+            task = c.K * (desired - cov.V)
+        else:
+            desired = sc.desired(t)
+            task = c.K * (desired - cov.V)
+            if c.feed_forward:
+                task = task + sc.desired_rate(t)
+
+        v_r, pairs, d_pairs = unit_repulsion(positions, c.rho)
+        v_c, d_obs = obstacle_repulsion(positions, sc.obstacles, c.obstacle_rho)
+        v_o = objective_repulsion(cov.diff, cov.dist, c.objective_rho)
+        v_avoid = v_r + v_c + v_o
+        if self.shadows is not None:
+            v_los, in_shadow = self.shadows.field(positions)
+            u = c.K_N * (v_avoid + v_los)
+        else:
+            in_shadow = self._no_shadow
+            u = c.K_N * v_avoid
+
+        clearance = cov.dist.min(axis=0)
+        if d_obs.size:
+            clearance = np.minimum(clearance, d_obs.min(axis=1))
+        if pairs.shape[0]:
+            np.minimum.at(clearance, pairs[:, 0], d_pairs)
+            np.minimum.at(clearance, pairs[:, 1], d_pairs)
+
+        return StepProblem(
+            t=float(t), positions=positions, J=cov.J.reshape(cov.J.shape[0], 3 * n), V=cov.V,
+            desired=desired, task=task, u=u, u_avoid=c.K_N * v_avoid,
+            max_speed=sc.max_speed, clearance=clearance, f=cov.f, in_shadow=in_shadow,
+        )
+
+
 def build_step(
     sc: Scenario,
     positions: NDArray[np.float64],
     t: float,
     settings: ControllerSettings | None = None,
 ) -> StepProblem:
-    """Evaluate coverage, Jacobian and secondary fields at ``positions`` and time ``t``.
+    """One step problem (see :class:`StepBuilder`; use it directly in a loop).
 
     Args:
         sc: The scenario.
@@ -76,37 +139,4 @@ def build_step(
         t: Time [s].
         settings: Controller settings (gains, ranges); default: the scenario's own.
     """
-    positions = np.asarray(positions, dtype=float)
-    n = sc.n_units
-    if positions.shape != (n, 3):
-        raise ValueError(f"positions must have shape ({n}, 3), got {positions.shape}")
-    c = settings if settings is not None else sc.controller
-    cov = evaluate_coverage(positions, sc.objective_positions, sc.G, sc.A, sc.k, sc.M)
-    desired = sc.desired(t)
-    task = c.K * (desired - cov.V)
-    if c.feed_forward:
-        task = task + sc.desired_rate(t)
-
-    v_r, pairs, d_pairs = unit_repulsion(positions, c.rho)
-    v_c, d_obs = obstacle_repulsion(positions, sc.obstacles, c.obstacle_rho)
-    v_o = objective_repulsion(cov.diff, cov.dist, c.objective_rho)
-    v_avoid = v_r + v_c + v_o
-    if sc.shadows.enabled:
-        v_los, in_shadow = shadow_field(positions, sc.objective_positions, sc.obstacles,
-                                        sc.shadows.widening, sc.shadows.offset)
-    else:
-        v_los = np.zeros((n, 3))
-        in_shadow = np.zeros((n, sc.n_objectives, sc.obstacles.count), dtype=bool)
-
-    clearance = cov.dist.min(axis=0)
-    if d_obs.size:
-        clearance = np.minimum(clearance, d_obs.min(axis=1))
-    if pairs.shape[0]:
-        np.minimum.at(clearance, pairs[:, 0], d_pairs)
-        np.minimum.at(clearance, pairs[:, 1], d_pairs)
-
-    return StepProblem(
-        t=float(t), positions=positions, J=cov.J.reshape(cov.J.shape[0], 3 * n), V=cov.V,
-        desired=desired, task=task, u=c.K_N * (v_avoid + v_los), u_avoid=c.K_N * v_avoid,
-        max_speed=sc.max_speed, clearance=clearance, f=cov.f, in_shadow=in_shadow,
-    )
+    return StepBuilder(sc, settings).build(positions, t)

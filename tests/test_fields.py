@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from capswarm_qp.fields import obstacle_repulsion, objective_repulsion, unit_repulsion
+from capswarm_qp.fields import objective_repulsion, obstacle_repulsion, unit_repulsion
 from capswarm_qp.geometry import Cylinders, min_pair_distance, neighbour_pairs
 from capswarm_qp.shadows import _wrap, line_of_sight, shadow_field
 
@@ -25,13 +26,14 @@ def test_unit_repulsion_matches_brute_force(rng: np.random.Generator) -> None:
     np.testing.assert_allclose(v, ref, rtol=1e-12, atol=1e-12)
 
 
-def test_neighbour_pairs_and_min_distance(rng: np.random.Generator) -> None:
-    P = rng.uniform(0, 3.0, (80, 3))
+@pytest.mark.parametrize("n", [5, 32, 80])  # vectorised small-n path and KD-tree path
+def test_neighbour_pairs_and_min_distance(rng: np.random.Generator, n: int) -> None:
+    P = rng.uniform(0, 3.0 * (n / 80) ** (1 / 3), (n, 3))
     found = {tuple(p) for p in neighbour_pairs(P, 0.7).tolist()}
     D = np.linalg.norm(P[:, None] - P[None], axis=2)
-    ref = {(i, j) for i in range(80) for j in range(i + 1, 80) if D[i, j] < 0.7}
-    assert found == ref
-    assert min_pair_distance(P) == D[np.triu_indices(80, 1)].min()
+    ref = {(i, j) for i in range(n) for j in range(i + 1, n) if D[i, j] < 0.7}
+    assert found == ref and len(ref) > 0
+    assert min_pair_distance(P) == D[np.triu_indices(n, 1)].min()
 
 
 def test_coincident_units_get_finite_opposite_pushes() -> None:
@@ -104,8 +106,8 @@ def test_shadow_field_pushes_out_of_the_shadow(rng: np.random.Generator) -> None
         a_c = np.arctan2(oc[1], oc[0])
         beta = np.arcsin(0.5 / np.hypot(*oc)) + widening
 
-        def edge_gap(Q: np.ndarray) -> np.ndarray:
-            delta = _wrap(np.arctan2(Q[:, 1] - O[j, 1], Q[:, 0] - O[j, 0]) - a_c)
+        def edge_gap(Q: np.ndarray, o=O[j], a_c=a_c, beta=beta) -> np.ndarray:
+            delta = _wrap(np.arctan2(Q[:, 1] - o[1], Q[:, 0] - o[0]) - a_c)
             return np.where(delta <= offset, delta + beta, beta - delta)
 
         gap = edge_gap(P[inside])

@@ -31,10 +31,7 @@ def clip_speeds(
     Returns the clipped velocities and the mask of units that were over their limit.
     """
     speed = np.sqrt(np.einsum("na,na->n", qdot, qdot))
-    over = speed > vmax
-    scale = np.ones_like(speed)
-    scale[over] = vmax[over] / speed[over]
-    return qdot * scale[:, None], over
+    return qdot * (vmax / np.maximum(speed, vmax))[:, None], speed > vmax
 
 
 def promoted_units(
@@ -104,13 +101,14 @@ def solve_pinv(problem: StepProblem, settings: ControllerSettings) -> StepSoluti
     converged = False
     while True:
         speed = np.sqrt(np.einsum("na,na->n", q3, q3))
-        if not np.any(speed > limit):
+        if not (speed > limit).any():
             converged = True
             break
         if iterations >= settings.max_iterations:
             break
-        best, _ = clip_speeds(q3, vmax)
-        qdot = qdot + rows_eff.project((best - q3).reshape(-1))
+        # v_corr = clip(qdot) - qdot, unit by unit; then qdot += N v_corr
+        shrink = vmax / np.maximum(speed, vmax) - 1.0
+        qdot = qdot + rows_eff.project((q3 * shrink[:, None]).reshape(-1))
         q3 = qdot.reshape(n, 3)
         iterations += 1
 
