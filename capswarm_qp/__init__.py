@@ -12,6 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 from .controller import BACKENDS, Controller
 from .coverage import evaluate_coverage
 from .errors import CapswarmError, OptionError, ResultError, ScenarioError
+from .generate import random_scenario
 from .result import Result
 from .scenario import Scenario, load_scenario, scenario_from_dict
 from .simulate import SimulationInterrupted, simulate
@@ -37,5 +38,5 @@ def coverage(
 __all__ = [
     "BACKENDS", "CapswarmError", "Controller", "OptionError", "Result", "ResultError",
     "Scenario", "ScenarioError", "SimulationInterrupted", "StepProblem", "StepSolution",
-    "build_step", "coverage", "load_scenario", "scenario_from_dict", "simulate",
+    "build_step", "coverage", "random_scenario", "load_scenario", "scenario_from_dict", "simulate",
 ]
