@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .backends.qp import FORMULATIONS, QPOptions, available_solvers
 from .controller import BACKENDS, Controller
 from .coverage import evaluate_coverage
 from .errors import CapswarmError, OptionError, ResultError, ScenarioError
@@ -36,7 +37,8 @@ def coverage(
 
 
 __all__ = [
-    "BACKENDS", "CapswarmError", "Controller", "OptionError", "Result", "ResultError",
+    "BACKENDS", "FORMULATIONS", "QPOptions", "available_solvers",
+    "CapswarmError", "Controller", "OptionError", "Result", "ResultError",
     "Scenario", "ScenarioError", "SimulationInterrupted", "StepProblem", "StepSolution",
     "build_step", "coverage", "random_scenario", "load_scenario", "scenario_from_dict", "simulate",
 ]

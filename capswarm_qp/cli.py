@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from .controller import BACKENDS
-from .errors import CapswarmError
+from .errors import CapswarmError, OptionError
 from .scenario import load_scenario
 
 EXIT_INPUT = 2
@@ -25,12 +25,20 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="simulate a scenario, print a summary, write results")
     run.add_argument("scenario", help="scenario TOML file")
     run.add_argument("--backend", default="pinv", choices=BACKENDS, help="default: pinv")
+    run.add_argument("--solver", default=None,
+                     help="qp backend: clarabel (default), cvxpy, or a qpsolvers solver "
+                          "(osqp, daqp, ...); see 'capswarm solvers'")
+    run.add_argument("--formulation", default=None, choices=("strict", "weighted"),
+                     help="qp backend: default strict")
+    run.add_argument("--no-distance-constraints", action="store_true",
+                     help="qp backend: leave out the distance rows")
     run.add_argument("--out", default=None,
                      help="output folder (default: runs/<scenario name>)")
     run.add_argument("--duration", type=float, default=None, help="override [sim].duration [s]")
     run.add_argument("--dt", type=float, default=None, help="override [sim].dt [s]")
     run.add_argument("--no-figures", action="store_true", help="do not write the figures")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    sub.add_parser("solvers", help="list the solvers usable with --backend qp")
     chk = sub.add_parser("check", help="validate a scenario file and print what it holds")
     chk.add_argument("scenario", help="scenario TOML file")
     return p
@@ -46,6 +54,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "check":
             return _check(args)
+        if args.command == "solvers":
+            from .backends.qp import available_solvers
+
+            print("\n".join(available_solvers()))
+            return 0
         return _run(args)
     except CapswarmError as exc:
         return _error(str(exc))
@@ -66,6 +79,15 @@ def _run(args: argparse.Namespace) -> int:
     from .simulate import SimulationInterrupted, simulate
 
     sc = load_scenario(args.scenario)
+    options: dict[str, object] = {}
+    qp_flags = {"solver": args.solver, "formulation": args.formulation}
+    if args.no_distance_constraints:
+        qp_flags["distance_constraints"] = False
+    given = {k: v for k, v in qp_flags.items() if v is not None}
+    if given and args.backend != "qp":
+        raise OptionError(f"--{'/--'.join(k.replace('_', '-') for k in given)} "
+                          f"need --backend qp")
+    options.update(given)
     out = Path(args.out) if args.out else Path("runs") / sc.name
     bar = tqdm(total=1, disable=args.no_progress, unit="step", desc=sc.name, leave=False)
 
@@ -76,7 +98,7 @@ def _run(args: argparse.Namespace) -> int:
 
     try:
         result = simulate(sc, args.backend, duration=args.duration, dt=args.dt,
-                          progress=progress)
+                          progress=progress, **options)
     except SimulationInterrupted as exc:
         bar.close()
         exc.result.save(out)

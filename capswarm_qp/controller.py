@@ -10,12 +10,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .backends.pinv import solve_pinv
+from .backends.qp import QPBackend, QPOptions
 from .errors import OptionError
 from .scenario import Scenario
 from .solution import StepSolution
 from .step import StepBuilder, StepProblem
 
-BACKENDS = ("pinv",)
+BACKENDS = ("pinv", "qp")
 
 
 class Controller:
@@ -23,9 +24,11 @@ class Controller:
 
     Args:
         scenario: A validated :class:`~capswarm_qp.scenario.Scenario`.
-        backend: ``"pinv"`` (the paper's law).
+        backend: ``"pinv"`` (the paper's law) or ``"qp"`` (the optimisation problem).
         **options: Overrides of the scenario's ``[controller]`` settings, e.g.
-            ``promote=False`` or ``max_iterations=1000``.
+            ``promote=False`` or ``max_iterations=1000``; for ``backend="qp"`` also the
+            fields of :class:`~capswarm_qp.backends.qp.QPOptions` (``formulation``,
+            ``solver``, ``distance_constraints``, ``facets``, ``weight``, ...).
 
     Raises:
         OptionError: unknown backend or option, or an invalid option value.
@@ -36,16 +39,26 @@ class Controller:
             raise OptionError(f"unknown backend {backend!r} (expected one of: "
                               f"{', '.join(BACKENDS)})")
         current = dataclasses.asdict(scenario.controller)
-        for key, value in options.items():
+        qp_fields = {f.name for f in dataclasses.fields(QPOptions)} if backend == "qp" else set()
+        ctrl_opts = {k: v for k, v in options.items() if k not in qp_fields}
+        qp_opts = {k: v for k, v in options.items() if k in qp_fields}
+        for key, value in ctrl_opts.items():
             if key not in current:
+                allowed = sorted(set(current) | qp_fields)
                 raise OptionError(f"unknown option {key!r} for backend {backend!r} "
-                                  f"(expected one of: {', '.join(sorted(current))})")
+                                  f"(expected one of: {', '.join(allowed)})")
             _check_option(key, value, current[key])
+        self.qp_options = _qp_options(qp_opts) if backend == "qp" else None
         self.scenario = scenario
         self.backend = backend
         self.options = dict(options)
-        self.settings = dataclasses.replace(scenario.controller, **options)
-        self.builder = StepBuilder(scenario, self.settings)
+        self.settings = dataclasses.replace(scenario.controller, **ctrl_opts)
+        self.qp: QPBackend | None = None
+        if self.qp_options is not None:
+            self.qp = QPBackend(scenario.n_units, self.settings, self.qp_options)
+        self.builder = StepBuilder(
+            scenario, self.settings,
+            distance_rows=self.qp_options is not None and self.qp_options.distance_constraints)
 
     def build(self, positions: NDArray[np.float64], t: float) -> StepProblem:
         """The step problem at ``positions`` ``(n, 3)`` [m] and time ``t`` [s]."""
@@ -53,6 +66,11 @@ class Controller:
 
     def solve(self, problem: StepProblem) -> StepSolution:
         """Solve a step problem with this controller's backend."""
+        if self.qp is not None:
+            from .distance import DistanceRows
+
+            rows = problem.rows if problem.rows is not None else DistanceRows.empty()
+            return self.qp.solve(problem, rows)
         return solve_pinv(problem, self.settings)
 
     def run_step(
@@ -87,3 +105,25 @@ def _check_option(key: str, value: Any, current: Any) -> None:
         raise OptionError(f"option {key!r}: must be a finite number >= 0, got {value!r}")
     if isinstance(current, int) and not isinstance(value, int):
         raise OptionError(f"option {key!r}: expected an integer, got {value!r}")
+
+
+def _qp_options(opts: dict[str, Any]) -> QPOptions:
+    defaults = QPOptions()
+    for key, value in opts.items():
+        current = getattr(defaults, key)
+        if key in ("formulation", "solver"):
+            if not isinstance(value, str):
+                raise OptionError(f"option {key!r}: expected a string, got {value!r}")
+        elif key == "fallback":
+            if isinstance(value, str) or not all(isinstance(v, str) for v in value):
+                raise OptionError(f"option 'fallback': expected a list of solver names, "
+                                  f"got {value!r}")
+            opts[key] = tuple(value)
+        elif key == "time_limit":
+            if value is not None:
+                _check_option(key, value, 1.0)
+                if value <= 0:
+                    raise OptionError(f"option 'time_limit': must be > 0, got {value!r}")
+        else:
+            _check_option(key, value, current)
+    return QPOptions(**opts)

@@ -40,10 +40,11 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "capability": {"G": 1.0, "A": 0.3, "k": 1.0, "M": 2.0},
     "shadows": {"enabled": True, "widening": 0.1, "offset": 0.05},
     "defaults": {"max_speed": 1.0, "radius": 0.1},
+    "safety": {"d_safe": 0.05, "gamma": 5.0, "detection": 1.0, "objective_radius": 0.1},
 }
 
 _TOP_KEYS = {"name", "description", "sim", "controller", "capability", "shadows", "defaults",
-             "units", "objectives", "obstacles"}
+             "safety", "units", "objectives", "obstacles"}
 _UNIT_KEYS = {"position", "max_speed", "G", "A", "k", "radius"}
 _OBJECTIVE_KEYS = {"position", "desired"}
 _OBSTACLE_TYPES = {"cylinder": {"type", "center", "radius"}}
@@ -85,6 +86,23 @@ class ShadowSettings:
     enabled: bool = True
     widening: float = 0.1
     offset: float = 0.05
+
+
+@dataclass(frozen=True)
+class SafetySettings:
+    """Distance constraints of the qp backend (first-order control barrier functions).
+
+    Attributes:
+        d_safe: Smallest allowed surface gap between bodies [m].
+        gamma: Barrier rate [1/s]: n . qdot >= -gamma (d - d_safe).
+        detection: Rows are made for pairs whose surface gap is below this [m].
+        objective_radius: Radius of each objective's keep-out sphere [m].
+    """
+
+    d_safe: float = 0.05
+    gamma: float = 5.0
+    detection: float = 1.0
+    objective_radius: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -143,6 +161,7 @@ class Scenario:
     objective_positions: NDArray[np.float64]
     desired_profiles: tuple[DesiredProfile, ...]
     obstacles: Cylinders = field(default_factory=Cylinders.empty)
+    safety: SafetySettings = field(default_factory=SafetySettings)
     source: str = "<memory>"
 
     @property
@@ -176,6 +195,7 @@ class Scenario:
             "sim": {"dt": self.dt, "duration": self.duration},
             "controller": dataclasses.asdict(self.controller),
             "shadows": dataclasses.asdict(self.shadows),
+            "safety": dataclasses.asdict(self.safety),
             "capability": {"M": self.M, "G": self.G.tolist(), "A": self.A.tolist(),
                            "k": self.k.tolist()},
             "units": {"position": self.initial_positions.tolist(),
@@ -382,6 +402,19 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
     if shadows.widening >= 0.5 * np.pi or abs(shadows.offset) >= 0.5 * np.pi:
         raise r.fail("shadows", "widening and |offset| must be < pi/2 rad")
 
+    sf = r.table(doc, "safety", "safety", set(DEFAULTS["safety"]))
+    dsf = DEFAULTS["safety"]
+    safety = SafetySettings(
+        d_safe=r.number(sf, "d_safe", "safety", dsf["d_safe"], minimum=0.0),
+        gamma=r.number(sf, "gamma", "safety", dsf["gamma"], positive=True),
+        detection=r.number(sf, "detection", "safety", dsf["detection"], positive=True),
+        objective_radius=r.number(sf, "objective_radius", "safety", dsf["objective_radius"],
+                                  minimum=0.0),
+    )
+    if safety.detection <= safety.d_safe:
+        raise r.fail("safety.detection", f"must be > d_safe ({safety.d_safe}), "
+                     f"got {safety.detection}")
+
     de = r.table(doc, "defaults", "defaults", set(DEFAULTS["defaults"]))
     vmax0 = r.number(de, "max_speed", "defaults", DEFAULTS["defaults"]["max_speed"],
                      positive=True)
@@ -431,7 +464,7 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
         shadows=shadows, M=M, G=np.array(G), A=np.array(A), k=np.array(k),
         max_speed=np.array(vmax), radius=np.array(radius),
         initial_positions=np.array(pos), objective_positions=np.array(opos),
-        desired_profiles=tuple(profiles), obstacles=cyl, source=source,
+        desired_profiles=tuple(profiles), obstacles=cyl, safety=safety, source=source,
     )
     _check_geometry(r, sc)
     return sc

@@ -18,7 +18,16 @@ DIAGNOSTIC_FIELDS: dict[str, type] = {
     "clipped": np.bool_,
     "build_time": np.float64,
     "solve_time": np.float64,
+    "stage": np.int8,
+    "rows": np.int32,
+    "relaxed": np.int32,
+    "max_relaxation": np.float64,
+    "fallbacks": np.int8,
 }
+
+#: Codes of the ``stage`` diagnostic.
+STAGES = {"pinv": 0, "closed_form": 1, "stage2": 2, "stage1+2": 3, "weighted": 4,
+          "fallback_pinv": 5}
 
 
 @dataclass
@@ -38,6 +47,12 @@ class StepSolution:
         build_time / solve_time: Wall time of building and solving the step [s].
         status: ``"ok"``, or what went wrong and how it was handled (e.g. ``"nonfinite"``:
             the law produced a non-finite command, replaced by zero velocity).
+        stage: Which path produced qdot (keys of :data:`STAGES`).
+        solver: The solver that produced qdot (qp backend).
+        rows: Number of distance rows (qp backend).
+        relaxed: Rows relaxed by their slack; max_relaxation: the largest slack [m/s].
+        fallbacks: Solvers that failed before the one used (pinv fallback included).
+        events: Human-readable notes of failures and fallbacks in this step.
     """
 
     qdot: NDArray[np.float64]
@@ -52,6 +67,13 @@ class StepSolution:
     build_time: float = 0.0
     solve_time: float = 0.0
     status: str = "ok"
+    stage: str = "pinv"
+    solver: str = ""
+    rows: int = 0
+    relaxed: int = 0
+    max_relaxation: float = 0.0
+    fallbacks: int = 0
+    events: list[str] = field(default_factory=list)
 
     def record(self) -> dict[str, float | int | bool]:
         """The scalar diagnostics, keyed as :data:`DIAGNOSTIC_FIELDS`."""
@@ -60,4 +82,6 @@ class StepSolution:
             "task_residual": self.task_residual, "null_ratio": self.null_ratio,
             "promoted": int(self.promoted.size), "rank": self.rank, "clipped": self.clipped,
             "build_time": self.build_time, "solve_time": self.solve_time,
+            "stage": STAGES[self.stage], "rows": self.rows, "relaxed": self.relaxed,
+            "max_relaxation": self.max_relaxation, "fallbacks": self.fallbacks,
         }

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .coverage import evaluate_coverage
+from .distance import DistanceModel, DistanceRows
 from .fields import objective_repulsion, obstacle_repulsion, unit_repulsion
 from .scenario import ControllerSettings, Scenario
 from .shadows import ShadowGeometry
@@ -38,6 +39,7 @@ class StepProblem:
             objective, and distance to an obstacle surface ``(n,)`` [m].
         f: Per-unit capability at each objective ``(m, n)``.
         in_shadow: ``(n, m, c)`` mask of units in each widened shadow.
+        rows: Distance rows (qp backend with distance constraints), else None.
     """
 
     t: float
@@ -52,6 +54,7 @@ class StepProblem:
     clearance: NDArray[np.float64]
     f: NDArray[np.float64]
     in_shadow: NDArray[np.bool_] = field(repr=False)
+    rows: DistanceRows | None = None
 
     @property
     def n(self) -> int:
@@ -71,8 +74,10 @@ class StepBuilder:
         settings: Controller settings (gains, ranges); default: the scenario's own.
     """
 
-    def __init__(self, sc: Scenario, settings: ControllerSettings | None = None) -> None:
+    def __init__(self, sc: Scenario, settings: ControllerSettings | None = None,
+                 distance_rows: bool = False) -> None:
         self.sc = sc
+        self.distance = DistanceModel(sc) if distance_rows else None
         self.settings = settings if settings is not None else sc.controller
         self.shadows = (ShadowGeometry(sc.objective_positions, sc.obstacles,
                                        sc.shadows.widening, sc.shadows.offset)
@@ -118,10 +123,13 @@ class StepBuilder:
             np.minimum.at(clearance, pairs[:, 0], d_pairs)
             np.minimum.at(clearance, pairs[:, 1], d_pairs)
 
+        rows = (self.distance.rows(positions, cov.dist, cov.diff)
+                if self.distance is not None else None)
         return StepProblem(
             t=float(t), positions=positions, J=cov.J.reshape(cov.J.shape[0], 3 * n), V=cov.V,
             desired=desired, task=task, u=u, u_avoid=c.K_N * v_avoid,
             max_speed=sc.max_speed, clearance=clearance, f=cov.f, in_shadow=in_shadow,
+            rows=rows,
         )
 
 

@@ -1,0 +1,616 @@
+"""The step posed as an optimisation problem over qdot: strict and weighted formulations.
+
+Formulation document: ``formulations/qp.md``.
+
+Variables z = [x, e, s]: x = qdot (3n, unit-major), e = J x - task (m, only where the
+task is a cost), s >= 0 slacks of the distance rows that start inside d_safe.
+
+strict, stage 2 (tried first): min |x - u|^2            s.t. J x = task,  C
+strict, stage 1 (if infeasible): min |e|^2 + eps |x|^2   s.t. J x - e = task, C
+        then stage 2 with |J x - task| <= r_1 (1 + 1e-6) + 1e-9  (SOC solvers) or
+        J x = J x_1 (QP-only solvers)
+weighted:                        min w |e|^2 + |x - u|^2 s.t. J x - e = task, C
+
+C: speed cones |x_i| <= vmax_i (exact second-order cones in Clarabel and cvxpy, inscribed
+polytopes for QP-only solvers) and distance rows n . (x_i - x_j) >= b_k - s_k,
+0 <= s_k <= max(b_k, 0), penalised by W sum(s) (so x = 0 is always feasible: nobody is
+ever commanded deeper into a violation).
+
+The closed form is tried first: when it meets every constraint it is the answer
+(``stage = "closed_form"``) and no solver runs.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from ..cones import polyhedral_directions
+from ..distance import DistanceRows
+from ..errors import OptionError
+from ..linalg import RowSpace
+from ..scenario import ControllerSettings
+from ..solution import StepSolution
+from ..step import StepProblem
+from .pinv import clip_speeds, solve_pinv
+
+FORMULATIONS = ("strict", "weighted")
+EXACT_SOLVERS = ("clarabel", "cvxpy")
+#: Largest swarm the cvxpy path accepts (its DPP compilation of a dense J explodes).
+CVXPY_MAX_UNITS = 200
+
+
+@dataclass(frozen=True)
+class QPOptions:
+    """Options of the qp backend (see ``formulations/qp.md``).
+
+    Attributes:
+        formulation: ``"strict"`` (lexicographic) or ``"weighted"``.
+        solver: ``"clarabel"``, ``"cvxpy"`` or a qpsolvers solver name.
+        distance_constraints: Add the distance rows.
+        facets: Facets of the inscribed speed polytope for QP-only solvers.
+        weight: w of the weighted formulation [-].
+        slack_penalty: W, linear cost of each unit of slack [s/m].
+        regularization: eps of stage 1 [-].
+        tolerance: Solver tolerance (gap and feasibility) [-].
+        check_tolerance: Accepted residual of our own checks, relative to the data [-].
+        time_limit: Per-solve time limit [s] (None: none).
+        fallback: Solvers tried, in order, after the chosen one fails; then the pinv law.
+    """
+
+    formulation: str = "strict"
+    solver: str = "clarabel"
+    distance_constraints: bool = True
+    facets: int = 32
+    weight: float = 1e6
+    slack_penalty: float = 1e4
+    regularization: float = 1e-9
+    tolerance: float = 1e-10
+    check_tolerance: float = 1e-6
+    time_limit: float | None = None
+    fallback: tuple[str, ...] = ("clarabel",)
+
+
+class SolveFailure(Exception):
+    """A solver did not deliver a usable answer (raised internally, never escapes)."""
+
+
+# ----------------------------------------------------------------------------- data
+@dataclass
+class Program:
+    """min 1/2 z' diag(p) z + q' z  s.t.  Aeq z = beq,  G z <= h,  |x_i| <= vmax_i,
+    and optionally |R x - r0| <= r_max (the stage-2 residual bound)."""
+
+    n: int
+    nx: int
+    ne: int
+    ns: int
+    p: NDArray[np.float64]
+    q: NDArray[np.float64]
+    Aeq: sp.csc_matrix
+    beq: NDArray[np.float64]
+    G: sp.csc_matrix
+    h: NDArray[np.float64]
+    vmax: NDArray[np.float64]
+    R: NDArray[np.float64] | None = None
+    r0: NDArray[np.float64] | None = None
+    r_max: float = 0.0
+    key: tuple[Any, ...] = ()
+
+    @property
+    def nz(self) -> int:
+        return self.nx + self.ne + self.ns
+
+
+def _row_matrix(rows: DistanceRows, n: int) -> sp.csr_matrix:
+    """The k x 3n matrix of ``normal . (x_i - x_j)``."""
+    k = rows.count
+    cols_i = 3 * rows.i[:, None] + np.arange(3)
+    has_j = rows.j >= 0
+    r = [np.repeat(np.arange(k), 3)]
+    c = [cols_i.reshape(-1)]
+    v = [rows.normal.reshape(-1)]
+    if has_j.any():
+        kj = np.flatnonzero(has_j)
+        r.append(np.repeat(kj, 3))
+        c.append((3 * rows.j[kj][:, None] + np.arange(3)).reshape(-1))
+        v.append(-rows.normal[kj].reshape(-1))
+    return sp.csr_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))),
+                         shape=(k, 3 * n))
+
+
+def build_program(problem: StepProblem, rows: DistanceRows, kind: str, opts: QPOptions,
+                  residual: tuple[float, NDArray[np.float64]] | None = None) -> Program:
+    """Assemble one solve: ``kind`` is ``"stage2"``, ``"stage1"`` or ``"weighted"``.
+
+    ``residual = (r_max, None)`` adds the SOC bound |J x - task| <= r_max to stage 2.
+    """
+    n, m = problem.n, problem.m
+    nx = 3 * n
+    J, task, u = problem.J, problem.task, problem.u.reshape(-1)
+    ne = 0 if kind == "stage2" else m
+    relax = np.flatnonzero(rows.bound > 0.0)
+    ns = relax.size
+    nz = nx + ne + ns
+    p = np.empty(nz)
+    q = np.zeros(nz)
+    if kind == "stage1":
+        p[:nx] = 2.0 * opts.regularization
+        p[nx:nx + ne] = 2.0
+    else:
+        p[:nx] = 2.0
+        q[:nx] = -2.0 * u
+        if kind == "weighted":
+            p[nx:nx + ne] = 2.0 * opts.weight
+    p[nx + ne:] = 2.0 * opts.regularization
+    q[nx + ne:] = opts.slack_penalty
+
+    Jsp = sp.csc_matrix(J)
+    if residual is not None:  # |J x - task| <= r_max replaces J x = task
+        Aeq, beq = sp.csc_matrix((0, nz)), np.zeros(0)
+    elif ne:
+        Aeq = sp.hstack([Jsp, -sp.identity(m, format="csc"), sp.csc_matrix((m, ns))],
+                        format="csc")
+    else:
+        Aeq = sp.hstack([Jsp, sp.csc_matrix((m, ns))], format="csc")
+    if residual is None:
+        beq = task.copy()
+
+    blocks, h = [], []
+    k = rows.count
+    if k:
+        D = _row_matrix(rows, n)
+        S = sp.csr_matrix((-np.ones(ns), (relax, np.arange(ns))), shape=(k, ns))
+        blocks.append(sp.hstack([-D, sp.csr_matrix((k, ne)), S]))
+        h.append(-rows.bound)
+    if ns:
+        I_s = sp.identity(ns, format="csr")
+        Z = sp.csr_matrix((ns, nx + ne))
+        blocks.append(sp.hstack([Z, -I_s]))
+        h.append(np.zeros(ns))
+        blocks.append(sp.hstack([Z, I_s]))
+        h.append(rows.bound[relax])
+    G = sp.vstack(blocks, format="csc") if blocks else sp.csc_matrix((0, nz))
+    hv = np.concatenate(h) if h else np.zeros(0)
+    prog = Program(n=n, nx=nx, ne=ne, ns=ns, p=p, q=q, Aeq=Aeq, beq=beq, G=G, h=hv,
+                   vmax=problem.max_speed.astype(float))
+    if residual is not None:
+        prog.R, prog.r0, prog.r_max = J, task, float(residual[0])
+    prog.key = (kind, residual is not None, n, m, ns, k,
+                rows.i.tobytes(), rows.j.tobytes(), rows.kind.tobytes())
+    return prog
+
+
+# ----------------------------------------------------------------------------- solvers
+class ClarabelAdapter:
+    """Clarabel's own Python API with exact second-order cones.
+
+    The solver object is kept between steps and its values updated in place
+    (``solver.update``) while the sparsity pattern is unchanged; otherwise rebuilt.
+    """
+
+    name = "clarabel"
+
+    def __init__(self, opts: QPOptions) -> None:
+        import clarabel
+
+        self._clarabel = clarabel
+        self.opts = opts
+        self._solvers: dict[tuple[Any, ...], tuple[Any, NDArray, NDArray]] = {}
+        self.rebuilds = 0
+
+    def _settings(self) -> Any:
+        s = self._clarabel.DefaultSettings()
+        s.verbose = False
+        s.presolve_enable = False  # required for data updates
+        s.input_sparse_dropzeros = False
+        tol = self.opts.tolerance
+        s.tol_gap_abs = tol
+        s.tol_gap_rel = tol
+        s.tol_feas = tol
+        s.tol_ktratio = max(tol, 1e-8)
+        s.max_iter = 200
+        if self.opts.time_limit is not None:
+            s.time_limit = float(self.opts.time_limit)
+        return s
+
+    def solve(self, prog: Program, x0: NDArray[np.float64] | None) -> NDArray[np.float64]:
+        cl = self._clarabel
+        n, nx, nz = prog.n, prog.nx, prog.nz
+        P = sp.diags(prog.p, format="csc")
+        # SOC rows: s = b - A x = (vmax_i, x_i) for each unit
+        rows_soc = np.arange(4 * n).reshape(n, 4)[:, 1:].reshape(-1)
+        A_soc = sp.csc_matrix((-np.ones(nx), (rows_soc, np.arange(nx))), shape=(4 * n, nz))
+        b_soc = np.zeros(4 * n)
+        b_soc[0::4] = prog.vmax
+        A_parts = [prog.Aeq, prog.G, A_soc]
+        b_parts = [prog.beq, prog.h, b_soc]
+        cones = [cl.ZeroConeT(prog.Aeq.shape[0])] if prog.Aeq.shape[0] else []
+        if prog.G.shape[0]:
+            cones.append(cl.NonnegativeConeT(prog.G.shape[0]))
+        cones += [cl.SecondOrderConeT(4)] * n
+        if prog.R is not None:
+            m = prog.R.shape[0]
+            R = sp.hstack([sp.csc_matrix(-prog.R), sp.csc_matrix((m, nz - nx))])
+            A_parts.append(sp.vstack([sp.csc_matrix((1, nz)), R]))
+            b_parts.append(np.concatenate([[prog.r_max], -prog.r0]))
+            cones.append(cl.SecondOrderConeT(m + 1))
+        A = sp.vstack(A_parts, format="csc")
+        A.sort_indices()
+        b = np.concatenate(b_parts)
+        cached = self._solvers.get(prog.key)
+        if (cached is not None and np.array_equal(cached[1], A.indices)
+                and np.array_equal(cached[2], A.indptr)):
+            solver = cached[0]
+            solver.update(P=P.data, q=prog.q, A=A.data, b=b)
+        else:
+            solver = cl.DefaultSolver(P, prog.q, A, b, cones, self._settings())
+            self._solvers = {prog.key: (solver, A.indices.copy(), A.indptr.copy())}
+            self.rebuilds += 1
+        sol = solver.solve()
+        status = str(sol.status).replace("SolverStatus.", "")
+        # AlmostSolved (reduced tolerances) is accepted only if our own residual checks
+        # pass (QPBackend._check); anything else is a failure
+        if status not in ("Solved", "AlmostSolved"):
+            raise SolveFailure(f"clarabel status {status}")
+        return np.asarray(sol.x, dtype=float)
+
+
+class CvxpyAdapter:
+    """cvxpy with exact cones, each problem shape compiled once with Parameters (DPP)."""
+
+    name = "cvxpy"
+
+    def __init__(self, opts: QPOptions, n: int) -> None:
+        if n > CVXPY_MAX_UNITS:
+            raise OptionError(f"solver 'cvxpy' is limited to {CVXPY_MAX_UNITS} units (its "
+                              f"compilation of a dense J grows too fast), got {n}: use "
+                              f"'clarabel'")
+        import cvxpy as cp
+
+        self.cp = cp
+        self.opts = opts
+        self._cache: dict[tuple[Any, ...], tuple[Any, dict[str, Any], Any]] = {}
+
+    def _compile(self, prog: Program) -> tuple[Any, dict[str, Any], Any]:
+        cp = self.cp
+        z = cp.Variable(prog.nz)
+        par = {
+            "sqrt_p": cp.Parameter(prog.nz, nonneg=True),
+            "q": cp.Parameter(prog.nz),
+            "Aeq": cp.Parameter(prog.Aeq.shape),
+            "beq": cp.Parameter(prog.Aeq.shape[0]),
+            "vmax": cp.Parameter(prog.n, nonneg=True),
+        }
+        x = z[: prog.nx]
+        X = cp.reshape(x, (prog.n, 3), order="C")
+        cons = [cp.SOC(par["vmax"], X, axis=1)]
+        if prog.Aeq.shape[0]:
+            cons.append(par["Aeq"] @ z == par["beq"])
+        if prog.G.shape[0]:
+            par["G"] = cp.Parameter(prog.G.shape)
+            par["h"] = cp.Parameter(prog.G.shape[0])
+            cons.append(par["G"] @ z <= par["h"])
+        if prog.R is not None:
+            par["R"] = cp.Parameter(prog.R.shape)
+            par["r0"] = cp.Parameter(prog.R.shape[0])
+            par["r_max"] = cp.Parameter(nonneg=True)
+            cons.append(cp.SOC(par["r_max"], par["R"] @ x - par["r0"]))
+        obj = 0.5 * cp.sum_squares(cp.multiply(par["sqrt_p"], z)) + par["q"] @ z
+        return cp.Problem(cp.Minimize(obj), cons), par, z
+
+    def solve(self, prog: Program, x0: NDArray[np.float64] | None) -> NDArray[np.float64]:
+        cp = self.cp
+        shape_key = prog.key[:6]
+        if shape_key not in self._cache:
+            self._cache[shape_key] = self._compile(prog)
+        problem, par, z = self._cache[shape_key]
+        par["sqrt_p"].value = np.sqrt(prog.p)
+        par["q"].value = prog.q
+        if prog.Aeq.shape[0]:
+            par["Aeq"].value = prog.Aeq.toarray()
+            par["beq"].value = prog.beq
+        par["vmax"].value = prog.vmax
+        if "G" in par:
+            par["G"].value = prog.G.toarray()
+            par["h"].value = prog.h
+        if "R" in par:
+            par["R"].value = prog.R
+            par["r0"].value = prog.r0
+            par["r_max"].value = prog.r_max
+        tol = self.opts.tolerance
+        kwargs: dict[str, Any] = {"tol_gap_abs": tol, "tol_gap_rel": tol, "tol_feas": tol,
+                                  "max_iter": 200}
+        if self.opts.time_limit is not None:
+            kwargs["time_limit"] = float(self.opts.time_limit)
+        try:
+            problem.solve(solver=cp.CLARABEL, warm_start=False, **kwargs)
+        except cp.error.SolverError as exc:
+            raise SolveFailure(f"cvxpy: {exc}") from None
+        if problem.status != cp.OPTIMAL or z.value is None:
+            raise SolveFailure(f"cvxpy status {problem.status}")
+        return np.asarray(z.value, dtype=float)
+
+
+class QpsolversAdapter:
+    """A QP-only solver through qpsolvers, with inscribed polyhedral speed sets."""
+
+    DENSE_ONLY = ("daqp", "quadprog")
+
+    def __init__(self, name: str, opts: QPOptions) -> None:
+        import qpsolvers
+
+        self.qpsolvers = qpsolvers
+        self.name = name
+        self.opts = opts
+        self.D, self.c = polyhedral_directions(opts.facets)
+
+    def _settings(self) -> dict[str, Any]:
+        tol = max(self.opts.tolerance, 1e-12)
+        if self.name == "osqp":
+            return {"eps_abs": tol, "eps_rel": tol, "polishing": True, "max_iter": 200000,
+                    "verbose": False}
+        if self.name == "proxqp":
+            return {"eps_abs": tol, "eps_rel": 0.0, "verbose": False}
+        if self.name == "piqp":
+            return {"eps_abs": tol, "eps_rel": tol, "verbose": False}
+        if self.name == "highs":
+            return {"dual_feasibility_tolerance": 1e-9, "primal_feasibility_tolerance": 1e-9}
+        if self.name == "clarabel":
+            return {"tol_gap_abs": tol, "tol_gap_rel": tol, "tol_feas": tol}
+        if self.name == "scs":
+            return {"eps_abs": tol, "eps_rel": tol, "max_iters": 100000}
+        return {}
+
+    def solve(self, prog: Program, x0: NDArray[np.float64] | None) -> NDArray[np.float64]:
+        if prog.R is not None:
+            raise SolveFailure("internal: residual cone on a QP-only solver")
+        n, nz = prog.n, prog.nz
+        f = self.D.shape[0]
+        # polytope rows: D x_i <= c vmax_i, for every unit
+        rr = np.repeat(np.arange(n * f), 3)
+        cc = (3 * np.repeat(np.arange(n), f)[:, None] + np.arange(3)).reshape(-1)
+        vals = np.tile(self.D, (n, 1)).reshape(-1)
+        Gp = sp.csc_matrix((vals, (rr, cc)), shape=(n * f, nz))
+        hp = np.repeat(self.c * prog.vmax, f)
+        G = sp.vstack([prog.G, Gp], format="csc")
+        h = np.concatenate([prog.h, hp])
+        P = sp.diags(prog.p, format="csc")
+        A = prog.Aeq
+        if self.name in self.DENSE_ONLY:
+            P, G, A = P.toarray(), G.toarray(), A.toarray()
+        problem = self.qpsolvers.Problem(P, prog.q, G, h, A, prog.beq)
+        init = None
+        if x0 is not None and x0.shape[0] == nz and self.name in ("osqp", "proxqp", "scs"):
+            init = x0
+        kwargs = self._settings()
+        if self.opts.time_limit is not None and self.name == "osqp":
+            kwargs["time_limit"] = float(self.opts.time_limit)
+        with warnings.catch_warnings():  # infeasibility is reported through sol.found
+            warnings.simplefilter("ignore")
+            sol = self.qpsolvers.solve_problem(problem, solver=self.name, initvals=init,
+                                               **kwargs)
+        if not sol.found or sol.x is None:
+            raise SolveFailure(f"{self.name}: no solution found")
+        return np.asarray(sol.x, dtype=float)
+
+
+def available_solvers() -> list[str]:
+    """Solvers usable with ``backend="qp"``: the exact cone paths, then qpsolvers' QP
+    solvers that are installed."""
+    out = []
+    try:
+        import clarabel  # noqa: F401
+
+        out.append("clarabel")
+    except ImportError:  # pragma: no cover - a dependency
+        pass
+    try:
+        import cvxpy  # noqa: F401
+
+        out.append("cvxpy")
+    except ImportError:  # pragma: no cover - a dependency
+        pass
+    try:
+        import qpsolvers
+
+        out += [f"qpsolvers:{s}" for s in sorted(qpsolvers.available_solvers)]
+    except ImportError:  # pragma: no cover - a dependency
+        pass
+    return out
+
+
+def make_adapter(name: str, opts: QPOptions, n: int) -> Any:
+    """The adapter for a solver name: ``clarabel``, ``cvxpy`` or ``qpsolvers:NAME``."""
+    if name == "clarabel":
+        return ClarabelAdapter(opts)
+    if name == "cvxpy":
+        return CvxpyAdapter(opts, n)
+    if name.startswith("qpsolvers:"):
+        import qpsolvers
+
+        sub = name.split(":", 1)[1]
+        if sub not in qpsolvers.available_solvers:
+            raise OptionError(f"solver {name!r} is not installed (installed: "
+                              f"{', '.join(available_solvers())})")
+        return QpsolversAdapter(sub, opts)
+    raise OptionError(f"unknown solver {name!r} (available: {', '.join(available_solvers())})")
+
+
+def normalise_solver(name: str) -> str:
+    """Accept bare qpsolvers names (``osqp``) as ``qpsolvers:osqp``."""
+    if name in EXACT_SOLVERS or name.startswith("qpsolvers:"):
+        return name
+    return f"qpsolvers:{name}"
+
+
+# ----------------------------------------------------------------------------- backend
+class QPBackend:
+    """Solves step problems as optimisation problems (see module docstring)."""
+
+    def __init__(self, n: int, settings: ControllerSettings, opts: QPOptions) -> None:
+        if opts.formulation not in FORMULATIONS:
+            raise OptionError(f"unknown formulation {opts.formulation!r} (expected one of: "
+                              f"{', '.join(FORMULATIONS)})")
+        if not (opts.weight > 0 and opts.slack_penalty > 0 and opts.facets >= 6):
+            raise OptionError("weight and slack_penalty must be > 0 and facets >= 6")
+        self.n = n
+        self.settings = settings
+        self.opts = opts
+        names = [normalise_solver(opts.solver)]
+        names += [normalise_solver(f) for f in opts.fallback if normalise_solver(f) not in names]
+        self.chain = [make_adapter(name, opts, n) for name in names]
+        self._last: NDArray[np.float64] | None = None
+
+    # -- checks ------------------------------------------------------------------
+    def _cone_excess(self, x3: NDArray[np.float64], vmax: NDArray[np.float64]) -> float:
+        return float(np.max(np.linalg.norm(x3, axis=1) / vmax - 1.0, initial=-1.0))
+
+    def _check(self, prog: Program, z: NDArray[np.float64], exact_cones: bool) -> None:
+        """Our own residual checks: never trust a solver's 'solved'."""
+        if z.shape != (prog.nz,) or not np.all(np.isfinite(z)):
+            raise SolveFailure("non-finite or mis-shaped solution")
+        tol = self.opts.check_tolerance
+        scale_eq = max(1.0, float(np.abs(prog.beq).max(initial=0.0)))
+        eq = float(np.abs(prog.Aeq @ z - prog.beq).max(initial=0.0))
+        if eq > tol * scale_eq:
+            raise SolveFailure(f"equality residual {eq:.2e}")
+        if prog.G.shape[0]:
+            viol = float(np.max(prog.G @ z - prog.h, initial=0.0))
+            if viol > tol * max(1.0, float(np.abs(prog.h).max())):
+                raise SolveFailure(f"row violation {viol:.2e}")
+        x3 = z[: prog.nx].reshape(-1, 3)
+        if self._cone_excess(x3, prog.vmax) > tol:
+            raise SolveFailure("speed cone violated")
+        if prog.R is not None:
+            res = float(np.linalg.norm(prog.R @ z[: prog.nx] - prog.r0))
+            if res > prog.r_max * (1.0 + tol) + tol:
+                raise SolveFailure(f"task residual {res:.3e} above the stage-1 bound")
+
+    # -- one solve with the fallback chain ---------------------------------------------
+    def _solve(self, prog_for: Callable[[bool], Program], sol: StepSolution,
+               x0: NDArray[np.float64] | None) -> NDArray[np.float64]:
+        for k, adapter in enumerate(self.chain):
+            exact = adapter.name in EXACT_SOLVERS
+            prog = prog_for(exact)
+            try:
+                z = adapter.solve(prog, x0)
+                self._check(prog, z, exact)
+            except SolveFailure as exc:
+                sol.events.append(f"{adapter.name}: {exc}")
+                sol.fallbacks = max(sol.fallbacks, k + 1)
+                continue
+            except Exception as exc:  # a solver that raises anything at all
+                sol.events.append(f"{adapter.name} raised {type(exc).__name__}: {exc}")
+                sol.fallbacks = max(sol.fallbacks, k + 1)
+                continue
+            sol.solver = adapter.name
+            return z
+        raise SolveFailure("; ".join(sol.events))
+
+    # -- the step ----------------------------------------------------------------------
+    def solve(self, problem: StepProblem, rows: DistanceRows) -> StepSolution:
+        opts = self.opts
+        n, m = problem.n, problem.m
+        vmax = problem.max_speed
+        if not opts.distance_constraints:
+            rows = DistanceRows.empty()
+        sol = StepSolution(qdot=np.zeros((n, 3)), rows=rows.count)
+        rs = RowSpace(problem.J, self.settings.rcond)
+        sol.rank, sol.inverse = rs.rank, rs.method
+        u = problem.u.reshape(-1)
+        unorm = float(np.linalg.norm(u))
+        sol.null_ratio = float(np.linalg.norm(rs.project(u)) / unorm) if unorm > 0 else 1.0
+
+        # closed form of the formulation without constraints
+        if opts.formulation == "strict":
+            cf = rs.pinv(problem.task) + rs.project(u) if m else u.copy()
+            exact_task = rs.rank == m
+        else:
+            # (I + w J^T J)^-1 (u + w J^T task) = u + J^T (I/w + J J^T)^-1 (task - J u)
+            J = problem.J
+            K = J @ J.T + np.eye(m) / opts.weight
+            cf = u + J.T @ np.linalg.solve(K, problem.task - J @ u)
+            exact_task = True
+        cf3 = cf.reshape(n, 3)
+        row_ok = rows.count == 0 or bool(
+            np.all(rows.values(cf3) >= rows.bound - 1e-12 * (1 + np.abs(rows.bound))))
+        if (exact_task and np.all(np.linalg.norm(cf3, axis=1) <= vmax) and row_ok
+                and np.all(np.isfinite(cf3))):
+            sol.qdot, sol.stage, sol.solver = cf3, "closed_form", "closed_form"
+            sol.task_residual = float(np.linalg.norm(problem.J @ cf - problem.task))
+            self._last = None
+            return sol
+
+        try:
+            z = self._solve_formulation(problem, rows, sol)
+        except SolveFailure:
+            # every solver of the chain failed: the paper's law with radial clipping
+            fb = solve_pinv(problem, self.settings)
+            fb.events = sol.events + ["fallback: pinv law with radial clip"]
+            fb.stage, fb.solver, fb.rows = "fallback_pinv", "pinv", rows.count
+            fb.fallbacks = len(self.chain) + 1
+            fb.status = "fallback"
+            self._last = None
+            return fb
+
+        x3 = z[: 3 * n].reshape(n, 3)
+        # remove the solver's tolerance-level cone excess (<= check_tolerance)
+        x3, _ = clip_speeds(x3, vmax)
+        sol.qdot = x3
+        sol.task_residual = float(np.linalg.norm(problem.J @ x3.reshape(-1) - problem.task))
+        relax = np.flatnonzero(rows.bound > 0.0)
+        if relax.size:
+            slack = np.maximum(rows.bound[relax] - rows.values(x3)[relax], 0.0)
+            used = slack > 1e-9
+            sol.relaxed = int(used.sum())
+            sol.max_relaxation = float(slack.max(initial=0.0))
+        self._last = z
+        return sol
+
+    def _solve_formulation(self, problem: StepProblem, rows: DistanceRows,
+                           sol: StepSolution) -> NDArray[np.float64]:
+        opts = self.opts
+        if opts.formulation == "weighted":
+            sol.stage = "weighted"
+            prog = build_program(problem, rows, "weighted", opts)
+            return self._solve(lambda exact: prog, sol, self._last)
+        # strict: stage 2 with J x = task first
+        sol.stage = "stage2"
+        prog2 = build_program(problem, rows, "stage2", opts)
+        first_events = len(sol.events)
+        try:
+            return self._solve(lambda exact: prog2, sol, self._last)
+        except SolveFailure:
+            pass
+        # the task is not attainable (or every solver failed): stage 1, then stage 2 on
+        # the set of best-residual commands
+        sol.events = sol.events[:first_events] + ["stage 2 with J x = task failed: stage 1"]
+        sol.fallbacks = 0
+        sol.stage = "stage1+2"
+        prog1 = build_program(problem, rows, "stage1", opts)
+        z1 = self._solve(lambda exact: prog1, sol, None)
+        x1 = z1[: prog1.nx]
+        r1 = float(np.linalg.norm(problem.J @ x1 - problem.task))
+        stage1_solver = sol.solver
+
+        def stage2_pinned(exact: bool) -> Program:
+            if exact:
+                return build_program(problem, rows, "stage2", opts,
+                                     residual=(r1 * (1 + 1e-6) + 1e-9, None))
+            pinned = StepProblem(**{**problem.__dict__, "task": problem.J @ x1})
+            return build_program(pinned, rows, "stage2", opts)
+
+        try:
+            z2 = self._solve(stage2_pinned, sol, None)
+        except SolveFailure:
+            sol.events.append("stage 2 after stage 1 failed: stage 1 answer used")
+            sol.solver = stage1_solver
+            z2 = np.concatenate([x1, z1[prog1.nx + prog1.ne:]])
+        return z2
