@@ -87,3 +87,27 @@ def test_load_truncated_or_foreign(tmp_path: Path) -> None:
         cq.Result.load(tmp_path)
     with pytest.raises(cq.ResultError, match="not found"):
         cq.Result.load(tmp_path / "nowhere")
+
+
+def test_run_qp_backend_from_the_command_line(tmp_path: Path) -> None:
+    p = cli("run", str(SCENARIOS / "example_3a.toml"), "--backend", "qp", "--solver", "osqp",
+            "--formulation", "weighted", "--duration", "2", "--out", str(tmp_path / "o"),
+            "--no-figures", "--no-progress")
+    assert p.returncode == 0, p.stderr
+    meta = json.loads((tmp_path / "o" / "meta.json").read_text())
+    assert meta["backend"] == "qp"
+    assert meta["options"] == {"solver": "osqp", "formulation": "weighted"}
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (("--backend", "qp", "--solver", "nope"), "solver 'nope' is unknown"),
+    (("--solver", "osqp"), "need --backend qp"),
+])
+def test_bad_solver_flags_exit_2(tmp_path: Path, args: tuple[str, ...], needle: str) -> None:
+    p = cli("run", str(SCENARIOS / "example_1.toml"), *args, "--out", str(tmp_path / "o"))
+    assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
+
+
+def test_solvers_command_lists_clarabel() -> None:
+    p = cli("solvers")
+    assert p.returncode == 0 and "clarabel" in p.stdout.split()

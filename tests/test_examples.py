@@ -14,16 +14,21 @@ from capswarm_qp.report import Summary, summarize
 NAMES = ["example_1", "example_2", "example_3a", "example_3b", "example_4"]
 
 
+def run(name: str, backend: str = "pinv") -> tuple[cq.Scenario, cq.Result, Summary]:
+    return _run(name, backend)
+
+
 @cache
-def run(name: str) -> tuple[cq.Scenario, cq.Result, Summary]:
+def _run(name: str, backend: str) -> tuple[cq.Scenario, cq.Result, Summary]:
     sc = example(name)
-    res = cq.simulate(sc, backend="pinv")
+    res = cq.simulate(sc, backend=backend)
     return sc, res, summarize(res, sc)
 
 
+@pytest.mark.parametrize("backend", ["pinv", "qp"])
 @pytest.mark.parametrize("name", NAMES)
-def test_example_meets_the_papers_claims(name: str) -> None:
-    sc, res, s = run(name)
+def test_example_meets_the_papers_claims(name: str, backend: str) -> None:
+    sc, res, s = run(name, backend)
     assert res.n_steps == round(sc.duration / sc.dt)
     assert np.all(np.abs(s.final_V - s.final_Vd) <= 1e-3)
     speed = np.linalg.norm(res.velocities, axis=2)
@@ -31,11 +36,20 @@ def test_example_meets_the_papers_claims(name: str) -> None:
     assert s.min_unit_distance >= 0.25
     assert s.min_obstacle_clearance > 0.0  # never inside the cylinder
     assert np.all(np.isfinite(res.positions)) and np.all(np.isfinite(res.velocities))
+    if backend == "qp":  # distance constraints on (the default): surface gaps >= d_safe
+        from capswarm_qp.geometry import min_pair_distance
+
+        r = float(sc.radius.max())
+        gap = min(min_pair_distance(p) for p in res.positions) - 2 * r
+        clearance = s.min_obstacle_clearance - r
+        assert gap >= sc.safety.d_safe and clearance >= sc.safety.d_safe
+        assert res.diagnostics["fallbacks"].sum() == 0
 
 
+@pytest.mark.parametrize("backend", ["pinv", "qp"])
 @pytest.mark.parametrize("name", ["example_3a", "example_3b", "example_4"])
-def test_units_leave_the_shadows(name: str) -> None:
-    sc, res, s = run(name)
+def test_units_leave_the_shadows(name: str, backend: str) -> None:
+    sc, res, s = run(name, backend)
     assert s.line_of_sight
     # and they did start in a shadow, so the claim is not vacuous
     from capswarm_qp.shadows import line_of_sight

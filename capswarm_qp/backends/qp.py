@@ -7,7 +7,7 @@ task is a cost), s >= 0 slacks of the distance rows that start inside d_safe.
 
 strict, stage 2 (tried first): min |x - u|^2            s.t. J x = task,  C
 strict, stage 1 (if infeasible): min |e|^2 + eps |x|^2   s.t. J x - e = task, C
-        then stage 2 with |J x - task| <= r_1 (1 + 1e-6) + 1e-9  (SOC solvers) or
+        then stage 2 with |J x - task| <= r_1 (1 + 1e-9) + 1e-12 (SOC solvers) or
         J x = J x_1 (QP-only solvers)
 weighted:                        min w |e|^2 + |x - u|^2 s.t. J x - e = task, C
 
@@ -62,6 +62,8 @@ class QPOptions:
         check_tolerance: Accepted residual of our own checks, relative to the data [-].
         time_limit: Per-solve time limit [s] (None: none).
         fallback: Solvers tried, in order, after the chosen one fails; then the pinv law.
+        closed_form_shortcut: Return the formulation's closed form without solving when
+            it already meets every constraint (provably optimal then).
     """
 
     formulation: str = "strict"
@@ -75,6 +77,7 @@ class QPOptions:
     check_tolerance: float = 1e-6
     time_limit: float | None = None
     fallback: tuple[str, ...] = ("clarabel",)
+    closed_form_shortcut: bool = True
 
 
 class SolveFailure(Exception):
@@ -436,8 +439,11 @@ def make_adapter(name: str, opts: QPOptions, n: int) -> Any:
         import qpsolvers
 
         sub = name.split(":", 1)[1]
+        known = {a[: -len("_solve_problem")] for a in dir(qpsolvers.solvers)
+                 if a.endswith("_solve_problem")}
         if sub not in qpsolvers.available_solvers:
-            raise OptionError(f"solver {name!r} is not installed (installed: "
+            what = "is not installed" if sub in known else "is unknown"
+            raise OptionError(f"solver {sub!r} {what} (available: "
                               f"{', '.join(available_solvers())})")
         return QpsolversAdapter(sub, opts)
     raise OptionError(f"unknown solver {name!r} (available: {', '.join(available_solvers())})")
@@ -474,6 +480,9 @@ class QPBackend:
 
     def _check(self, prog: Program, z: NDArray[np.float64], exact_cones: bool) -> None:
         """Our own residual checks: never trust a solver's 'solved'."""
+        if z is None:
+            raise SolveFailure("no solution returned")
+        z = np.asarray(z)
         if z.shape != (prog.nz,) or not np.all(np.isfinite(z)):
             raise SolveFailure("non-finite or mis-shaped solution")
         tol = self.opts.check_tolerance
@@ -502,6 +511,7 @@ class QPBackend:
             try:
                 z = adapter.solve(prog, x0)
                 self._check(prog, z, exact)
+                z = np.asarray(z, dtype=float)
             except SolveFailure as exc:
                 sol.events.append(f"{adapter.name}: {exc}")
                 sol.fallbacks = max(sol.fallbacks, k + 1)
@@ -541,7 +551,8 @@ class QPBackend:
         cf3 = cf.reshape(n, 3)
         row_ok = rows.count == 0 or bool(
             np.all(rows.values(cf3) >= rows.bound - 1e-12 * (1 + np.abs(rows.bound))))
-        if (exact_task and np.all(np.linalg.norm(cf3, axis=1) <= vmax) and row_ok
+        if (opts.closed_form_shortcut and exact_task
+                and np.all(np.linalg.norm(cf3, axis=1) <= vmax) and row_ok
                 and np.all(np.isfinite(cf3))):
             sol.qdot, sol.stage, sol.solver = cf3, "closed_form", "closed_form"
             sol.task_residual = float(np.linalg.norm(problem.J @ cf - problem.task))
@@ -603,7 +614,7 @@ class QPBackend:
         def stage2_pinned(exact: bool) -> Program:
             if exact:
                 return build_program(problem, rows, "stage2", opts,
-                                     residual=(r1 * (1 + 1e-6) + 1e-9, None))
+                                     residual=(r1 * (1 + 1e-9) + 1e-12, None))
             pinned = StepProblem(**{**problem.__dict__, "task": problem.J @ x1})
             return build_program(pinned, rows, "stage2", opts)
 

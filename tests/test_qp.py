@@ -1,0 +1,292 @@
+"""The qp backend: equivalence with eq. 9, exact cross-check of the speed correction,
+distance constraints from FCL geometry, fallbacks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import make_doc, random_positions
+
+import capswarm_qp as cq
+from capswarm_qp.backends import qp as qpmod
+from capswarm_qp.backends.pinv import solve_pinv
+from capswarm_qp.distance import DistanceModel, DistanceRows
+from capswarm_qp.step import StepBuilder
+
+QP_SOLVERS = [s.split(":", 1)[1] for s in cq.available_solvers() if s.startswith("qpsolvers:")]
+
+
+def free_problems(count: int, seed: int = 7):
+    """Step problems with nothing active: limits far above the demand and no pair within
+    the detection distance; a random secondary vector exercises the null space."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < count:
+        n, m = int(rng.integers(2, 8)), int(rng.integers(1, 4))
+        P = random_positions(rng, n, scale=4.0, min_sep=1.4)
+        O = rng.uniform(-4, 4, (m, 3))
+        if np.linalg.norm(P[:, None] - O[None], axis=2).min() < 1.4:
+            continue
+        doc = make_doc(P, O, [float(v) for v in rng.uniform(0.2, 1.5, m)],
+                       defaults={"max_speed": 1e6})
+        sc = cq.scenario_from_dict(doc)
+        prob = StepBuilder(sc, distance_rows=True).build(P, 0.0)
+        assert prob.rows is not None and prob.rows.count == 0
+        prob.u = rng.normal(size=(n, 3))
+        out.append((sc, prob))
+    return out
+
+
+FREE = free_problems(200)
+
+
+def qp_solve(sc: cq.Scenario, prob: cq.StepProblem, **opts: object) -> cq.StepSolution:
+    ctrl = cq.Controller(sc, backend="qp", closed_form_shortcut=False, **opts)
+    return ctrl.solve(prob)
+
+
+@pytest.mark.parametrize("solver", ["clarabel", "cvxpy"])
+def test_strict_equals_pinv_when_nothing_active_exact(solver: str) -> None:
+    worst = 0.0
+    for sc, prob in FREE:
+        ref = solve_pinv(prob, sc.controller)
+        assert ref.iterations == 0
+        sol = qp_solve(sc, prob, solver=solver)
+        assert sol.solver == solver and sol.fallbacks == 0 and sol.stage == "stage2"
+        worst = max(worst, float(np.abs(sol.qdot - ref.qdot).max()))
+    assert worst <= 1e-7
+
+
+@pytest.mark.parametrize("solver", QP_SOLVERS)
+def test_strict_equals_pinv_when_nothing_active_qpsolvers(solver: str) -> None:
+    worst = 0.0
+    for sc, prob in FREE:
+        ref = solve_pinv(prob, sc.controller)
+        sol = qp_solve(sc, prob, solver=solver)
+        assert sol.solver == solver and sol.fallbacks == 0, sol.events
+        worst = max(worst, float(np.abs(sol.qdot - ref.qdot).max()))
+    assert worst <= 1e-5
+
+
+def test_shortcut_returns_the_closed_form_without_a_solver() -> None:
+    sc, prob = FREE[0]
+    sol = cq.Controller(sc, backend="qp").solve(prob)
+    assert sol.stage == "closed_form"
+    np.testing.assert_array_equal(sol.qdot, solve_pinv(prob, sc.controller).qdot)
+
+
+def test_weighted_equals_its_closed_form() -> None:
+    worst = 0.0
+    for sc, prob in FREE[:60]:
+        w = 1e4
+        J, task, u = prob.J, prob.task, prob.u.reshape(-1)
+        ref = np.linalg.solve(np.eye(J.shape[1]) + w * J.T @ J, u + w * J.T @ task)
+        sol = qp_solve(sc, prob, formulation="weighted", weight=w)
+        assert sol.stage == "weighted" and sol.solver == "clarabel"
+        worst = max(worst, float(np.abs(sol.qdot.reshape(-1) - ref).max()))
+    assert worst <= 1e-7
+
+
+def binding_problems(count: int, seed: int = 11):
+    """Feasible problems whose paper command qdot^d exceeds the limits."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < count:
+        n, m = int(rng.integers(4, 10)), int(rng.integers(1, 4))
+        P = random_positions(rng, n, scale=3.0, min_sep=1.4)
+        O = rng.uniform(-3, 3, (m, 3))
+        if np.linalg.norm(P[:, None] - O[None], axis=2).min() < 1.4:
+            continue
+        sc = cq.scenario_from_dict(make_doc(P, O, [float(v) for v in rng.uniform(0.2, 1.5, m)]))
+        prob = StepBuilder(sc).build(P, 0.0)
+        x0 = (np.linalg.pinv(prob.J) @ prob.task).reshape(n, 3)
+        s0 = np.linalg.norm(x0, axis=1)
+        prob.max_speed = 1.1 * s0 + 0.1 * s0.max()
+        prob.u = rng.normal(size=(n, 3)) * 5.0 * s0.max()
+        out.append((sc, prob))
+    return out
+
+
+def test_cross_check_with_binding_cones() -> None:
+    gaps = []
+    for sc, prob in binding_problems(60):
+        settings = sc.controller.__class__(**{**sc.controller.__dict__,
+                                              "max_iterations": 20000,
+                                              "speed_tolerance": 1e-12})
+        it = solve_pinv(prob, settings)
+        qd = solve_pinv(prob, settings.__class__(**{**settings.__dict__,
+                                                    "max_iterations": 0})).qdot
+        # the unclipped paper command: eq. 9 before any correction
+        from capswarm_qp.linalg import RowSpace
+
+        rs = RowSpace(prob.J)
+        qd = (rs.pinv(prob.task) + rs.project(prob.u.reshape(-1))).reshape(-1, 3)
+        ex = cq.Controller(sc, backend="qp", solver="clarabel").solve(prob)
+        assert ex.stage == "stage2"
+        speed = np.linalg.norm(ex.qdot, axis=1)
+        assert np.all(speed <= prob.max_speed * (1 + 1e-8))
+        if it.converged:
+            assert ex.task_residual <= 1e-7 * max(1.0, float(np.abs(prob.task).max()))
+        d_it = float(np.linalg.norm(it.qdot - qd))
+        d_ex = float(np.linalg.norm(ex.qdot - qd))
+        assert d_ex <= d_it * (1 + 1e-7) + 1e-9
+        gaps.append((d_it**2 - d_ex**2) / max(d_ex**2, 1e-300))
+    assert max(gaps) > 1e-3  # the iterative correction is measurably suboptimal somewhere
+
+
+def _example_3b_states(step_every: int = 100):
+    sc = cq.load_scenario(__import__("conftest").SCENARIOS / "example_3b.toml")
+    res = cq.simulate(sc, duration=30.0)
+    builder = StepBuilder(sc)
+    return sc, [builder.build(res.positions[k], res.t[k])
+                for k in range(0, res.n_steps, step_every)]
+
+
+def test_example_3b_exact_against_iterative() -> None:
+    sc, problems = _example_3b_states()
+    ctrl = cq.Controller(sc, backend="qp", distance_constraints=False)
+    infeasible = 0
+    for prob in problems:
+        it = solve_pinv(prob, sc.controller)
+        ex = ctrl.solve(prob)
+        assert np.all(np.linalg.norm(ex.qdot, axis=1) <= prob.max_speed * (1 + 1e-8))
+        tol = 1e-7 * max(1.0, float(np.abs(prob.task).max()))
+        if it.converged and it.task_residual <= tol:
+            assert ex.task_residual <= tol
+        if ex.stage == "stage1+2":
+            infeasible += 1
+            # the task cannot be met: the exact answer is never worse than the heuristic
+            assert ex.task_residual <= it.task_residual * (1 + 1e-8) + 1e-12
+    assert infeasible >= 1  # Example 3b's first seconds
+
+
+def test_infeasible_task_least_squares() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        n, m = int(rng.integers(3, 7)), int(rng.integers(1, 3))
+        P = random_positions(rng, n, scale=3.0, min_sep=1.4)
+        O = rng.uniform(-3, 3, (m, 3))
+        if np.linalg.norm(P[:, None] - O[None], axis=2).min() < 1.4:
+            continue
+        sc = cq.scenario_from_dict(make_doc(P, O, [3.0] * m, defaults={"max_speed": 0.01}))
+        prob = StepBuilder(sc).build(P, 0.0)
+        it = solve_pinv(prob, sc.controller)
+        ex = cq.Controller(sc, backend="qp", distance_constraints=False).solve(prob)
+        assert ex.stage == "stage1+2"
+        assert ex.task_residual <= it.task_residual * (1 + 1e-8) + 1e-12
+        assert np.all(np.linalg.norm(ex.qdot, axis=1) <= 0.01 * (1 + 1e-12))
+
+
+def test_fcl_rows_match_closed_form(rng: np.random.Generator) -> None:
+    doc = make_doc(np.array([[9.0, 9.0, 1.0]]), np.array([[20.0, 20.0, 0.0]]), 0.5,
+                   obstacles=[{"type": "cylinder", "center": [0.0, 0.0], "radius": 0.7},
+                              {"type": "cylinder", "center": [2.5, 0.3], "radius": 0.4}])
+    sc = cq.scenario_from_dict(doc)
+    model = DistanceModel(sc)
+    P = np.column_stack([rng.uniform(-2, 4, 400), rng.uniform(-2, 2, 400),
+                         rng.uniform(-3, 3, 400)])
+    r = sc.radius[0]
+    model.radius = np.full(len(P), r)
+    model._unit_objects = [model._unit_objects[0]] * len(P)
+    rows = model._obstacle_rows(P)
+    assert rows is not None
+    ii, _, _, cc, normal, gap = rows
+    centers, radii = sc.obstacles.centers[cc], sc.obstacles.radii[cc]
+    rel = P[ii, :2] - centers
+    dist = np.hypot(rel[:, 0], rel[:, 1])
+    np.testing.assert_allclose(gap, dist - radii - r, atol=1e-9)
+    np.testing.assert_allclose(normal[:, :2], rel / dist[:, None], atol=1e-8)
+    assert np.all(np.abs(normal[:, 2]) < 1e-8)
+    assert np.any(gap < 0)  # penetrating cases are covered by the closed form
+
+
+def test_rows_and_bounded_slack() -> None:
+    # two units closer than d_safe and too slow to restore it in one step (the row asks
+    # for 5 (0.05 - 0.02) = 0.15 m/s of separation, the cones allow 0.1): the row is
+    # relaxed, but never below 0 (nobody is commanded deeper into the violation)
+    P = np.array([[0.0, 0.0, 1.0], [0.22, 0.0, 1.0], [3.0, 3.0, 3.0]])
+    O = np.array([[1.0, 3.0, 0.0]])
+    sc = cq.scenario_from_dict(make_doc(P, O, 1.5, defaults={"max_speed": 0.05}))
+    ctrl = cq.Controller(sc, backend="qp")
+    prob = ctrl.build(P, 0.0)
+    rows = prob.rows
+    assert isinstance(rows, DistanceRows) and rows.count >= 1
+    k = int(np.flatnonzero(rows.kind == 0)[0])
+    assert rows.gap[k] == pytest.approx(0.02) and rows.bound[k] > 0
+    prob.u[0] = [1e3, 0, 0]  # push unit 0 into unit 1
+    prob.u[1] = [-1e3, 0, 0]
+    sol = ctrl.solve(prob)
+    assert sol.relaxed == 1
+    assert sol.max_relaxation == pytest.approx(0.05, rel=1e-5)  # 0.15 asked, 0.1 possible
+    assert rows.values(sol.qdot)[k] >= -1e-9  # separation not decreasing
+
+
+def dense_start() -> cq.Scenario:
+    xs, ys, zs = np.meshgrid([-2.0, -1.7, -1.4, -1.1], [-0.6, -0.3, 0.0, 0.3, 0.6],
+                             [1.0], indexing="ij")
+    P = np.column_stack([xs.ravel(), ys.ravel(), zs.ravel()])
+    O = np.array([[3.0, 1.0, 1.0], [3.0, -1.0, 1.0]])
+    doc = make_doc(P, O, [2.0, 2.0], sim={"duration": 8.0},
+                   obstacles=[{"type": "cylinder", "center": [-0.3, 0.0], "radius": 0.5}])
+    return cq.scenario_from_dict(doc)
+
+
+def surface_gaps(sc: cq.Scenario, res: cq.Result) -> tuple[float, float]:
+    from capswarm_qp.geometry import min_pair_distance
+
+    r = float(sc.radius.max())
+    assert np.all(sc.radius == r)
+    unit = min(min_pair_distance(p) for p in res.positions) - 2 * r
+    obs = float(res.obstacle_clearance(sc.obstacles).min()) - r
+    return unit, obs
+
+
+def test_dense_start_no_distance_violation() -> None:
+    sc = dense_start()
+    assert sc.n_units >= 20
+    res = cq.simulate(sc, backend="qp")
+    unit, obs = surface_gaps(sc, res)
+    assert unit >= sc.safety.d_safe - 1e-9 and obs >= sc.safety.d_safe - 1e-9
+    assert res.diagnostics["rows"].max() > 0
+    assert np.all(np.linalg.norm(res.velocities, axis=2) <= sc.max_speed * (1 + 1e-9))
+
+
+@pytest.mark.parametrize("fault", ["raise", "none", "nan"])
+def test_fault_injection_falls_back(monkeypatch: pytest.MonkeyPatch, fault: str) -> None:
+    def broken(self, prog, x0):  # noqa: ANN001
+        if fault == "raise":
+            raise RuntimeError("injected")
+        if fault == "none":
+            return None
+        return np.full(prog.nz, np.nan)
+
+    sc = cq.load_scenario(__import__("conftest").SCENARIOS / "example_3b.toml")
+    monkeypatch.setattr(qpmod.QpsolversAdapter, "solve", broken)
+    res = cq.simulate(sc, backend="qp", solver="osqp", duration=0.5)
+    d = res.diagnostics
+    assert np.all(d["fallbacks"][d["stage"] >= 2] >= 1)  # every solve fell back to clarabel
+    assert np.all(np.isfinite(res.velocities))
+    # and with every solver broken: the pinv law, recorded, and the run completes
+    monkeypatch.setattr(qpmod.ClarabelAdapter, "solve", broken)
+    res = cq.simulate(sc, backend="qp", solver="osqp", duration=0.5)
+    stages = res.diagnostics["stage"]
+    assert np.any(stages == 5) and np.all(np.isfinite(res.velocities))
+    assert np.all(np.linalg.norm(res.velocities, axis=2) <= sc.max_speed * (1 + 1e-12))
+
+
+@pytest.mark.parametrize(("opts", "match"), [
+    ({"solver": "nope"}, "is unknown"),
+    ({"formulation": "lexi"}, "unknown formulation"),
+    ({"facets": 3}, "facets"),
+    ({"weight": -1.0}, ">= 0|> 0"),
+])
+def test_bad_qp_options(opts: dict[str, object], match: str) -> None:
+    sc, _ = FREE[0]
+    with pytest.raises(cq.OptionError, match=match):
+        cq.Controller(sc, backend="qp", **opts)
+
+
+def test_qp_option_rejected_on_pinv() -> None:
+    sc, _ = FREE[0]
+    with pytest.raises(cq.OptionError, match="unknown option 'solver'"):
+        cq.Controller(sc, backend="pinv", solver="clarabel")
