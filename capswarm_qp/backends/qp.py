@@ -86,9 +86,71 @@ class SolveFailure(Exception):
 
 # ----------------------------------------------------------------------------- data
 @dataclass
+class Block:
+    """A sparse matrix as triplets (rows, cols, vals) with ``nrows`` rows, and a
+    right-hand side. The triplet order depends only on the problem's structure, so the
+    CSC permutation can be cached between steps (see :class:`CscCache`)."""
+
+    rows: NDArray[np.intp]
+    cols: NDArray[np.intp]
+    vals: NDArray[np.float64]
+    nrows: int
+    rhs: NDArray[np.float64]
+
+    def matvec(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.bincount(self.rows, weights=self.vals * z[self.cols], minlength=self.nrows)
+
+    def csc(self, ncols: int) -> sp.csc_matrix:
+        return sp.csc_matrix((self.vals, (self.rows, self.cols)), shape=(self.nrows, ncols))
+
+    @staticmethod
+    def empty() -> Block:
+        z = np.zeros(0, dtype=np.intp)
+        return Block(z, z, np.zeros(0), 0, np.zeros(0))
+
+
+def _stack(blocks: list[Block]) -> Block:
+    offsets = np.cumsum([0] + [b.nrows for b in blocks[:-1]])
+    return Block(np.concatenate([b.rows + o for b, o in zip(blocks, offsets, strict=True)]),
+                 np.concatenate([b.cols for b in blocks]),
+                 np.concatenate([b.vals for b in blocks]),
+                 int(sum(b.nrows for b in blocks)), np.concatenate([b.rhs for b in blocks]))
+
+
+class CscCache:
+    """CSC arrays of a triplet pattern, computed once per pattern key."""
+
+    def __init__(self) -> None:
+        self._key: Any = None
+        self._perm: NDArray[np.intp] | None = None
+        self._indices: NDArray[np.int64] | None = None
+        self._indptr: NDArray[np.int64] | None = None
+
+    def csc(self, key: Any, blk: Block, ncols: int) -> tuple[sp.csc_matrix, bool]:
+        """The CSC matrix of ``blk`` and whether its pattern equals the previous one."""
+        same = key == self._key and self._perm is not None
+        if not same:
+            perm = np.lexsort((blk.rows, blk.cols))
+            self._perm = perm
+            self._indices = blk.rows[perm].astype(np.int64)
+            self._indptr = np.concatenate(
+                [[0], np.cumsum(np.bincount(blk.cols, minlength=ncols))]).astype(np.int64)
+            self._key = key
+        data = blk.vals[self._perm]
+        mat = sp.csc_matrix((data, self._indices, self._indptr), shape=(blk.nrows, ncols))
+        return mat, same
+
+
+def _dense_block(M: NDArray[np.float64], col0: int = 0, sign: float = 1.0) -> Block:
+    r, c = M.shape
+    return Block(np.repeat(np.arange(r), c), np.tile(np.arange(col0, col0 + c), r),
+                 sign * M.ravel(), r, np.zeros(r))
+
+
+@dataclass
 class Program:
-    """min 1/2 z' diag(p) z + q' z  s.t.  Aeq z = beq,  G z <= h,  |x_i| <= vmax_i,
-    and optionally |R x - r0| <= r_max (the stage-2 residual bound)."""
+    """min 1/2 z' diag(p) z + q' z  s.t.  eq z = eq.rhs,  ineq z <= ineq.rhs,
+    |x_i| <= vmax_i, and optionally |R x - r0| <= r_max (the stage-2 residual bound)."""
 
     n: int
     nx: int
@@ -96,10 +158,8 @@ class Program:
     ns: int
     p: NDArray[np.float64]
     q: NDArray[np.float64]
-    Aeq: sp.csc_matrix
-    beq: NDArray[np.float64]
-    G: sp.csc_matrix
-    h: NDArray[np.float64]
+    eq: Block
+    ineq: Block
     vmax: NDArray[np.float64]
     R: NDArray[np.float64] | None = None
     r0: NDArray[np.float64] | None = None
@@ -111,32 +171,19 @@ class Program:
         return self.nx + self.ne + self.ns
 
 
-def _row_matrix(rows: DistanceRows, n: int) -> sp.csr_matrix:
-    """The k x 3n matrix of ``normal . (x_i - x_j)``."""
-    k = rows.count
-    cols_i = 3 * rows.i[:, None] + np.arange(3)
-    has_j = rows.j >= 0
-    r = [np.repeat(np.arange(k), 3)]
-    c = [cols_i.reshape(-1)]
-    v = [rows.normal.reshape(-1)]
-    if has_j.any():
-        kj = np.flatnonzero(has_j)
-        r.append(np.repeat(kj, 3))
-        c.append((3 * rows.j[kj][:, None] + np.arange(3)).reshape(-1))
-        v.append(-rows.normal[kj].reshape(-1))
-    return sp.csr_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))),
-                         shape=(k, 3 * n))
-
-
 def build_program(problem: StepProblem, rows: DistanceRows, kind: str, opts: QPOptions,
-                  residual: tuple[float, NDArray[np.float64]] | None = None) -> Program:
+                  residual: tuple[float, Any] | None = None,
+                  task: NDArray[np.float64] | None = None) -> Program:
     """Assemble one solve: ``kind`` is ``"stage2"``, ``"stage1"`` or ``"weighted"``.
 
-    ``residual = (r_max, None)`` adds the SOC bound |J x - task| <= r_max to stage 2.
+    ``residual = (r_max, None)`` replaces J x = task in stage 2 by |J x - task| <= r_max;
+    ``task`` overrides the right-hand side of J x = task (stage 2 pinned to J x_1).
     """
     n, m = problem.n, problem.m
     nx = 3 * n
-    J, task, u = problem.J, problem.task, problem.u.reshape(-1)
+    J = problem.J
+    rhs = problem.task if task is None else task
+    u = problem.u.reshape(-1)
     ne = 0 if kind == "stage2" else m
     relax = np.flatnonzero(rows.bound > 0.0)
     ns = relax.size
@@ -154,39 +201,42 @@ def build_program(problem: StepProblem, rows: DistanceRows, kind: str, opts: QPO
     p[nx + ne:] = 2.0 * opts.regularization
     q[nx + ne:] = opts.slack_penalty
 
-    Jsp = sp.csc_matrix(J)
-    if residual is not None:  # |J x - task| <= r_max replaces J x = task
-        Aeq, beq = sp.csc_matrix((0, nz)), np.zeros(0)
-    elif ne:
-        Aeq = sp.hstack([Jsp, -sp.identity(m, format="csc"), sp.csc_matrix((m, ns))],
-                        format="csc")
+    if residual is not None:
+        eq = Block.empty()
     else:
-        Aeq = sp.hstack([Jsp, sp.csc_matrix((m, ns))], format="csc")
-    if residual is None:
-        beq = task.copy()
+        eq = _dense_block(J)
+        if ne:
+            eq = _stack([eq])
+            eq.rows = np.concatenate([eq.rows, np.arange(m)])
+            eq.cols = np.concatenate([eq.cols, nx + np.arange(m)])
+            eq.vals = np.concatenate([eq.vals, -np.ones(m)])
+        eq.rhs = rhs.astype(float).copy()
 
-    blocks, h = [], []
+    parts: list[Block] = []
     k = rows.count
     if k:
-        D = _row_matrix(rows, n)
-        S = sp.csr_matrix((-np.ones(ns), (relax, np.arange(ns))), shape=(k, ns))
-        blocks.append(sp.hstack([-D, sp.csr_matrix((k, ne)), S]))
-        h.append(-rows.bound)
+        # -n . (x_i - x_j) - s <= -b
+        ri = np.repeat(np.arange(k), 3)
+        ci = (3 * rows.i[:, None] + np.arange(3)).reshape(-1)
+        vi = -rows.normal.reshape(-1)
+        has_j = np.flatnonzero(rows.j >= 0)
+        rj = np.repeat(has_j, 3)
+        cj = (3 * rows.j[has_j][:, None] + np.arange(3)).reshape(-1)
+        vj = rows.normal[has_j].reshape(-1)
+        parts.append(Block(np.concatenate([ri, rj, relax]),
+                           np.concatenate([ci, cj, nx + ne + np.arange(ns)]),
+                           np.concatenate([vi, vj, -np.ones(ns)]), k, -rows.bound))
     if ns:
-        I_s = sp.identity(ns, format="csr")
-        Z = sp.csr_matrix((ns, nx + ne))
-        blocks.append(sp.hstack([Z, -I_s]))
-        h.append(np.zeros(ns))
-        blocks.append(sp.hstack([Z, I_s]))
-        h.append(rows.bound[relax])
-    G = sp.vstack(blocks, format="csc") if blocks else sp.csc_matrix((0, nz))
-    hv = np.concatenate(h) if h else np.zeros(0)
-    prog = Program(n=n, nx=nx, ne=ne, ns=ns, p=p, q=q, Aeq=Aeq, beq=beq, G=G, h=hv,
+        cs = nx + ne + np.arange(ns)
+        parts.append(Block(np.arange(ns), cs, -np.ones(ns), ns, np.zeros(ns)))
+        parts.append(Block(np.arange(ns), cs, np.ones(ns), ns, rows.bound[relax].copy()))
+    ineq = _stack(parts) if parts else Block.empty()
+    prog = Program(n=n, nx=nx, ne=ne, ns=ns, p=p, q=q, eq=eq, ineq=ineq,
                    vmax=problem.max_speed.astype(float))
     if residual is not None:
-        prog.R, prog.r0, prog.r_max = J, task, float(residual[0])
+        prog.R, prog.r0, prog.r_max = J, problem.task, float(residual[0])
     prog.key = (kind, residual is not None, n, m, ns, k,
-                rows.i.tobytes(), rows.j.tobytes(), rows.kind.tobytes())
+                rows.i.tobytes(), rows.j.tobytes(), relax.tobytes())
     return prog
 
 
@@ -205,7 +255,8 @@ class ClarabelAdapter:
 
         self._clarabel = clarabel
         self.opts = opts
-        self._solvers: dict[tuple[Any, ...], tuple[Any, NDArray, NDArray]] = {}
+        self._pattern = CscCache()
+        self._solver: Any = None
         self.rebuilds = 0
 
     def _settings(self) -> Any:
@@ -226,41 +277,37 @@ class ClarabelAdapter:
     def solve(self, prog: Program, x0: NDArray[np.float64] | None) -> NDArray[np.float64]:
         cl = self._clarabel
         n, nx, nz = prog.n, prog.nx, prog.nz
-        P = sp.diags(prog.p, format="csc")
         # SOC rows: s = b - A x = (vmax_i, x_i) for each unit
-        rows_soc = np.arange(4 * n).reshape(n, 4)[:, 1:].reshape(-1)
-        A_soc = sp.csc_matrix((-np.ones(nx), (rows_soc, np.arange(nx))), shape=(4 * n, nz))
-        b_soc = np.zeros(4 * n)
-        b_soc[0::4] = prog.vmax
-        A_parts = [prog.Aeq, prog.G, A_soc]
-        b_parts = [prog.beq, prog.h, b_soc]
-        cones = [cl.ZeroConeT(prog.Aeq.shape[0])] if prog.Aeq.shape[0] else []
-        if prog.G.shape[0]:
-            cones.append(cl.NonnegativeConeT(prog.G.shape[0]))
+        soc = Block(np.arange(4 * n).reshape(n, 4)[:, 1:].reshape(-1), np.arange(nx),
+                    -np.ones(nx), 4 * n, np.zeros(4 * n))
+        soc.rhs[0::4] = prog.vmax
+        blocks = [prog.eq, prog.ineq, soc]
+        cones = [cl.ZeroConeT(prog.eq.nrows)] if prog.eq.nrows else []
+        if prog.ineq.nrows:
+            cones.append(cl.NonnegativeConeT(prog.ineq.nrows))
         cones += [cl.SecondOrderConeT(4)] * n
         if prog.R is not None:
             m = prog.R.shape[0]
-            R = sp.hstack([sp.csc_matrix(-prog.R), sp.csc_matrix((m, nz - nx))])
-            A_parts.append(sp.vstack([sp.csc_matrix((1, nz)), R]))
-            b_parts.append(np.concatenate([[prog.r_max], -prog.r0]))
+            res = _dense_block(prog.R, sign=-1.0)
+            res.rows = res.rows + 1
+            res.nrows = m + 1
+            res.rhs = np.concatenate([[prog.r_max], -prog.r0])
+            blocks.append(res)
             cones.append(cl.SecondOrderConeT(m + 1))
-        A = sp.vstack(A_parts, format="csc")
-        A.sort_indices()
-        b = np.concatenate(b_parts)
-        cached = self._solvers.get(prog.key)
-        if (cached is not None and np.array_equal(cached[1], A.indices)
-                and np.array_equal(cached[2], A.indptr)):
-            solver = cached[0]
-            solver.update(P=P.data, q=prog.q, A=A.data, b=b)
+        full = _stack(blocks)
+        A, same = self._pattern.csc(prog.key, full, nz)
+        P = sp.csc_matrix((prog.p, np.arange(nz), np.arange(nz + 1)), shape=(nz, nz))
+        if same and self._solver is not None:
+            self._solver.update(P=prog.p, q=prog.q, A=A.data, b=full.rhs)
         else:
-            solver = cl.DefaultSolver(P, prog.q, A, b, cones, self._settings())
-            self._solvers = {prog.key: (solver, A.indices.copy(), A.indptr.copy())}
+            self._solver = cl.DefaultSolver(P, prog.q, A, full.rhs, cones, self._settings())
             self.rebuilds += 1
-        sol = solver.solve()
+        sol = self._solver.solve()
         status = str(sol.status).replace("SolverStatus.", "")
         # AlmostSolved (reduced tolerances) is accepted only if our own residual checks
         # pass (QPBackend._check); anything else is a failure
         if status not in ("Solved", "AlmostSolved"):
+            self._solver = None
             raise SolveFailure(f"clarabel status {status}")
         return np.asarray(sol.x, dtype=float)
 
@@ -287,18 +334,18 @@ class CvxpyAdapter:
         par = {
             "sqrt_p": cp.Parameter(prog.nz, nonneg=True),
             "q": cp.Parameter(prog.nz),
-            "Aeq": cp.Parameter(prog.Aeq.shape),
-            "beq": cp.Parameter(prog.Aeq.shape[0]),
+            "Aeq": cp.Parameter((max(prog.eq.nrows, 1), prog.nz)),
+            "beq": cp.Parameter(max(prog.eq.nrows, 1)),
             "vmax": cp.Parameter(prog.n, nonneg=True),
         }
         x = z[: prog.nx]
         X = cp.reshape(x, (prog.n, 3), order="C")
         cons = [cp.SOC(par["vmax"], X, axis=1)]
-        if prog.Aeq.shape[0]:
+        if prog.eq.nrows:
             cons.append(par["Aeq"] @ z == par["beq"])
-        if prog.G.shape[0]:
-            par["G"] = cp.Parameter(prog.G.shape)
-            par["h"] = cp.Parameter(prog.G.shape[0])
+        if prog.ineq.nrows:
+            par["G"] = cp.Parameter((prog.ineq.nrows, prog.nz))
+            par["h"] = cp.Parameter(prog.ineq.nrows)
             cons.append(par["G"] @ z <= par["h"])
         if prog.R is not None:
             par["R"] = cp.Parameter(prog.R.shape)
@@ -316,13 +363,13 @@ class CvxpyAdapter:
         problem, par, z = self._cache[shape_key]
         par["sqrt_p"].value = np.sqrt(prog.p)
         par["q"].value = prog.q
-        if prog.Aeq.shape[0]:
-            par["Aeq"].value = prog.Aeq.toarray()
-            par["beq"].value = prog.beq
+        if prog.eq.nrows:
+            par["Aeq"].value = prog.eq.csc(prog.nz).toarray()
+            par["beq"].value = prog.eq.rhs
         par["vmax"].value = prog.vmax
         if "G" in par:
-            par["G"].value = prog.G.toarray()
-            par["h"].value = prog.h
+            par["G"].value = prog.ineq.csc(prog.nz).toarray()
+            par["h"].value = prog.ineq.rhs
         if "R" in par:
             par["R"].value = prog.R
             par["r0"].value = prog.r0
@@ -353,6 +400,7 @@ class QpsolversAdapter:
         self.name = name
         self.opts = opts
         self.D, self.c = polyhedral_directions(opts.facets)
+        self._g_pattern = CscCache()
 
     def _settings(self) -> dict[str, Any]:
         tol = max(self.opts.tolerance, 1e-12)
@@ -380,15 +428,16 @@ class QpsolversAdapter:
         rr = np.repeat(np.arange(n * f), 3)
         cc = (3 * np.repeat(np.arange(n), f)[:, None] + np.arange(3)).reshape(-1)
         vals = np.tile(self.D, (n, 1)).reshape(-1)
-        Gp = sp.csc_matrix((vals, (rr, cc)), shape=(n * f, nz))
-        hp = np.repeat(self.c * prog.vmax, f)
-        G = sp.vstack([prog.G, Gp], format="csc")
-        h = np.concatenate([prog.h, hp])
-        P = sp.diags(prog.p, format="csc")
-        A = prog.Aeq
+        poly = Block(rr, cc, vals, n * f, np.repeat(self.c * prog.vmax, f))
+        ineq = _stack([prog.ineq, poly])
+        G, _ = self._g_pattern.csc(prog.key, ineq, nz)
+        P = sp.csc_matrix((prog.p, np.arange(nz), np.arange(nz + 1)), shape=(nz, nz))
+        A = prog.eq.csc(nz) if prog.eq.nrows else None
+        b = prog.eq.rhs if prog.eq.nrows else None
         if self.name in self.DENSE_ONLY:
-            P, G, A = P.toarray(), G.toarray(), A.toarray()
-        problem = self.qpsolvers.Problem(P, prog.q, G, h, A, prog.beq)
+            P, G = P.toarray(), G.toarray()
+            A = A.toarray() if A is not None else None
+        problem = self.qpsolvers.Problem(P, prog.q, G, ineq.rhs, A, b)
         init = None
         if x0 is not None and x0.shape[0] == nz and self.name in ("osqp", "proxqp", "scs"):
             init = x0
@@ -486,13 +535,14 @@ class QPBackend:
         if z.shape != (prog.nz,) or not np.all(np.isfinite(z)):
             raise SolveFailure("non-finite or mis-shaped solution")
         tol = self.opts.check_tolerance
-        scale_eq = max(1.0, float(np.abs(prog.beq).max(initial=0.0)))
-        eq = float(np.abs(prog.Aeq @ z - prog.beq).max(initial=0.0))
-        if eq > tol * scale_eq:
-            raise SolveFailure(f"equality residual {eq:.2e}")
-        if prog.G.shape[0]:
-            viol = float(np.max(prog.G @ z - prog.h, initial=0.0))
-            if viol > tol * max(1.0, float(np.abs(prog.h).max())):
+        if prog.eq.nrows:
+            scale_eq = max(1.0, float(np.abs(prog.eq.rhs).max()))
+            eq = float(np.abs(prog.eq.matvec(z) - prog.eq.rhs).max())
+            if eq > tol * scale_eq:
+                raise SolveFailure(f"equality residual {eq:.2e}")
+        if prog.ineq.nrows:
+            viol = float(np.max(prog.ineq.matvec(z) - prog.ineq.rhs, initial=0.0))
+            if viol > tol * max(1.0, float(np.abs(prog.ineq.rhs).max())):
                 raise SolveFailure(f"row violation {viol:.2e}")
         x3 = z[: prog.nx].reshape(-1, 3)
         if self._cone_excess(x3, prog.vmax) > tol:
@@ -615,8 +665,7 @@ class QPBackend:
             if exact:
                 return build_program(problem, rows, "stage2", opts,
                                      residual=(r1 * (1 + 1e-9) + 1e-12, None))
-            pinned = StepProblem(**{**problem.__dict__, "task": problem.J @ x1})
-            return build_program(pinned, rows, "stage2", opts)
+            return build_program(problem, rows, "stage2", opts, task=problem.J @ x1)
 
         try:
             z2 = self._solve(stage2_pinned, sol, None)
