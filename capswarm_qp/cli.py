@@ -39,6 +39,20 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--no-figures", action="store_true", help="do not write the figures")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     sub.add_parser("solvers", help="list the solvers usable with --backend qp")
+    b = sub.add_parser("bench", help="benchmark backends and solvers across swarm sizes")
+    b.add_argument("--sizes", default="4x2,20x4,100x10,500x20,1000x50",
+                   help="comma-separated NxM (units x objectives)")
+    b.add_argument("--backends", default="pinv,qp", help="comma-separated: pinv, qp")
+    b.add_argument("--solvers", default="clarabel",
+                   help="comma-separated qp solvers (see 'capswarm solvers')")
+    b.add_argument("--formulations", default="strict", help="comma-separated: strict, weighted")
+    b.add_argument("--steps", type=int, default=50, help="measured steps per run")
+    b.add_argument("--warmup", type=int, default=5, help="warm-up steps, not measured")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--no-gap", action="store_true",
+                   help="skip the pinv optimality gap (one exact solve per pinv step)")
+    b.add_argument("--out", default="bench", help="output folder (default: bench)")
+    b.add_argument("--no-progress", action="store_true")
     chk = sub.add_parser("check", help="validate a scenario file and print what it holds")
     chk.add_argument("scenario", help="scenario TOML file")
     return p
@@ -54,6 +68,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "check":
             return _check(args)
+        if args.command == "bench":
+            return _bench(args)
         if args.command == "solvers":
             from .backends.qp import available_solvers
 
@@ -68,6 +84,44 @@ def _check(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     print(f"{args.scenario}: ok: {sc.name}: {sc.n_units} units, {sc.n_objectives} objectives, "
           f"{sc.obstacles.count} obstacles, dt {sc.dt} s, duration {sc.duration} s")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from .backends.qp import FORMULATIONS, make_adapter, normalise_solver
+    from .bench import markdown_table, parse_sizes, run_bench, write_outputs
+
+    sizes = parse_sizes(args.sizes)
+    backends = [b for b in args.backends.split(",") if b]
+    solvers = [s for s in args.solvers.split(",") if s]
+    forms = [f for f in args.formulations.split(",") if f]
+    for f in forms:
+        if f not in FORMULATIONS:
+            raise OptionError(f"--formulations: unknown formulation {f!r} (expected one of: "
+                              f"{', '.join(FORMULATIONS)})")
+    if "qp" in backends:
+        from .backends.qp import QPOptions
+
+        for s in solvers:  # fail before running anything
+            if normalise_solver(s) != "cvxpy":
+                make_adapter(normalise_solver(s), QPOptions(), 1)
+    n_cfg = len(sizes) * (("pinv" in backends) + ("qp" in backends) * len(solvers) * len(forms))
+    bar = tqdm(total=n_cfg, disable=args.no_progress, unit="run", leave=False)
+
+    def progress(label: str) -> None:
+        bar.set_description(label)
+        bar.update(1)
+
+    try:
+        results = run_bench(sizes, backends, solvers, forms, args.steps, args.warmup,
+                            args.seed, gap=not args.no_gap, progress=progress)
+    finally:
+        bar.close()
+    paths = write_outputs(results, Path(args.out))
+    print(markdown_table(results))
+    print("written: " + ", ".join(str(p) for p in paths))
     return 0
 
 

@@ -13,7 +13,7 @@ from capswarm_qp.backends.pinv import solve_pinv
 from capswarm_qp.distance import DistanceModel, DistanceRows
 from capswarm_qp.step import StepBuilder
 
-QP_SOLVERS = [s.split(":", 1)[1] for s in cq.available_solvers() if s.startswith("qpsolvers:")]
+QP_SOLVERS = ["osqp"] + [s for s in cq.available_solvers() if s.startswith("qpsolvers:")]
 
 
 def free_problems(count: int, seed: int = 7):
@@ -261,7 +261,7 @@ def test_fault_injection_falls_back(monkeypatch: pytest.MonkeyPatch, fault: str)
         return np.full(prog.nz, np.nan)
 
     sc = cq.load_scenario(__import__("conftest").SCENARIOS / "example_3b.toml")
-    monkeypatch.setattr(qpmod.QpsolversAdapter, "solve", broken)
+    monkeypatch.setattr(qpmod.OsqpAdapter, "solve", broken)
     res = cq.simulate(sc, backend="qp", solver="osqp", duration=0.5)
     d = res.diagnostics
     assert np.all(d["fallbacks"][d["stage"] >= 2] >= 1)  # every solve fell back to clarabel

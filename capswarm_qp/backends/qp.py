@@ -42,6 +42,8 @@ from .pinv import clip_speeds, solve_pinv
 
 FORMULATIONS = ("strict", "weighted")
 EXACT_SOLVERS = ("clarabel", "cvxpy")
+#: Solvers with an adapter of their own (the others go through qpsolvers).
+OWN_SOLVERS = ("clarabel", "cvxpy", "osqp")
 #: Largest swarm the cvxpy path accepts (its DPP compilation of a dense J explodes).
 CVXPY_MAX_UNITS = 200
 
@@ -388,6 +390,62 @@ class CvxpyAdapter:
         return np.asarray(z.value, dtype=float)
 
 
+def polytope_block(prog: Program, D: NDArray[np.float64], c: float) -> Block:
+    """Rows D x_i <= c vmax_i for every unit (the inscribed speed polytopes)."""
+    n, f = prog.n, D.shape[0]
+    rr = np.repeat(np.arange(n * f), 3)
+    cc = (3 * np.repeat(np.arange(n), f)[:, None] + np.arange(3)).reshape(-1)
+    return Block(rr, cc, np.tile(D, (n, 1)).reshape(-1), n * f, np.repeat(c * prog.vmax, f))
+
+
+class OsqpAdapter:
+    """OSQP's own API with the inscribed polytopes: set up once per sparsity pattern,
+    then ``update`` of the values and a warm start from the previous step."""
+
+    name = "osqp"
+
+    def __init__(self, opts: QPOptions) -> None:
+        import osqp
+
+        self.osqp = osqp
+        self.opts = opts
+        self.D, self.c = polyhedral_directions(opts.facets)
+        self._pattern = CscCache()
+        self._solver: Any = None
+        self._key: Any = None
+        self.rebuilds = 0
+
+    def solve(self, prog: Program, x0: NDArray[np.float64] | None) -> NDArray[np.float64]:
+        if prog.R is not None:
+            raise SolveFailure("internal: residual cone on a QP-only solver")
+        nz = prog.nz
+        poly = polytope_block(prog, self.D, self.c)
+        full = _stack([prog.eq, prog.ineq, poly])
+        A, same = self._pattern.csc(prog.key, full, nz)
+        lower = np.concatenate([prog.eq.rhs, np.full(prog.ineq.nrows + poly.nrows, -np.inf)])
+        upper = full.rhs
+        P = sp.csc_matrix((prog.p, np.arange(nz), np.arange(nz + 1)), shape=(nz, nz))
+        if same and self._solver is not None:
+            self._solver.update(q=prog.q, l=lower, u=upper, Px=prog.p, Ax=A.data)
+        else:
+            tol = max(self.opts.tolerance, 1e-12)
+            settings: dict[str, Any] = {"verbose": False, "eps_abs": tol, "eps_rel": tol,
+                                        "polishing": True, "max_iter": 100000,
+                                        "warm_starting": True}
+            if self.opts.time_limit is not None:
+                settings["time_limit"] = float(self.opts.time_limit)
+            self._solver = self.osqp.OSQP()
+            self._solver.setup(P, prog.q, A, lower, upper, **settings)
+            self.rebuilds += 1
+        if x0 is not None and x0.shape[0] == nz:
+            self._solver.warm_start(x=x0)
+        res = self._solver.solve(raise_error=False)  # failures come back as a status
+        if res.info.status_val != 1 or res.x is None:  # 1: solved
+            self._solver = None
+            raise SolveFailure(f"osqp status {res.info.status}")
+        return np.asarray(res.x, dtype=float)
+
+
 class QpsolversAdapter:
     """A QP-only solver through qpsolvers, with inscribed polyhedral speed sets."""
 
@@ -397,59 +455,57 @@ class QpsolversAdapter:
         import qpsolvers
 
         self.qpsolvers = qpsolvers
-        self.name = name
+        self.sub = name
+        self.name = f"qpsolvers:{name}"
         self.opts = opts
         self.D, self.c = polyhedral_directions(opts.facets)
         self._g_pattern = CscCache()
 
     def _settings(self) -> dict[str, Any]:
         tol = max(self.opts.tolerance, 1e-12)
-        if self.name == "osqp":
+        name = self.sub
+        if name == "osqp":
             return {"eps_abs": tol, "eps_rel": tol, "polishing": True, "max_iter": 200000,
                     "verbose": False}
-        if self.name == "proxqp":
+        if name == "proxqp":
             return {"eps_abs": tol, "eps_rel": 0.0, "verbose": False}
-        if self.name == "piqp":
+        if name == "piqp":
             return {"eps_abs": tol, "eps_rel": tol, "verbose": False}
-        if self.name == "highs":
-            return {"dual_feasibility_tolerance": 1e-9, "primal_feasibility_tolerance": 1e-9}
-        if self.name == "clarabel":
+        if name == "highs":
+            return {"dual_feasibility_tolerance": 1e-9, "primal_feasibility_tolerance": 1e-9,
+                    "output_flag": False, "log_to_console": False}
+        if name == "clarabel":
             return {"tol_gap_abs": tol, "tol_gap_rel": tol, "tol_feas": tol}
-        if self.name == "scs":
+        if name == "scs":
             return {"eps_abs": tol, "eps_rel": tol, "max_iters": 100000}
         return {}
 
     def solve(self, prog: Program, x0: NDArray[np.float64] | None) -> NDArray[np.float64]:
         if prog.R is not None:
             raise SolveFailure("internal: residual cone on a QP-only solver")
-        n, nz = prog.n, prog.nz
-        f = self.D.shape[0]
-        # polytope rows: D x_i <= c vmax_i, for every unit
-        rr = np.repeat(np.arange(n * f), 3)
-        cc = (3 * np.repeat(np.arange(n), f)[:, None] + np.arange(3)).reshape(-1)
-        vals = np.tile(self.D, (n, 1)).reshape(-1)
-        poly = Block(rr, cc, vals, n * f, np.repeat(self.c * prog.vmax, f))
+        nz = prog.nz
+        poly = polytope_block(prog, self.D, self.c)
         ineq = _stack([prog.ineq, poly])
         G, _ = self._g_pattern.csc(prog.key, ineq, nz)
         P = sp.csc_matrix((prog.p, np.arange(nz), np.arange(nz + 1)), shape=(nz, nz))
         A = prog.eq.csc(nz) if prog.eq.nrows else None
         b = prog.eq.rhs if prog.eq.nrows else None
-        if self.name in self.DENSE_ONLY:
+        if self.sub in self.DENSE_ONLY:
             P, G = P.toarray(), G.toarray()
             A = A.toarray() if A is not None else None
         problem = self.qpsolvers.Problem(P, prog.q, G, ineq.rhs, A, b)
         init = None
-        if x0 is not None and x0.shape[0] == nz and self.name in ("osqp", "proxqp", "scs"):
+        if x0 is not None and x0.shape[0] == nz and self.sub in ("osqp", "proxqp", "scs"):
             init = x0
         kwargs = self._settings()
-        if self.opts.time_limit is not None and self.name == "osqp":
+        if self.opts.time_limit is not None and self.sub == "osqp":
             kwargs["time_limit"] = float(self.opts.time_limit)
         with warnings.catch_warnings():  # infeasibility is reported through sol.found
             warnings.simplefilter("ignore")
-            sol = self.qpsolvers.solve_problem(problem, solver=self.name, initvals=init,
+            sol = self.qpsolvers.solve_problem(problem, solver=self.sub, initvals=init,
                                                **kwargs)
         if not sol.found or sol.x is None:
-            raise SolveFailure(f"{self.name}: no solution found")
+            raise SolveFailure("no solution found")
         return np.asarray(sol.x, dtype=float)
 
 
@@ -470,6 +526,12 @@ def available_solvers() -> list[str]:
     except ImportError:  # pragma: no cover - a dependency
         pass
     try:
+        import osqp  # noqa: F401
+
+        out.append("osqp")
+    except ImportError:  # pragma: no cover - a dependency
+        pass
+    try:
         import qpsolvers
 
         out += [f"qpsolvers:{s}" for s in sorted(qpsolvers.available_solvers)]
@@ -484,6 +546,8 @@ def make_adapter(name: str, opts: QPOptions, n: int) -> Any:
         return ClarabelAdapter(opts)
     if name == "cvxpy":
         return CvxpyAdapter(opts, n)
+    if name == "osqp":
+        return OsqpAdapter(opts)
     if name.startswith("qpsolvers:"):
         import qpsolvers
 
@@ -499,8 +563,9 @@ def make_adapter(name: str, opts: QPOptions, n: int) -> Any:
 
 
 def normalise_solver(name: str) -> str:
-    """Accept bare qpsolvers names (``osqp``) as ``qpsolvers:osqp``."""
-    if name in EXACT_SOLVERS or name.startswith("qpsolvers:"):
+    """Accept bare qpsolvers names (``daqp``) as ``qpsolvers:daqp``; ``clarabel``,
+    ``cvxpy`` and ``osqp`` name the adapters of their own."""
+    if name in OWN_SOLVERS or name.startswith("qpsolvers:"):
         return name
     return f"qpsolvers:{name}"
 
