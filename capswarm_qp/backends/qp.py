@@ -43,7 +43,7 @@ from .pinv import clip_speeds, solve_pinv
 FORMULATIONS = ("strict", "weighted")
 EXACT_SOLVERS = ("clarabel", "cvxpy")
 #: Solvers with an adapter of their own (the others go through qpsolvers).
-OWN_SOLVERS = ("clarabel", "cvxpy", "osqp")
+OWN_SOLVERS = ("clarabel", "cvxpy", "osqp", "dual-newton")
 #: Largest swarm the cvxpy path accepts (its DPP compilation of a dense J explodes).
 CVXPY_MAX_UNITS = 200
 
@@ -512,7 +512,7 @@ class QpsolversAdapter:
 def available_solvers() -> list[str]:
     """Solvers usable with ``backend="qp"``: the exact cone paths, then qpsolvers' QP
     solvers that are installed."""
-    out = []
+    out = ["dual-newton"]
     try:
         import clarabel  # noqa: F401
 
@@ -585,8 +585,14 @@ class QPBackend:
         self.opts = opts
         names = [normalise_solver(opts.solver)]
         names += [normalise_solver(f) for f in opts.fallback if normalise_solver(f) not in names]
+        if "dual-newton" in names[1:]:
+            raise OptionError("dual-newton can only be the first solver, not a fallback")
+        self.newton = names[0] == "dual-newton"
+        if self.newton:
+            names = names[1:] or ["clarabel"]
         self.chain = [make_adapter(name, opts, n) for name in names]
         self._last: NDArray[np.float64] | None = None
+        self._lam: NDArray[np.float64] | None = None
 
     # -- checks ------------------------------------------------------------------
     def _cone_excess(self, x3: NDArray[np.float64], vmax: NDArray[np.float64]) -> float:
@@ -674,6 +680,14 @@ class QPBackend:
             self._last = None
             return sol
 
+        if self.newton:
+            if rows.count == 0:
+                done = self._solve_newton(problem, sol)
+                if done is not None:
+                    return done
+            else:
+                sol.events.append(f"dual-newton: {rows.count} distance rows active: "
+                                  f"{self.chain[0].name} path")
         try:
             z = self._solve_formulation(problem, rows, sol)
         except SolveFailure:
@@ -698,6 +712,35 @@ class QPBackend:
             sol.relaxed = int(used.sum())
             sol.max_relaxation = float(slack.max(initial=0.0))
         self._last = z
+        return sol
+
+    def _solve_newton(self, problem: StepProblem, sol: StepSolution) -> StepSolution | None:
+        """The dual semismooth Newton path; None hands the step to the solver chain."""
+        from .dual_newton import solve_dual_newton
+
+        weighted = self.opts.formulation == "weighted"
+        try:
+            res = solve_dual_newton(problem.J, problem.task, problem.u, problem.max_speed,
+                                    lam0=self._lam, weight=self.opts.weight if weighted
+                                    else None)
+        except Exception as exc:  # never let a numerical failure escape the step
+            sol.events.append(f"dual-newton raised {type(exc).__name__}: {exc}")
+            sol.fallbacks = 1
+            self._lam = None
+            return None
+        ok = res.converged and not res.infeasible and np.all(np.isfinite(res.x))
+        if not ok:
+            why = "task unattainable under the limits" if res.infeasible else "no convergence"
+            sol.events.append(f"dual-newton: {why} after {res.iterations} steps: "
+                              f"{self.chain[0].name} path")
+            self._lam = None
+            return None
+        self._lam = res.lam
+        sol.qdot = res.x
+        sol.stage = "weighted" if weighted else "stage2"
+        sol.solver = "dual-newton"
+        sol.iterations = res.iterations
+        sol.task_residual = res.residual
         return sol
 
     def _solve_formulation(self, problem: StepProblem, rows: DistanceRows,
