@@ -55,30 +55,48 @@ class ShadowGeometry:
         a_hi = self.alpha_c + offset + 0.5 * np.pi  # alpha_d when alpha_R >  alpha_o
         self.dir_lo = np.stack([np.cos(a_lo), np.sin(a_lo)], axis=-1)  # (m, c, 2)
         self.dir_hi = np.stack([np.cos(a_hi), np.sin(a_hi)], axis=-1)
+        self.axis = np.stack([np.cos(self.alpha_c), np.sin(self.alpha_c)], axis=-1)
+        self.cos_beta = np.cos(self.beta)
 
     def field(self, positions: NDArray[np.float64]
               ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-        """v_LOS ``(n, 3)`` [rad^3] and the in-shadow mask ``(n, m, c)``."""
+        """v_LOS ``(n, 3)`` [rad^3] and the in-shadow mask ``(n, m, c)``.
+
+        The cone test runs on dot and cross products for every triple (no trigonometry);
+        angles are computed only for the triples found inside a shadow.
+        """
         n = positions.shape[0]
         if self.c == 0 or self.m == 0:
             return np.zeros((n, 3)), np.zeros((n, self.m, self.c), dtype=bool)
         op = positions[:, None, :2] - self.objectives_xy[None, :, :]  # (n, m, 2)
-        rng = np.sqrt(np.einsum("nma,nma->nm", op, op))[:, :, None]
-        alpha_r = np.arctan2(op[..., 1], op[..., 0])
-        delta = _wrap(alpha_r[:, :, None] - self.alpha_c[None, :, :])  # (n, m, c)
-        # entry distance of the ray (objective -> unit) into the widened disk
-        s = self.D * np.sin(delta)
-        chord = np.sqrt(np.maximum(self.r_w**2 - s**2, 0.0))
-        t_enter = self.D * np.cos(delta) - chord
-        in_shadow = (np.abs(delta) < self.beta) & (rng > t_enter) & (rng > 0.0)
+        rng = np.sqrt(np.einsum("nma,nma->nm", op, op))
+        # components of the unit's offset along and across the objective->obstacle axis
+        along = op[:, :, None, 0] * self.axis[None, :, :, 0] + op[:, :, None, 1] * self.axis[
+            None, :, :, 1]  # (n, m, c)
+        in_shadow = along > rng[:, :, None] * self.cos_beta[None]
+        idx = np.nonzero(in_shadow)
         v = np.zeros((n, 3))
-        if not in_shadow.any():
+        if idx[0].size == 0:
             return v, in_shadow
+        i, j, k = idx
+        a = along[idx]
+        ax = self.axis[j, k]
+        b = op[i, j, 1] * ax[:, 0] - op[i, j, 0] * ax[:, 1]  # cross(axis, offset)
+        r = rng[i, j]
+        D, r_w = self.D[j, k], self.r_w[j, k]
+        # behind the widened disk: beyond the ray's entry point t = D cos - sqrt(r_w^2 - D^2 sin^2)
+        cos_d, sin_d = a / r, b / r
+        t_enter = D * cos_d - np.sqrt(np.maximum(r_w**2 - (D * sin_d) ** 2, 0.0))
+        behind = (r > t_enter) & (r > 0.0)
+        in_shadow[i[~behind], j[~behind], k[~behind]] = False
+        i, j, k, a, b = i[behind], j[behind], k[behind], a[behind], b[behind]
+        delta = np.arctan2(b, a)
+        beta = self.beta[j, k]
         low = delta <= self.offset
-        alpha_e = np.where(low, delta + self.beta, self.beta - delta)
-        mag = np.where(in_shadow, alpha_e**3, 0.0)
-        v[:, :2] = (np.einsum("nmc,mca->na", mag * low, self.dir_lo)
-                    + np.einsum("nmc,mca->na", mag * ~low, self.dir_hi))
+        mag = np.where(low, delta + beta, beta - delta) ** 3
+        direction = np.where(low[:, None], self.dir_lo[j, k], self.dir_hi[j, k])
+        for axis in range(2):
+            v[:, axis] = np.bincount(i, weights=mag * direction[:, axis], minlength=n)
         return v, in_shadow
 
 

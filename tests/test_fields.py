@@ -111,7 +111,9 @@ def test_shadow_field_pushes_out_of_the_shadow(rng: np.random.Generator) -> None
             return np.where(delta <= offset, delta + beta, beta - delta)
 
         gap = edge_gap(P[inside])
-        np.testing.assert_allclose(np.linalg.norm(v[inside], axis=1), gap**3, rtol=1e-12)
+        # (the field computes delta from dot and cross products, the test from two atan2
+        # angles: near an edge, gap = delta + beta cancels, so allow round-off of 1e-9)
+        np.testing.assert_allclose(np.linalg.norm(v[inside], axis=1), gap**3, rtol=1e-9)
         step = P[inside] + 1e-5 * v[inside] / np.linalg.norm(v[inside], axis=1)[:, None]
         assert np.all(edge_gap(step) < gap)  # every push shrinks the angle to the edge
         assert np.all(v[inside, 2] == 0.0) and np.all(v[~inside] == 0.0)
