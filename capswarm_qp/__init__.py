@@ -12,7 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 from .backends.qp import FORMULATIONS, QPOptions, available_solvers
 from .controller import BACKENDS, Controller
 from .coverage import evaluate_coverage
-from .errors import CapswarmError, OptionError, ResultError, ScenarioError
+from .errors import CapswarmError, CapswarmWarning, OptionError, ResultError, ScenarioError
 from .generate import random_scenario
 from .result import Result
 from .scenario import Scenario, load_scenario, scenario_from_dict
@@ -38,7 +38,7 @@ def coverage(
 
 __all__ = [
     "BACKENDS", "FORMULATIONS", "QPOptions", "available_solvers",
-    "CapswarmError", "Controller", "OptionError", "Result", "ResultError",
+    "CapswarmError", "CapswarmWarning", "Controller", "OptionError", "Result", "ResultError",
     "Scenario", "ScenarioError", "SimulationInterrupted", "StepProblem", "StepSolution",
     "build_step", "coverage", "random_scenario", "load_scenario", "scenario_from_dict", "simulate",
 ]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -63,8 +64,13 @@ def _error(message: str) -> int:
     return EXIT_INPUT
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001
+    print(f"capswarm: warning: {message}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    warnings.showwarning = _show_warning  # one line, no source location
     try:
         if args.command == "check":
             return _check(args)
@@ -90,7 +96,7 @@ def _check(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from .backends.qp import FORMULATIONS, make_adapter, normalise_solver
+    from .backends.qp import FORMULATIONS
     from .bench import markdown_table, parse_sizes, run_bench, write_outputs
 
     sizes = parse_sizes(args.sizes)
@@ -102,11 +108,11 @@ def _bench(args: argparse.Namespace) -> int:
             raise OptionError(f"--formulations: unknown formulation {f!r} (expected one of: "
                               f"{', '.join(FORMULATIONS)})")
     if "qp" in backends:
-        from .backends.qp import QPOptions
+        from .backends.qp import QPBackend, QPOptions
+        from .scenario import ControllerSettings
 
         for s in solvers:  # fail before running anything
-            if normalise_solver(s) != "cvxpy":
-                make_adapter(normalise_solver(s), QPOptions(), 1)
+            QPBackend(1, ControllerSettings(), QPOptions(solver=s))
     n_cfg = len(sizes) * (("pinv" in backends) + ("qp" in backends) * len(solvers) * len(forms))
     bar = tqdm(total=n_cfg, disable=args.no_progress, unit="run", leave=False)
 

@@ -10,7 +10,9 @@ the holonomic model:
     n . (qdot_i - qdot_j) >= -gamma (d - d_safe)      unit i, unit j
     n . qdot_i            >= -gamma (d - d_safe)      unit i, obstacle or objective
 
-with n the unit normal from the other body to unit i (the gradient of d).
+with n the unit normal from the other body to unit i (the gradient of d). A row whose
+right-hand side is below -(vmax_i + vmax_j) cannot bind under the speed cones and is left
+out (provably inactive: the answer is the same with or without it).
 
 Sphere-sphere pairs (unit-unit from a KD-tree, unit-objective from the coverage distances)
 use the exact closed form, vectorised. Unit-obstacle pairs go through python-fcl in
@@ -85,6 +87,8 @@ class DistanceModel:
         s = sc.safety
         self.gamma, self.d_safe, self.detection = s.gamma, s.d_safe, s.detection
         self.radius = sc.radius
+        self.vmax = sc.max_speed
+        self.prune = True  # leave out the rows that provably cannot bind
         self.obstacles: Cylinders = sc.obstacles
         self._request = fcl.DistanceRequest(enable_nearest_points=True,
                                             enable_signed_distance=False)
@@ -109,6 +113,14 @@ class DistanceModel:
         cat = [np.concatenate([p[f] for p in parts]) for f in range(6)]
         i, j, kind, other, normal, gap = cat
         bound = -self.gamma * (gap - self.d_safe)
+        # a row can bind only if the speed cones allow that much approach speed:
+        # |n . (x_i - x_j)| <= vmax_i + vmax_j, so rows with -bound >= that are provably
+        # inactive and are left out (the answer is unchanged)
+        reach = self.vmax[i] + np.where(j >= 0, self.vmax[np.maximum(j, 0)], 0.0)
+        keep = (-bound < reach) if self.prune else np.ones(bound.shape, dtype=bool)
+        if not keep.all():
+            i, j, kind, other, normal, gap, bound = (a[keep] for a in
+                                                     (i, j, kind, other, normal, gap, bound))
         return DistanceRows(i.astype(np.intp), j.astype(np.intp), kind.astype(np.int8),
                             other.astype(np.intp), normal.reshape(-1, 3), gap, bound)
 

@@ -29,3 +29,8 @@ class OptionError(CapswarmError, ValueError):
 
 class ResultError(CapswarmError):
     """A saved result cannot be read (missing, truncated or foreign file)."""
+
+
+class CapswarmWarning(UserWarning):
+    """A valid but degenerate input the user should know about (e.g. an unreachable
+    desired coverage, or objectives that make J lose rank)."""

@@ -33,6 +33,29 @@ def random_scenario(
         **overrides: Top-level tables merged into the scenario document, e.g.
             ``controller={"K": 0.5}`` or ``sim={"duration": 2.0}``.
     """
+    doc = random_document(n_units, n_objectives, n_obstacles, seed)
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(doc.get(key), dict):
+            doc[key] = {**doc[key], **value}
+        else:
+            doc[key] = value
+    return scenario_from_dict(doc, source=f"<random_scenario seed={seed}>")
+
+
+def random_document(
+    n_units: int, n_objectives: int, n_obstacles: int = 0, seed: int = 0
+) -> dict[str, Any]:
+    """The scenario document behind :func:`random_scenario` (also used by ``[generate]``).
+
+    Units start on a jittered cubic grid of pitch 1 m (so no two start within the
+    repulsion range 0.5 m), objectives lie inside the swarm's box, obstacles are vertical
+    cylinders of radius 0.3-0.6 m clear of every start and objective. Desired values are
+    the coverage at a second random configuration of the same swarm, hence reachable.
+    Speed limits are mixed, log-uniform in [0.05, 1] m/s, so that the speed cones bind.
+
+    Raises:
+        ValueError: impossible sizes, or no room for the obstacles.
+    """
     if n_units < 1 or n_objectives < 1 or n_obstacles < 0:
         raise ValueError("need n_units >= 1, n_objectives >= 1 and n_obstacles >= 0")
     rng = np.random.default_rng(seed)
@@ -84,9 +107,4 @@ def random_scenario(
         "obstacles": [{"type": "cylinder", "center": c.tolist(), "radius": r}
                       for c, r in zip(centers, radii, strict=True)],
     }
-    for key, value in overrides.items():
-        if isinstance(value, dict) and isinstance(doc.get(key), dict):
-            doc[key] = {**doc[key], **value}
-        else:
-            doc[key] = value
-    return scenario_from_dict(doc, source=f"<random_scenario seed={seed}>")
+    return doc

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import ScenarioError
+from .errors import CapswarmWarning, ScenarioError
 from .geometry import Cylinders, neighbour_pairs
 
 # Defaults of every optional setting (the paper's values where it gives one).
@@ -44,7 +45,9 @@ DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 _TOP_KEYS = {"name", "description", "sim", "controller", "capability", "shadows", "defaults",
-             "safety", "units", "objectives", "obstacles"}
+             "safety", "units", "swarm", "generate", "objectives", "obstacles"}
+_SWARM_KEYS = {"positions", "max_speed"}
+_GENERATE_KEYS = {"n_units", "n_objectives", "n_obstacles", "seed"}
 _UNIT_KEYS = {"position", "max_speed", "G", "A", "k", "radius"}
 _OBJECTIVE_KEYS = {"position", "desired"}
 _OBSTACLE_TYPES = {"cylinder": {"type", "center", "radius"}}
@@ -352,6 +355,8 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
     """Validate a parsed scenario document (same schema as the TOML file)."""
     r = _Reader(source)
     r.keys(doc, _TOP_KEYS, "")
+    if "generate" in doc:
+        doc = _generated(r, doc)
     name = r.string(doc, "name", "", Path(source).stem)
     description = r.string(doc, "description", "", "")
 
@@ -420,7 +425,12 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
                      positive=True)
     rad0 = r.number(de, "radius", "defaults", DEFAULTS["defaults"]["radius"], positive=True)
 
-    units = r.array_of_tables(doc, "units")
+    if "swarm" in doc:
+        if "units" in doc:
+            raise r.fail("swarm", "give the units either as [[units]] or as [swarm], not both")
+        units = _swarm_units(r, doc, base_dir)
+    else:
+        units = r.array_of_tables(doc, "units")
     if not units:
         raise r.fail("units", "at least one [[units]] entry is required")
     pos, G, A, k, vmax, radius = [], [], [], [], [], []
@@ -467,7 +477,97 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
         desired_profiles=tuple(profiles), obstacles=cyl, safety=safety, source=source,
     )
     _check_geometry(r, sc)
+    _warn_degenerate(sc)
     return sc
+
+
+def _warn_degenerate(sc: Scenario) -> None:
+    """Warn (CapswarmWarning) about valid but degenerate set-ups; see scenarios/README.md."""
+    src = sc.source
+    total = float(sc.G.sum())
+    for j, prof in enumerate(sc.desired_profiles):
+        peak = float(prof.values.max())
+        if peak > total:
+            warnings.warn(f"{src}: objectives[{j}].desired: {peak:g} exceeds the swarm's total "
+                          f"capability sum(G) = {total:g}: it cannot be reached (V saturates "
+                          f"below it)", CapswarmWarning, stacklevel=3)
+    if sc.n_objectives > 3 * sc.n_units:
+        warnings.warn(f"{src}: {sc.n_objectives} objectives for {3 * sc.n_units} coordinates: "
+                      f"J has more rows than columns; the task is met in the least-squares "
+                      f"sense (truncated pseudoinverse)", CapswarmWarning, stacklevel=3)
+    O = sc.objective_positions
+    if sc.n_objectives > 1:
+        dup = neighbour_pairs(O, 1e-9)
+        if dup.size:
+            a, b = sorted(dup[0])
+            warnings.warn(f"{src}: objectives[{a}] and objectives[{b}] are at the same point: J "
+                          f"loses rank; unless their desired values are equal the task is met "
+                          f"in the least-squares sense", CapswarmWarning, stacklevel=3)
+
+
+def _generated(r: _Reader, doc: dict[str, Any]) -> dict[str, Any]:
+    """Expand a ``[generate]`` table into units, objectives and obstacles."""
+    from .generate import random_document
+
+    for key in ("units", "swarm", "objectives", "obstacles"):
+        if key in doc:
+            raise r.fail(key, "not allowed together with [generate] (it makes them)")
+    gen = r.table(doc, "generate", "generate", _GENERATE_KEYS)
+    n = int(r.number(gen, "n_units", "generate", integer=True, minimum=1))
+    m = int(r.number(gen, "n_objectives", "generate", integer=True, minimum=1))
+    c = int(r.number(gen, "n_obstacles", "generate", 0, integer=True, minimum=0))
+    seed = int(r.number(gen, "seed", "generate", 0, integer=True, minimum=0))
+    try:
+        made = random_document(n, m, c, seed)
+    except ValueError as exc:
+        raise r.fail("generate", str(exc)) from None
+    out = {key: value for key, value in doc.items() if key != "generate"}
+    for key in ("units", "objectives", "obstacles"):
+        out[key] = made[key]
+    return out
+
+
+def _swarm_units(r: _Reader, doc: dict[str, Any], base_dir: Path | None) -> list[dict[str, Any]]:
+    """Units from ``[swarm] positions = "file.npy"`` (an (n, 3) array, path relative to
+    the scenario file) and an optional ``max_speed`` (a number or an (n,) .npy file)."""
+    sw = r.table(doc, "swarm", "swarm", _SWARM_KEYS)
+    if "positions" not in sw:
+        raise r.fail("swarm.positions", "missing required key")
+    pos = _npy(r, sw["positions"], "swarm.positions", base_dir)
+    if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] < 1:
+        raise r.fail("swarm.positions", f"expected an (n, 3) array, got shape {pos.shape}")
+    units: list[dict[str, Any]] = [{"position": [float(v) for v in p]} for p in pos]
+    if "max_speed" in sw:
+        value = sw["max_speed"]
+        if isinstance(value, str):
+            vmax = _npy(r, value, "swarm.max_speed", base_dir)
+            if vmax.shape != (pos.shape[0],):
+                raise r.fail("swarm.max_speed", f"expected an ({pos.shape[0]},) array, got "
+                             f"shape {vmax.shape}")
+        else:
+            vmax = np.full(pos.shape[0], r.check_number(value, "swarm.max_speed",
+                                                        positive=True))
+        for u, v in zip(units, vmax, strict=True):
+            u["max_speed"] = float(v)
+    return units
+
+
+def _npy(r: _Reader, value: Any, key: str, base_dir: Path | None) -> NDArray[np.float64]:
+    if not isinstance(value, str):
+        raise r.fail(key, f"expected the path of a .npy file, got {_kind(value)}")
+    path = (base_dir / value) if base_dir is not None else Path(value)
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise r.fail(key, f"file not found: {path}") from None
+    except (ValueError, OSError, EOFError) as exc:
+        raise r.fail(key, f"not a readable .npy file: {path} ({exc})") from None
+    if not isinstance(arr, np.ndarray) or not np.issubdtype(arr.dtype, np.number):
+        raise r.fail(key, f"expected a numeric array in {path}")
+    arr = arr.astype(float)
+    if not np.all(np.isfinite(arr)):
+        raise r.fail(key, f"{path} holds NaN or infinite values")
+    return arr
 
 
 def _desired(r: _Reader, o: dict[str, Any], path: str) -> DesiredProfile:

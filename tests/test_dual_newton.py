@@ -148,7 +148,8 @@ def test_warm_start_saves_steps() -> None:
 
 
 def test_distance_rows_go_to_the_clarabel_path() -> None:
-    P = np.array([[0.0, 0.0, 1.0], [0.5, 0.0, 1.0], [3.0, 3.0, 3.0]])
+    # gap 0.06 m: the row asks >= -0.05 m/s and the cones allow 0.1: it may bind
+    P = np.array([[0.0, 0.0, 1.0], [0.26, 0.0, 1.0], [3.0, 3.0, 3.0]])
     O = np.array([[1.0, 3.0, 0.0]])
     sc = cq.scenario_from_dict(make_doc(P, O, 1.5, defaults={"max_speed": 0.05}))
     ctrl = cq.Controller(sc, backend="qp", solver="dual-newton", closed_form_shortcut=False)

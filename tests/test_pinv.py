@@ -62,8 +62,9 @@ def test_rank_loss_more_objectives_than_coordinates(rng: np.random.Generator) ->
     # Moore-Penrose least-squares answer.
     P = np.array([[0.3, 0.2, 0.1]])
     O = np.array([[1.5, 0, 0], [0, 1.4, 0], [0, 0, 1.6], [-1.2, -1.1, 0.4]])
-    sc = cq.scenario_from_dict(make_doc(P, O, [0.3, 0.5, 0.7, 0.2],
-                                        defaults={"max_speed": 1e6}))
+    with pytest.warns(cq.CapswarmWarning, match="more rows than columns"):
+        sc = cq.scenario_from_dict(make_doc(P, O, [0.3, 0.5, 0.7, 0.2],
+                                            defaults={"max_speed": 1e6}))
     prob = build_step(sc, P, 0.0)
     sol = solve_pinv(prob, sc.controller)
     assert sol.inverse == "truncated" and sol.rank == 3
@@ -73,7 +74,8 @@ def test_rank_loss_more_objectives_than_coordinates(rng: np.random.Generator) ->
 def test_rank_loss_two_objectives_at_the_same_point() -> None:
     P = np.array([[0.0, 0.0, 0.0], [2.0, 0.5, 0.0]])
     O = np.array([[1.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
-    sc = cq.scenario_from_dict(make_doc(P, O, [0.5, 0.9], defaults={"max_speed": 1e6}))
+    with pytest.warns(cq.CapswarmWarning, match="same point"):
+        sc = cq.scenario_from_dict(make_doc(P, O, [0.5, 0.9], defaults={"max_speed": 1e6}))
     prob = build_step(sc, P, 0.0)
     sol = solve_pinv(prob, sc.controller)
     assert sol.inverse == "truncated" and sol.rank == 1

@@ -290,3 +290,23 @@ def test_qp_option_rejected_on_pinv() -> None:
     sc, _ = FREE[0]
     with pytest.raises(cq.OptionError, match="unknown option 'solver'"):
         cq.Controller(sc, backend="pinv", solver="clarabel")
+
+
+def test_pruned_rows_do_not_change_the_answer() -> None:
+    sc = dense_start()
+    res = cq.simulate(sc, backend="qp", duration=1.0)
+    full = cq.Controller(sc, backend="qp", closed_form_shortcut=False)
+    full.builder.distance.prune = False
+    pruned = cq.Controller(sc, backend="qp", closed_form_shortcut=False)
+    fewer = 0
+    for k in range(0, res.n_steps, 10):
+        pa = full.build(res.positions[k], res.t[k])
+        a = full.solve(pa)
+        b = pruned.solve(pruned.build(res.positions[k], res.t[k]))
+        fewer += int(b.rows < a.rows)
+        # the same optimum: equal objectives, and the pruned answer meets every full row
+        fa, fb = (float(np.sum((s.qdot - pa.u) ** 2)) for s in (a, b))
+        assert abs(fa - fb) <= 1e-9 * max(fa, 1.0)
+        assert pa.rows.violation(b.qdot).max(initial=0.0) <= 1e-7
+        # (qdot itself agrees only to Clarabel's accuracy, ~sqrt(tol |f|) with |u| ~ 1e3)
+    assert fewer > 0
