@@ -38,6 +38,18 @@ def shadow_lines(scenario: Scenario, length: float = 20.0) -> list[NDArray[np.fl
     return out
 
 
+#: Trajectories are drawn with at most this many samples per line (the figure does not
+#: change visibly; rendering 6,000-sample 3-D lines is slow).
+MAX_SAMPLES = 1500
+
+
+def _decimate(P: NDArray[np.float64]) -> NDArray[np.float64]:
+    stride = max(1, int(np.ceil(P.shape[0] / MAX_SAMPLES)))
+    if stride == 1:
+        return P
+    return np.concatenate([P[::stride], P[-1:]])
+
+
 def _circle(c: NDArray[np.float64], r: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     a = np.linspace(0.0, 2.0 * np.pi, 100)
     return c[0] + r * np.cos(a), c[1] + r * np.sin(a)
@@ -47,7 +59,7 @@ def figure_3d(result: Result, scenario: Scenario) -> Figure:
     """3-D trajectories, start markers (triangles), objectives, obstacles, ground shadows."""
     fig = Figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
-    P = result.positions
+    P = _decimate(result.positions)
     for i in range(P.shape[1]):  # one line per unit: plotting, not the control loop
         ax.plot(P[:, i, 0], P[:, i, 1], P[:, i, 2], lw=1.2, label=f"unit {i + 1}")
     ax.scatter(P[0, :, 0], P[0, :, 1], P[0, :, 2], marker="^", s=50, c="k", label="start")
@@ -90,7 +102,7 @@ def figure_top(result: Result, scenario: Scenario) -> Figure:
     """Top-down view: trajectories, obstacles, objectives and shadow lines (dotted)."""
     fig = Figure(figsize=(6, 6))
     ax = fig.add_subplot()
-    P = result.positions
+    P = _decimate(result.positions)
     for i in range(P.shape[1]):
         ax.plot(P[:, i, 0], P[:, i, 1], lw=1.2, label=f"unit {i + 1}")
     ax.scatter(P[0, :, 0], P[0, :, 1], marker="^", c="k", s=40, label="start", zorder=3)

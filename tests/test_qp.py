@@ -222,8 +222,12 @@ def test_rows_and_bounded_slack() -> None:
 
 
 def dense_start() -> cq.Scenario:
-    xs, ys, zs = np.meshgrid([-2.0, -1.7, -1.4, -1.1], [-0.6, -0.3, 0.0, 0.3, 0.6],
-                             [1.0], indexing="ij")
+    """20 units packed 0.255 m apart (surface gaps 0.055 m, just outside d_safe = 0.05)
+    beside the cylinder, objectives beyond it. The pinv law's fields let gaps fall to
+    0.039 m from this start; the distance rows must not."""
+    sp = 0.255
+    xs, ys, zs = np.meshgrid(-1.0 - sp * np.arange(4), sp * (np.arange(5) - 2), [1.0],
+                             indexing="ij")
     P = np.column_stack([xs.ravel(), ys.ravel(), zs.ravel()])
     O = np.array([[3.0, 1.0, 1.0], [3.0, -1.0, 1.0]])
     doc = make_doc(P, O, [2.0, 2.0], sim={"duration": 8.0},
@@ -248,6 +252,9 @@ def test_dense_start_no_distance_violation() -> None:
     unit, obs = surface_gaps(sc, res)
     assert unit >= sc.safety.d_safe - 1e-9 and obs >= sc.safety.d_safe - 1e-9
     assert res.diagnostics["rows"].max() > 0
+    # the same start with the paper's fields only does go below d_safe: the rows matter
+    unit_pinv, _ = surface_gaps(sc, cq.simulate(sc, backend="pinv"))
+    assert unit_pinv < sc.safety.d_safe
     assert np.all(np.linalg.norm(res.velocities, axis=2) <= sc.max_speed * (1 + 1e-9))
 
 

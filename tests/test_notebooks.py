@@ -1,0 +1,40 @@
+"""The notebooks run, each within 60 s, and are committed without outputs."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+
+
+def test_three_notebooks() -> None:
+    assert [p.name for p in NOTEBOOKS] == ["01_paper_examples.ipynb", "02_pinv_vs_qp.ipynb",
+                                           "03_scaling.ipynb"]
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_committed_without_outputs(path: Path) -> None:
+    nb = json.loads(path.read_text())
+    for cell in nb["cells"]:
+        if cell["cell_type"] == "code":
+            assert cell.get("outputs", []) == [] and cell.get("execution_count") is None, (
+                f"{path.name} has committed outputs: clear them before committing")
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_runs_within_60_s(path: Path) -> None:
+    nbformat = pytest.importorskip("nbformat")
+    from nbclient import NotebookClient
+
+    nb = nbformat.read(path, as_version=4)
+    client = NotebookClient(nb, timeout=300, kernel_name="python3",
+                            resources={"metadata": {"path": str(path.parent)}})
+    t0 = time.perf_counter()
+    client.execute()  # raises CellExecutionError if a cell (an assertion) fails
+    elapsed = time.perf_counter() - t0
+    assert elapsed < 60.0, f"{path.name} took {elapsed:.1f} s"
