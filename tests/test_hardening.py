@@ -249,7 +249,11 @@ def test_interrupted_run_saves_a_partial_result(tmp_path: Path) -> None:
     proc = subprocess.Popen([sys.executable, "-m", "capswarm_qp", "run",
                              str(SCENARIOS / "example_3b.toml"), "--out", str(out),
                              "--no-progress", "--duration", "600"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            # a shell without job control starts background jobs with
+                            # SIGINT ignored, and Python then never raises
+                            # KeyboardInterrupt: give the child the default disposition
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     time.sleep(4.0)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
