@@ -17,13 +17,7 @@ def random_scenario(
     seed: int = 0,
     **overrides: Any,
 ) -> Scenario:
-    """A valid random scenario.
-
-    Units start on a jittered cubic grid of pitch 1 m (so no two start within the
-    repulsion range 0.5 m), objectives lie inside the swarm's box, obstacles are vertical
-    cylinders of radius 0.3-0.6 m clear of every start and objective. Desired values are
-    the coverage at a second random configuration of the same swarm, hence reachable.
-    Speed limits are mixed, log-uniform in [0.05, 1] m/s, so that the speed cones bind.
+    """A valid random scenario (the layout is described in :func:`random_document`).
 
     Args:
         n_units: Number of units, >= 1.

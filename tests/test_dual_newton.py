@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import make_doc, random_positions
-from test_qp import FREE, binding_problems
+from conftest import make_doc
+from test_qp import FREE, binding_problems, infeasible_problems
 
 import capswarm_qp as cq
 from capswarm_qp.backends.dual_newton import solve_dual_newton
@@ -99,23 +99,13 @@ def test_binding_cones_equal_the_exact_projection() -> None:
 
 
 def test_infeasible_task_handed_to_clarabel() -> None:
-    rng = np.random.default_rng(3)
-    count = 0
-    while count < 30:
-        n, m = int(rng.integers(3, 7)), int(rng.integers(1, 3))
-        P = random_positions(rng, n, scale=3.0, min_sep=1.4)
-        O = rng.uniform(-3, 3, (m, 3))
-        if np.linalg.norm(P[:, None] - O[None], axis=2).min() < 1.4:
-            continue
-        sc = cq.scenario_from_dict(make_doc(P, O, [3.0] * m, defaults={"max_speed": 0.01}))
-        prob = StepBuilder(sc).build(P, 0.0)
+    for sc, prob in infeasible_problems(30):
         sol = newton(sc).solve(prob)
         ref = cq.Controller(sc, backend="qp", closed_form_shortcut=False,
                             distance_constraints=False).solve(prob)
         assert sol.stage == "stage1+2" and sol.solver == "clarabel"
         assert any("unattainable" in e for e in sol.events)
         np.testing.assert_allclose(sol.qdot, ref.qdot, atol=1e-12)
-        count += 1
 
 
 def test_weighted_dual() -> None:

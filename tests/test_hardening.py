@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import SCENARIOS, make_doc
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from test_scenario import CATALOGUE, VALID, rep
 
@@ -176,22 +176,23 @@ def test_property_commands_finite_and_within_limits(n: int, m: int, c: int, seed
     try:
         sc = cq.random_scenario(max(n, 2 * c + 2), m, c, seed=seed)
     except ValueError:
-        return  # no room for the obstacles: not a scenario
+        sc = None  # no room for the obstacles: not a scenario
+    assume(sc is not None)
     res = cq.simulate(sc, backend=backend, duration=0.2)
     assert np.all(np.isfinite(res.velocities)) and np.all(np.isfinite(res.positions))
     speed = np.linalg.norm(res.velocities, axis=2)
     assert np.all(speed <= sc.max_speed * (1 + 1e-12))
 
 
-@PROPS
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                  HealthCheck.filter_too_much])
 @given(seed=st.integers(0, 10**6), n=st.integers(2, 7), m=st.integers(1, 3))
 def test_property_strict_qp_equals_pinv_when_nothing_active(seed: int, n: int, m: int) -> None:
     rng = np.random.default_rng(seed)
     P = rng.uniform(-6, 6, (n, 3))
     O = rng.uniform(-6, 6, (m, 3))
-    if (n > 1 and min_pair_distance(P) < 1.4) or np.linalg.norm(
-            P[:, None] - O[None], axis=2).min() < 1.4:
-        return
+    assume(min_pair_distance(P) >= 1.4)  # no pair within the detection distance
+    assume(np.linalg.norm(P[:, None] - O[None], axis=2).min() >= 1.4)
     sc = cq.scenario_from_dict(make_doc(P, O, [float(v) for v in rng.uniform(0.1, 1, m)],
                                         defaults={"max_speed": 1e6}))
     prob = StepBuilder(sc, distance_rows=True).build(P, 0.0)

@@ -160,16 +160,23 @@ def test_example_3b_exact_against_iterative() -> None:
     assert infeasible >= 1  # Example 3b's first seconds
 
 
-def test_infeasible_task_least_squares() -> None:
-    rng = np.random.default_rng(3)
-    for _ in range(30):
+def infeasible_problems(count: int, seed: int = 3):
+    """Problems whose task (Vd = 3 per objective at 0.01 m/s) cannot be met."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < count:
         n, m = int(rng.integers(3, 7)), int(rng.integers(1, 3))
         P = random_positions(rng, n, scale=3.0, min_sep=1.4)
         O = rng.uniform(-3, 3, (m, 3))
         if np.linalg.norm(P[:, None] - O[None], axis=2).min() < 1.4:
             continue
         sc = cq.scenario_from_dict(make_doc(P, O, [3.0] * m, defaults={"max_speed": 0.01}))
-        prob = StepBuilder(sc).build(P, 0.0)
+        out.append((sc, StepBuilder(sc).build(P, 0.0)))
+    return out
+
+
+def test_infeasible_task_least_squares() -> None:
+    for sc, prob in infeasible_problems(30):
         it = solve_pinv(prob, sc.controller)
         ex = cq.Controller(sc, backend="qp", distance_constraints=False).solve(prob)
         assert ex.stage == "stage1+2"
