@@ -13,8 +13,9 @@ The null-space projector is applied as ``N v = v - J^+ (J v)``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-import scipy.linalg
 from numpy.typing import NDArray
 
 
@@ -36,14 +37,14 @@ class RowSpace:
         self.J = J
         m = J.shape[0]
         gram = J @ J.T
-        scale = float(np.trace(gram)) if m else 0.0
+        scale = float(gram.trace()) if m else 0.0
         self._inv: NDArray[np.float64] | None = None
-        if m and scale > 0.0 and np.isfinite(scale):
+        finite = math.isfinite(scale)
+        if m and scale > 0.0 and finite:
             try:
                 L = np.linalg.cholesky(gram)
-                if np.min(np.abs(np.diag(L))) ** 2 > rcond * scale * 1e3:
-                    Linv = scipy.linalg.solve_triangular(L, np.eye(m), lower=True,
-                                                         check_finite=False)
+                if float(np.abs(L.diagonal()).min()) ** 2 > rcond * scale * 1e3:
+                    Linv = np.linalg.inv(L)  # triangular, well conditioned (checked above)
                     self._inv = Linv.T @ Linv
             except np.linalg.LinAlgError:
                 pass
@@ -51,7 +52,7 @@ class RowSpace:
             self.method, self.rank = "cholesky", m
             return
         self.method = "truncated"
-        if m == 0 or not (scale > 0.0 and np.isfinite(scale)):
+        if m == 0 or not (scale > 0.0 and finite):
             self._inv, self.rank = np.zeros((m, m)), 0
             return
         w, U = np.linalg.eigh(gram)
