@@ -137,14 +137,48 @@ def test_warm_start_saves_steps() -> None:
     assert cold.converged and warm.converged and warm.iterations < cold.iterations
 
 
-def test_distance_rows_go_to_the_clarabel_path() -> None:
-    # gap 0.06 m: the row asks >= -0.05 m/s and the cones allow 0.1: it may bind
-    P = np.array([[0.0, 0.0, 1.0], [0.26, 0.0, 1.0], [3.0, 3.0, 3.0]])
+def test_rows_inside_d_safe_go_to_the_clarabel_path() -> None:
+    # gap 0.02 m < d_safe: the row needs a slack, which the dual does not model
+    P = np.array([[0.0, 0.0, 1.0], [0.22, 0.0, 1.0], [3.0, 3.0, 3.0]])
     O = np.array([[1.0, 3.0, 0.0]])
     sc = cq.scenario_from_dict(make_doc(P, O, 1.5, defaults={"max_speed": 0.05}))
     ctrl = cq.Controller(sc, backend="qp", solver="dual-newton", closed_form_shortcut=False)
     sol = ctrl.solve(ctrl.build(P, 0.0))
-    assert sol.solver == "clarabel" and any("distance rows active" in e for e in sol.events)
+    assert sol.solver == "clarabel" and any("need slacks" in e for e in sol.events)
+
+
+@pytest.mark.parametrize("formulation", ["strict", "weighted"])
+def test_distance_rows_by_active_set(formulation: str) -> None:
+    from test_qp import dense_start
+
+    sc = dense_start()
+    res = cq.simulate(sc, backend="qp", duration=3.0)
+    opts = {"formulation": formulation, "closed_form_shortcut": False, "weight": 1e4}
+    dn = cq.Controller(sc, backend="qp", solver="dual-newton", **opts)
+    cl = cq.Controller(sc, backend="qp", solver="clarabel", tolerance=1e-11, **opts)
+    solved, active = 0, 0
+    for k in range(0, res.n_steps, 10):
+        p = dn.build(res.positions[k], res.t[k])
+        a, b = dn.solve(p), cl.solve(p)
+        assert p.rows is not None and p.rows.count > 0
+        if a.solver != "dual-newton":
+            continue
+        solved += 1
+        active += int(any("rows active" in e and not e.startswith("dual-newton: 0 ") for e in
+                          a.events))
+        assert p.rows.violation(a.qdot).max(initial=0.0) <= 1e-9
+        assert np.all(np.linalg.norm(a.qdot, axis=1) <= p.max_speed * (1 + 1e-12))
+
+        def f(x: np.ndarray, p: cq.StepProblem = p) -> float:
+            e = p.J @ x.reshape(-1) - p.task
+            return float(np.sum((x - p.u) ** 2) + (1e4 * e @ e if formulation == "weighted"
+                                                   else 0.0))
+
+        # the same optimum as the interior-point method, never worse beyond its accuracy
+        assert f(a.qdot) <= f(b.qdot) * (1 + 1e-10) + 1e-12
+        if formulation == "strict":
+            assert a.task_residual <= 1e-9
+    assert solved >= 25 and active >= 1
 
 
 def test_listed_and_runs_an_example() -> None:

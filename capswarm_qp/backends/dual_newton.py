@@ -70,6 +70,7 @@ def solve_dual_newton(
     tol: float = 1e-12,
     max_iter: int = 60,
     ridge: float = 1e-12,
+    weighted_rows: int | None = None,
 ) -> DualNewtonResult:
     """Semismooth Newton on the dual of the strict (``weight=None``) or weighted step.
 
@@ -83,12 +84,16 @@ def solve_dual_newton(
         tol: Stop when |grad|_inf <= tol * max(1, |t|_inf).
         max_iter: Newton step cap.
         ridge: Relative ridge added to J D J^T (times its trace / m) when units are clipped.
+        weighted_rows: With ``weight``, only the first this many rows carry the weight (the
+            task rows); the others are hard equalities (active distance rows). Default: all.
     """
     m = J.shape[0]
     u3 = np.asarray(u, dtype=float).reshape(-1, 3)
     lam = np.zeros(m) if lam0 is None or lam0.shape != (m,) else lam0.astype(float).copy()
     scale = tol * max(1.0, float(np.abs(t).max(initial=0.0)))
-    reg = 0.0 if weight is None else 1.0 / (2.0 * weight)
+    reg = np.zeros(m)
+    if weight is not None:
+        reg[: m if weighted_rows is None else weighted_rows] = 1.0 / (2.0 * weight)
     J3 = J.reshape(m, -1, 3)
 
     def grad_at(l: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray, NDArray]:
@@ -151,7 +156,7 @@ def solve_dual_newton(
             break
         lam = lam_new
         g, x, y, ny = g1, x1, y1, ny1
-        if weight is None:
+        if weight is None or weighted_rows is not None:
             # an unattainable task: the multipliers grow without the residual falling
             history.append((float(np.linalg.norm(lam)), float(np.linalg.norm(g))))
             if len(history) >= 6:
@@ -163,3 +168,81 @@ def solve_dual_newton(
     res = float(np.linalg.norm(J @ x.reshape(-1) - t))
     return DualNewtonResult(x=x, lam=lam, iterations=it, converged=gnorm <= scale,
                             infeasible=infeasible, residual=res)
+
+
+@dataclass
+class RowsResult:
+    """Answer of :func:`solve_dual_newton_rows`: the Newton result plus the active set."""
+
+    result: DualNewtonResult
+    active: NDArray[np.intp]
+    outer: int
+    converged: bool
+
+
+def _row_block(rows: object, idx: NDArray[np.intp], n: int) -> NDArray[np.float64]:
+    """Dense rows of normal . (x_i - x_j) for the row indices ``idx``: ``(len(idx), 3n)``."""
+    G = np.zeros((idx.size, 3 * n))
+    r = np.arange(idx.size)
+    ii, jj, nn = rows.i[idx], rows.j[idx], rows.normal[idx]  # type: ignore[attr-defined]
+    for a in range(3):
+        G[r, 3 * ii + a] = nn[:, a]
+        has = jj >= 0
+        G[r[has], 3 * jj[has] + a] = -nn[has, a]
+    return G
+
+
+def solve_dual_newton_rows(
+    J: NDArray[np.float64],
+    t: NDArray[np.float64],
+    u: NDArray[np.float64],
+    r: NDArray[np.float64],
+    rows: object,
+    lam0: NDArray[np.float64] | None = None,
+    weight: float | None = None,
+    max_outer: int = 25,
+    tol: float = 1e-10,
+) -> RowsResult:
+    """The same projection with hard distance rows ``normal . (x_i - x_j) >= bound``.
+
+    A primal active-set loop around :func:`solve_dual_newton`: the active rows are added
+    to J as equalities; a row violated by the answer joins the active set, an active row
+    whose multiplier has the wrong sign (nu > 0 in lam^T (G x - b), i.e. the row pulls
+    instead of pushes) leaves it, one at a time. Stops when no row is violated and every
+    active multiplier is <= 0 (the KKT conditions of the inequality problem).
+    """
+    m = J.shape[0]
+    n = r.shape[0]
+    bound = rows.bound  # type: ignore[attr-defined]
+    active = np.zeros(0, dtype=np.intp)
+    lam_task = lam0
+    last: DualNewtonResult | None = None
+    for outer in range(1, max_outer + 1):
+        G = _row_block(rows, active, n)
+        JA = np.vstack([J, G]) if active.size else J
+        tA = np.concatenate([t, bound[active]]) if active.size else t
+        warm = None
+        if lam_task is not None and lam_task.shape == (m,):
+            warm = np.concatenate([lam_task, np.zeros(active.size)])
+        if last is not None and last.lam.shape[0] >= m:
+            prev = last.lam
+            warm = np.concatenate([prev[:m], np.zeros(active.size)])
+        res = solve_dual_newton(JA, tA, u, r, lam0=warm, weight=weight,
+                                weighted_rows=m if weight is not None else None)
+        last = res
+        if not res.converged or res.infeasible:
+            return RowsResult(res, active, outer, False)
+        vals = rows.values(res.x)  # type: ignore[attr-defined]
+        scale = tol * max(1.0, float(np.abs(bound).max(initial=0.0)))
+        violated = np.flatnonzero(vals < bound - scale)
+        violated = np.setdiff1d(violated, active)
+        if violated.size:
+            active = np.union1d(active, violated)
+            continue
+        nu = res.lam[m:]
+        if nu.size and float(nu.max()) > 1e-9 * max(1.0, float(np.abs(res.lam).max())):
+            active = np.delete(active, int(np.argmax(nu)))
+            continue
+        return RowsResult(res, active, outer, True)
+    assert last is not None
+    return RowsResult(last, active, max_outer, False)

@@ -681,12 +681,12 @@ class QPBackend:
             return sol
 
         if self.newton:
-            if rows.count == 0:
-                done = self._solve_newton(problem, sol)
+            if rows.count == 0 or not np.any(rows.bound > 0.0):
+                done = self._solve_newton(problem, sol, rows)
                 if done is not None:
                     return done
             else:
-                sol.events.append(f"dual-newton: {rows.count} distance rows active: "
+                sol.events.append(f"dual-newton: rows inside d_safe need slacks: "
                                   f"{self.chain[0].name} path")
         try:
             z = self._solve_formulation(problem, rows, sol)
@@ -714,15 +714,30 @@ class QPBackend:
         self._last = z
         return sol
 
-    def _solve_newton(self, problem: StepProblem, sol: StepSolution) -> StepSolution | None:
+    def _solve_newton(self, problem: StepProblem, sol: StepSolution,
+                      rows: DistanceRows) -> StepSolution | None:
         """The dual semismooth Newton path; None hands the step to the solver chain."""
-        from .dual_newton import solve_dual_newton
+        from .dual_newton import solve_dual_newton, solve_dual_newton_rows
 
         weighted = self.opts.formulation == "weighted"
+        weight = self.opts.weight if weighted else None
         try:
-            res = solve_dual_newton(problem.J, problem.task, problem.u, problem.max_speed,
-                                    lam0=self._lam, weight=self.opts.weight if weighted
-                                    else None)
+            if rows.count:
+                rr = solve_dual_newton_rows(problem.J, problem.task, problem.u,
+                                            problem.max_speed, rows, lam0=self._lam,
+                                            weight=weight)
+                res = rr.result
+                if not rr.converged:
+                    sol.events.append(f"dual-newton: active set on {rows.count} rows did not "
+                                      f"settle in {rr.outer} rounds: {self.chain[0].name} path")
+                    self._lam = None
+                    return None
+                sol.events.append(f"dual-newton: {rr.active.size} of {rows.count} rows active "
+                                  f"({rr.outer} rounds)")
+                res.lam = res.lam[: problem.m]
+            else:
+                res = solve_dual_newton(problem.J, problem.task, problem.u, problem.max_speed,
+                                        lam0=self._lam, weight=weight)
         except Exception as exc:  # never let a numerical failure escape the step
             sol.events.append(f"dual-newton raised {type(exc).__name__}: {exc}")
             sol.fallbacks = 1
