@@ -82,7 +82,10 @@ def parse_sizes(text: str) -> list[tuple[int, int]]:
 def bench_scenario(n: int, m: int, seed: int) -> Scenario:
     """The scenario benchmarked at size (n, m)."""
     obstacles = 0 if n < 20 else min(5, n // 20)
-    return random_scenario(n, m, obstacles, seed=seed)
+    try:
+        return random_scenario(n, m, obstacles, seed=seed)
+    except ValueError as exc:
+        raise OptionError(f"size {n}x{m}: {exc}") from None
 
 
 def _margins(sc: Scenario, q: np.ndarray) -> float:
@@ -208,8 +211,8 @@ def _run_all(sizes: Sequence[tuple[int, int]], configs: list[tuple[str, str, str
              warmup: int, seed: int, gap: bool, progress: Callable[[str], None] | None
              ) -> list[BenchRun]:
     runs = []
-    for n, m in sizes:
-        sc = bench_scenario(n, m, seed)
+    scenarios = [bench_scenario(n, m, seed) for n, m in sizes]  # fail before running
+    for (n, m), sc in zip(sizes, scenarios, strict=True):
         for backend, form, solver in configs:
             if progress is not None:
                 progress(f"{n}x{m} {backend} {form} {solver}")

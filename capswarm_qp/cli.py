@@ -84,6 +84,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _run(args)
     except CapswarmError as exc:
         return _error(str(exc))
+    except MemoryError:
+        return _error("out of memory (use a shorter run, a larger dt or fewer units)")
 
 
 def _check(args: argparse.Namespace) -> int:
@@ -148,7 +150,15 @@ def _run(args: argparse.Namespace) -> int:
         raise OptionError(f"--{'/--'.join(k.replace('_', '-') for k in given)} "
                           f"need --backend qp")
     options.update(given)
+    from .controller import Controller
+
+    Controller(sc, args.backend, **options)  # bad options fail before anything is written
     out = Path(args.out) if args.out else Path("runs") / sc.name
+    try:  # fail on an unusable output folder before the run, not after it
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OptionError(f"--out {out}: cannot create the output folder ({exc.strerror})"
+                          ) from None
     bar = tqdm(total=1, disable=args.no_progress, unit="step", desc=sc.name, leave=False)
 
     def progress(done: int, total: int) -> None:
@@ -167,8 +177,11 @@ def _run(args: argparse.Namespace) -> int:
         return EXIT_INTERRUPTED
     finally:
         bar.close()
-    result.save(out)
-    figures = [] if args.no_figures else save_figures(result, sc, out)
+    try:
+        result.save(out)
+        figures = [] if args.no_figures else save_figures(result, sc, out)
+    except OSError as exc:
+        raise OptionError(f"--out {out}: cannot write the result ({exc.strerror})") from None
     print(f"{sc.name}: {result.n_steps} steps of {result.meta['dt']} s with backend "
           f"{args.backend}")
     print(format_summary(summarize(result, sc)))

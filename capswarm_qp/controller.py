@@ -105,6 +105,16 @@ def _check_option(key: str, value: Any, current: Any) -> None:
         raise OptionError(f"option {key!r}: must be a finite number >= 0, got {value!r}")
     if isinstance(current, int) and not isinstance(value, int):
         raise OptionError(f"option {key!r}: expected an integer, got {value!r}")
+    # the same rules as the scenario loader's
+    if key in _POSITIVE and value <= 0:
+        raise OptionError(f"option {key!r}: must be > 0, got {value!r}")
+    if key in _BELOW_ONE and value >= 1:
+        raise OptionError(f"option {key!r}: must be < 1, got {value!r}")
+
+
+_POSITIVE = {"K", "rho", "obstacle_rho", "objective_rho", "rcond", "weight", "slack_penalty",
+             "tolerance", "check_tolerance"}
+_BELOW_ONE = {"speed_tolerance", "promote_ratio", "check_tolerance", "tolerance"}
 
 
 def _qp_options(opts: dict[str, Any]) -> QPOptions:

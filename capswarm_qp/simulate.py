@@ -16,6 +16,9 @@ from .result import Result
 from .scenario import Scenario
 from .solution import DIAGNOSTIC_FIELDS
 
+#: Largest result a run may allocate [bytes].
+MAX_RESULT_BYTES = 8e9
+
 
 class SimulationInterrupted(CapswarmError):
     """Raised when a run is interrupted (Ctrl-C); ``.result`` holds the samples so far."""
@@ -68,9 +71,16 @@ def simulate(
             raise OptionError(f"{name} must be a finite number > 0, got {value!r}")
     dt = float(dt if dt is not None else scenario.dt)
     duration = float(duration if duration is not None else scenario.duration)
-    steps = max(1, int(round(duration / dt)))
-    ctrl = Controller(scenario, backend, **options)
+    ratio = duration / dt
     n, m = scenario.n_units, scenario.n_objectives
+    # positions, velocities, coverage, desired and diagnostics are allocated up front
+    need = (ratio + 1) * (8 * (6 * n + 2 * m) + 64)
+    if not math.isfinite(ratio) or need > MAX_RESULT_BYTES:
+        raise OptionError(f"duration / dt = {ratio:.3g} steps would need "
+                          f"{need / 1e9:.3g} GB of result arrays (limit "
+                          f"{MAX_RESULT_BYTES / 1e9:g} GB): shorten the run or enlarge dt")
+    steps = max(1, int(round(ratio)))
+    ctrl = Controller(scenario, backend, **options)
 
     t = dt * np.arange(steps + 1)
     pos = np.empty((steps + 1, n, 3))

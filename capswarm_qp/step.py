@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from .coverage import evaluate_coverage
 from .distance import DistanceModel, DistanceRows
+from .errors import OptionError
 from .fields import objective_repulsion, obstacle_repulsion, unit_repulsion
 from .scenario import ControllerSettings, Scenario
 from .shadows import ShadowGeometry
@@ -94,7 +95,9 @@ class StepBuilder:
         positions = np.asarray(positions, dtype=float)
         n = sc.n_units
         if positions.shape != (n, 3):
-            raise ValueError(f"positions must have shape ({n}, 3), got {positions.shape}")
+            raise OptionError(f"positions must have shape ({n}, 3), got {positions.shape}")
+        if not np.all(np.isfinite(positions)):
+            raise OptionError("positions must be finite (got NaN or infinite coordinates)")
         cov = evaluate_coverage(positions, sc.objective_positions, sc.G, sc.A, sc.k, sc.M)
         if self._desired is not None:
             desired = self._desired

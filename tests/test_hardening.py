@@ -291,3 +291,71 @@ def test_soak_200_units_20000_steps(backend: str) -> None:
     print(f"soak {backend}: {elapsed:.1f} s, traced memory growth {growth / 1e6:.2f} MB, "
           f"pid {os.getpid()}")
     assert growth < 20e6  # flat: the result arrays are allocated up front
+
+
+# ------------------------------------------------------------------ found in review
+def test_weighted_closed_form_on_a_singular_gram_does_not_raise() -> None:
+    doc = make_doc(np.array([[0.0, 0.0, 0.0]]), np.array([[0.5, 0, 0], [0.5, 0, 0]]),
+                   [0.5, 0.5], capability={"G": 1e6})
+    with pytest.warns(cq.CapswarmWarning):
+        sc = cq.scenario_from_dict(doc)
+    res = cq.simulate(sc, backend="qp", formulation="weighted", duration=0.05)
+    assert np.all(np.isfinite(res.velocities))
+
+
+@pytest.mark.parametrize("opts", [{"objective_rho": 0.0}, {"obstacle_rho": 0.0}, {"K": 0.0},
+                                  {"rcond": 0.0}, {"speed_tolerance": 5.0},
+                                  {"promote_ratio": 2.0}])
+def test_option_overrides_follow_the_loader_rules(opts: dict[str, float]) -> None:
+    sc = cq.load_scenario(SCENARIOS / "example_3a.toml")
+    with pytest.raises(cq.OptionError):
+        cq.simulate(sc, duration=0.05, **opts)
+
+
+@pytest.mark.parametrize(("opts", "match"), [
+    ({"solver": "daqp", "time_limit": 0.1}, "time_limit"),
+    ({"solver": "dual-newton", "tolerance": 1e-8}, "tolerance"),
+])
+def test_options_a_solver_cannot_honour_are_refused(opts: dict[str, object],
+                                                   match: str) -> None:
+    sc = cq.load_scenario(SCENARIOS / "example_1.toml")
+    with pytest.raises(cq.OptionError, match=match):
+        cq.Controller(sc, backend="qp", **opts)
+
+
+def test_runs_too_large_to_allocate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    sc = cq.load_scenario(SCENARIOS / "example_1.toml")
+    with pytest.raises(cq.OptionError, match="GB of result arrays"):
+        cq.simulate(sc, dt=1e-300)
+    assert main(["run", str(SCENARIOS / "example_1.toml"), "--duration", "1e300",
+                 "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "GB of result arrays" in err and "Traceback" not in err
+
+
+def test_unusable_out_folder_fails_before_the_run(tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    t0 = time.perf_counter()
+    assert main(["run", str(SCENARIOS / "example_1.toml"), "--out", str(afile),
+                 "--no-progress"]) == 2
+    assert time.perf_counter() - t0 < 2.0  # before the 6,000 steps, not after
+    assert "--out" in capsys.readouterr().err
+
+
+def test_bench_size_without_room_is_a_clear_error(capsys: pytest.CaptureFixture[str],
+                                                  tmp_path: Path) -> None:
+    assert main(["bench", "--sizes", "4x400", "--steps", "1", "--out", str(tmp_path),
+                 "--no-progress"]) == 2
+    assert "size 4x400" in capsys.readouterr().err
+
+
+def test_non_finite_positions_are_rejected_for_every_size() -> None:
+    for n in (4, 40):
+        sc = cq.random_scenario(n, 2, 0, seed=1)
+        P = sc.initial_positions.copy()
+        P[1, 2] = np.nan
+        for backend in ("pinv", "qp"):
+            with pytest.raises(cq.OptionError, match="finite"):
+                cq.Controller(sc, backend).step(P, 0.0)

@@ -42,6 +42,12 @@ from .pinv import clip_speeds, solve_pinv
 
 FORMULATIONS = ("strict", "weighted")
 EXACT_SOLVERS = ("clarabel", "cvxpy")
+#: Solvers that honour ``time_limit`` (per solve).
+TIME_LIMIT_SOLVERS = ("clarabel", "cvxpy", "osqp", "qpsolvers:osqp")
+#: Solvers whose tolerances are fixed (``tolerance`` cannot be set): dual-newton stops at
+#: |grad| <= 1e-12 (relative); the others have no tolerance setting through qpsolvers.
+FIXED_TOLERANCE_SOLVERS = ("dual-newton", "qpsolvers:daqp", "qpsolvers:quadprog",
+                           "qpsolvers:highs")
 #: Solvers with an adapter of their own (the others go through qpsolvers).
 OWN_SOLVERS = ("clarabel", "cvxpy", "osqp", "dual-newton")
 #: Largest swarm the cvxpy path accepts (its DPP compilation of a dense J explodes).
@@ -587,6 +593,13 @@ class QPBackend:
         names += [normalise_solver(f) for f in opts.fallback if normalise_solver(f) not in names]
         if "dual-newton" in names[1:]:
             raise OptionError("dual-newton can only be the first solver, not a fallback")
+        for name in names:
+            if opts.time_limit is not None and name not in TIME_LIMIT_SOLVERS:
+                raise OptionError(f"option 'time_limit' is not supported by solver {name!r} "
+                                  f"(supported: {', '.join(TIME_LIMIT_SOLVERS)})")
+            if opts.tolerance != QPOptions.tolerance and name in FIXED_TOLERANCE_SOLVERS:
+                raise OptionError(f"option 'tolerance' cannot be set for solver {name!r} "
+                                  f"(it uses its own fixed tolerances)")
         self.newton = names[0] == "dual-newton"
         if self.newton:
             names = names[1:] or ["clarabel"]
@@ -667,8 +680,12 @@ class QPBackend:
             # (I + w J^T J)^-1 (u + w J^T task) = u + J^T (I/w + J J^T)^-1 (task - J u)
             J = problem.J
             K = J @ J.T + np.eye(m) / opts.weight
-            cf = u + J.T @ np.linalg.solve(K, problem.task - J @ u)
-            exact_task = True
+            try:
+                cf = u + J.T @ np.linalg.solve(K, problem.task - J @ u)
+                exact_task = True
+            except np.linalg.LinAlgError:  # I/w below the rounding of a singular J J^T
+                cf, exact_task = u.copy(), False
+                sol.events.append("weighted closed form singular: shortcut skipped")
         cf3 = cf.reshape(n, 3)
         row_ok = rows.count == 0 or bool(
             np.all(rows.values(cf3) >= rows.bound - 1e-12 * (1 + np.abs(rows.bound))))
@@ -696,7 +713,7 @@ class QPBackend:
             fb.events = sol.events + ["fallback: pinv law with radial clip"]
             fb.stage, fb.solver, fb.rows = "fallback_pinv", "pinv", rows.count
             fb.fallbacks = len(self.chain) + 1
-            fb.status = "fallback"
+            fb.status = "fallback" if fb.status == "ok" else f"fallback+{fb.status}"
             self._last = None
             return fb
 
