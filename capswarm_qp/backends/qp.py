@@ -611,7 +611,7 @@ class QPBackend:
     def _cone_excess(self, x3: NDArray[np.float64], vmax: NDArray[np.float64]) -> float:
         return float(np.max(np.linalg.norm(x3, axis=1) / vmax - 1.0, initial=-1.0))
 
-    def _check(self, prog: Program, z: NDArray[np.float64], exact_cones: bool) -> None:
+    def _check(self, prog: Program, z: NDArray[np.float64]) -> None:
         """Our own residual checks: never trust a solver's 'solved'."""
         if z is None:
             raise SolveFailure("no solution returned")
@@ -644,7 +644,7 @@ class QPBackend:
             prog = prog_for(exact)
             try:
                 z = adapter.solve(prog, x0)
-                self._check(prog, z, exact)
+                self._check(prog, z)
                 z = np.asarray(z, dtype=float)
             except SolveFailure as exc:
                 sol.events.append(f"{adapter.name}: {exc}")
