@@ -102,11 +102,13 @@ class DistanceModel:
                               for r in sc.radius]
 
     def rows(self, positions: NDArray[np.float64], obj_dist: NDArray[np.float64],
-             obj_diff: NDArray[np.float64]) -> DistanceRows:
+             obj_diff: NDArray[np.float64],
+             obstacle_geometry: tuple[NDArray, NDArray] | None = None) -> DistanceRows:
         """Rows at ``positions`` ``(n, 3)``, given the unit-objective distances ``(m, n)``
-        and differences ``p_i - o_j`` ``(m, n, 3)`` already computed for the coverage."""
+        and differences ``p_i - o_j`` ``(m, n, 3)`` already computed for the coverage, and
+        optionally the closed-form obstacle distances and normals (``surface_distance``)."""
         parts = [self._unit_rows(positions), self._objective_rows(obj_dist, obj_diff),
-                 self._obstacle_rows(positions)]
+                 self._obstacle_rows(positions, obstacle_geometry)]
         parts = [p for p in parts if p is not None]
         if not parts:
             return DistanceRows.empty()
@@ -153,10 +155,13 @@ class DistanceModel:
         return (ii, np.full(ii.size, -1), np.full(ii.size, KIND_OBJECTIVE), jj, normal,
                 gap[jj, ii])
 
-    def _obstacle_rows(self, P: NDArray[np.float64]) -> tuple[NDArray, ...] | None:
+    def _obstacle_rows(self, P: NDArray[np.float64],
+                       geometry: tuple[NDArray, NDArray] | None = None
+                       ) -> tuple[NDArray, ...] | None:
         if self.obstacles.count == 0:
             return None
-        d_axis, radial = self.obstacles.surface_distance(P)  # closed-form broad phase
+        # closed-form broad phase (reused from the step's obstacle field when given)
+        d_axis, radial = geometry if geometry is not None else self.obstacles.surface_distance(P)
         closed_gap = d_axis - self.radius[:, None]
         ii, cc = np.nonzero(closed_gap < self.detection)
         if ii.size == 0:

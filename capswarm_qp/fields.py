@@ -57,9 +57,12 @@ def unit_repulsion(
 
 
 def obstacle_repulsion(
-    positions: NDArray[np.float64], obstacles: Cylinders, rho: float
+    positions: NDArray[np.float64], obstacles: Cylinders, rho: float,
+    geometry: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Obstacle repulsion v_c, based on the distance to each obstacle surface.
+
+    ``geometry`` is ``obstacles.surface_distance(positions)`` when the caller already has it.
 
     Returns:
         ``(v, d)``: v of shape ``(n, 3)`` [1/m^2] and the surface distances ``(n, c)`` [m]
@@ -68,7 +71,7 @@ def obstacle_repulsion(
     n = positions.shape[0]
     if obstacles.count == 0:
         return np.zeros((n, 3)), np.zeros((n, 0))
-    d, normal = obstacles.surface_distance(positions)
+    d, normal = geometry if geometry is not None else obstacles.surface_distance(positions)
     mag = repulsion_magnitude(d, rho)
     return np.einsum("nc,nca->na", mag, normal), d
 

@@ -109,7 +109,9 @@ class StepBuilder:
                 task = task + sc.desired_rate(t)
 
         v_r, pairs, d_pairs = unit_repulsion(positions, c.rho)
-        v_c, d_obs = obstacle_repulsion(positions, sc.obstacles, c.obstacle_rho)
+        # one closed-form obstacle evaluation for the field and the distance rows
+        obs_geo = sc.obstacles.surface_distance(positions) if sc.obstacles.count else None
+        v_c, d_obs = obstacle_repulsion(positions, sc.obstacles, c.obstacle_rho, obs_geo)
         v_o = objective_repulsion(cov.diff, cov.dist, c.objective_rho)
         v_avoid = v_r + v_c + v_o
         if self.shadows is not None:
@@ -126,7 +128,7 @@ class StepBuilder:
             np.minimum.at(clearance, pairs[:, 0], d_pairs)
             np.minimum.at(clearance, pairs[:, 1], d_pairs)
 
-        rows = (self.distance.rows(positions, cov.dist, cov.diff)
+        rows = (self.distance.rows(positions, cov.dist, cov.diff, obs_geo)
                 if self.distance is not None else None)
         return StepProblem(
             t=float(t), positions=positions, J=cov.J.reshape(cov.J.shape[0], 3 * n), V=cov.V,

@@ -39,6 +39,16 @@ def random_positions(rng: np.random.Generator, n: int, scale: float = 3.0,
     return np.array(pts)
 
 
+def bind_cones(prob: cq.StepProblem, rng: np.random.Generator, push: float) -> None:
+    """Make the speed cones bind on a feasible problem: x0 = J^+ task meets the task with
+    every |x0_i| strictly below its new limit, and a secondary vector ``push`` times the
+    largest |x0_i| drives the paper's command over the limits."""
+    x0 = (np.linalg.pinv(prob.J) @ prob.task).reshape(prob.n, 3)
+    s0 = np.linalg.norm(x0, axis=1)
+    prob.max_speed = 1.1 * s0 + 0.1 * s0.max()
+    prob.u = rng.normal(size=(prob.n, 3)) * push * s0.max()
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)

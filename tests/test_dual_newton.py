@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import make_doc
+from conftest import bind_cones, make_doc
 from test_qp import FREE, binding_problems, infeasible_problems
 
 import capswarm_qp as cq
@@ -48,10 +48,7 @@ def large_binding(count: int, seed: int = 21):
         n = [100, 150, 200][k % 3]
         sc = cq.random_scenario(n, int(rng.integers(3, 12)), 0, seed=seed + k)
         prob = StepBuilder(sc).build(sc.initial_positions, 0.0)
-        x0 = (np.linalg.pinv(prob.J) @ prob.task).reshape(n, 3)
-        s0 = np.linalg.norm(x0, axis=1)
-        prob.max_speed = 1.1 * s0 + 0.1 * s0.max()
-        prob.u = rng.normal(size=(n, 3)) * 3.0 * s0.max()
+        bind_cones(prob, rng, 3.0)
         out.append((sc, prob))
     return out
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import make_doc, random_positions
+from conftest import bind_cones, make_doc, random_positions
 
 import capswarm_qp as cq
 from capswarm_qp.backends.pinv import solve_pinv
@@ -100,10 +100,7 @@ def test_speed_correction_keeps_limits_and_task(rng: np.random.Generator) -> Non
                                   max_iterations=20000)
         # A feasible set with an interior: x0 = J^+ task meets the task, and every limit
         # is above |x0_i|; a large secondary vector then pushes qdot^d over the limits.
-        x0 = (np.linalg.pinv(prob.J) @ prob.task).reshape(n, 3)
-        s0 = np.linalg.norm(x0, axis=1)
-        prob.max_speed = 1.1 * s0 + 0.1 * s0.max()
-        prob.u = rng.normal(size=(n, 3)) * 10.0 * s0.max()
+        bind_cones(prob, rng, 10.0)
         sol = solve_pinv(prob, sc.controller)
         speed = np.linalg.norm(sol.qdot, axis=1)
         assert sol.iterations > 0

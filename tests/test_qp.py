@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import make_doc, random_positions
+from conftest import bind_cones, make_doc, random_positions
 
 import capswarm_qp as cq
 from capswarm_qp.backends import qp as qpmod
@@ -99,10 +99,7 @@ def binding_problems(count: int, seed: int = 11):
             continue
         sc = cq.scenario_from_dict(make_doc(P, O, [float(v) for v in rng.uniform(0.2, 1.5, m)]))
         prob = StepBuilder(sc).build(P, 0.0)
-        x0 = (np.linalg.pinv(prob.J) @ prob.task).reshape(n, 3)
-        s0 = np.linalg.norm(x0, axis=1)
-        prob.max_speed = 1.1 * s0 + 0.1 * s0.max()
-        prob.u = rng.normal(size=(n, 3)) * 5.0 * s0.max()
+        bind_cones(prob, rng, 5.0)
         out.append((sc, prob))
     return out
 
