@@ -1,7 +1,12 @@
 """capswarm-qp: capability-driven control of holonomic aerial swarms.
 
-The paper's pseudoinverse + null-space law (``backend="pinv"``), built from plain step
-problems (:mod:`capswarm_qp.step`) and solved by interchangeable backends.
+The paper's pseudoinverse + null-space law (``backend="pinv"``) and the same step as an
+optimisation problem (``backend="qp"``), built from plain step problems and solved by
+interchangeable backends. The folders follow the pipeline: ``model`` (capability,
+coverage), ``geometry`` (shapes, distances, shadows), ``step`` (fields, limits,
+StepProblem), ``backends``, ``sim`` (controller, closed loop, results), ``interfaces``
+(command line, benchmark, figures); ``scenario`` reads files, ``settings`` declares
+every setting once.
 """
 
 from __future__ import annotations
@@ -9,18 +14,20 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .backends.qp import FORMULATIONS, QPOptions, available_solvers
-from .controller import BACKENDS, Controller
-from .coverage import evaluate_coverage
+from .backends import BACKENDS, StepSolution
+from .backends.qp.solvers import available_solvers
+from .enums import Backend, Formulation, Stage, Status
 from .errors import CapswarmError, CapswarmWarning, OptionError, ResultError, ScenarioError
-from .generate import random_scenario
-from .result import Result
-from .scenario import Scenario, load_scenario, scenario_from_dict
-from .simulate import SimulationInterrupted, simulate
-from .solution import StepSolution
+from .model.coverage import evaluate_coverage
+from .scenario import Scenario, load_scenario, random_scenario, scenario_from_dict
+from .settings import QPOptions
+from .sim import Controller, Result, SimulationInterrupted, simulate
 from .step import StepProblem, build_step
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
+
+#: Formulation names of the qp backend.
+FORMULATIONS = tuple(f.value for f in Formulation)
 
 
 def coverage(
@@ -37,8 +44,9 @@ def coverage(
 
 
 __all__ = [
-    "BACKENDS", "FORMULATIONS", "QPOptions", "available_solvers",
-    "CapswarmError", "CapswarmWarning", "Controller", "OptionError", "Result", "ResultError",
-    "Scenario", "ScenarioError", "SimulationInterrupted", "StepProblem", "StepSolution",
-    "build_step", "coverage", "random_scenario", "load_scenario", "scenario_from_dict", "simulate",
+    "BACKENDS", "FORMULATIONS", "Backend", "CapswarmError", "CapswarmWarning", "Controller",
+    "Formulation", "OptionError", "QPOptions", "Result", "ResultError", "Scenario",
+    "ScenarioError", "SimulationInterrupted", "Stage", "Status", "StepProblem",
+    "StepSolution", "available_solvers", "build_step", "coverage", "load_scenario",
+    "random_scenario", "scenario_from_dict", "simulate",
 ]

@@ -31,6 +31,14 @@ class ResultError(CapswarmError):
     """A saved result cannot be read (missing, truncated or foreign file)."""
 
 
+class SolveFailure(CapswarmError):
+    """A solver did not deliver a usable answer.
+
+    Raised inside the qp backend and caught there (the next solver of the chain, or the
+    fallback, takes over); it never escapes a control step.
+    """
+
+
 class CapswarmWarning(UserWarning):
     """A valid but degenerate input the user should know about (e.g. an unreachable
     desired coverage, or objectives that make J lose rank)."""

@@ -1,52 +1,19 @@
-"""Shared helpers: small in-memory scenarios and random configurations."""
+"""Fixtures: the step-problem families (built once per session, on first use), a seeded
+generator and the shipped scenarios. Helpers live in :mod:`capswarm_qp.testing` and the
+bad-input catalogue in ``tests/cases.py``; no test module imports another."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 
 import capswarm_qp as cq
+from capswarm_qp import testing
 
 ROOT = Path(__file__).resolve().parent.parent
-SCENARIOS = ROOT / "scenarios"
-
-
-def make_doc(positions: np.ndarray, objectives: np.ndarray, desired: Any = 1.0,
-             **sections: Any) -> dict[str, Any]:
-    """A scenario document with the given unit and objective positions."""
-    if not isinstance(desired, list):
-        desired = [desired] * len(objectives)
-    doc: dict[str, Any] = {
-        "units": [{"position": [float(x) for x in p]} for p in positions],
-        "objectives": [{"position": [float(x) for x in o], "desired": d}
-                       for o, d in zip(objectives, desired, strict=True)],
-    }
-    doc.update(sections)
-    return doc
-
-
-def random_positions(rng: np.random.Generator, n: int, scale: float = 3.0,
-                     min_sep: float = 0.3) -> np.ndarray:
-    """n points in a cube, at least ``min_sep`` apart (rejection sampling)."""
-    pts: list[np.ndarray] = []
-    while len(pts) < n:
-        p = rng.uniform(-scale, scale, 3)
-        if all(np.linalg.norm(p - q) >= min_sep for q in pts):
-            pts.append(p)
-    return np.array(pts)
-
-
-def bind_cones(prob: cq.StepProblem, rng: np.random.Generator, push: float) -> None:
-    """Make the speed cones bind on a feasible problem: x0 = J^+ task meets the task with
-    every |x0_i| strictly below its new limit, and a secondary vector ``push`` times the
-    largest |x0_i| drives the paper's command over the limits."""
-    x0 = (np.linalg.pinv(prob.J) @ prob.task).reshape(prob.n, 3)
-    s0 = np.linalg.norm(x0, axis=1)
-    prob.max_speed = 1.1 * s0 + 0.1 * s0.max()
-    prob.u = rng.normal(size=(prob.n, 3)) * push * s0.max()
 
 
 @pytest.fixture
@@ -54,5 +21,30 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
 
 
-def example(name: str) -> cq.Scenario:
-    return cq.load_scenario(SCENARIOS / f"{name}.toml")
+@pytest.fixture(scope="session")
+def scenarios_dir() -> Path:
+    return ROOT / "scenarios"
+
+
+@pytest.fixture(scope="session")
+def example(scenarios_dir: Path) -> Callable[[str], cq.Scenario]:
+    """Load a shipped scenario by name: ``example("example_3a")``."""
+    return lambda name: cq.load_scenario(scenarios_dir / f"{name}.toml")
+
+
+@pytest.fixture(scope="session")
+def free_family() -> testing.Family:
+    """200 problems with nothing active."""
+    return testing.free_problems(200)
+
+
+@pytest.fixture(scope="session")
+def binding_family() -> testing.Family:
+    """280 small problems with binding cones, then 12 of 100-200 units."""
+    return testing.binding_problems(280, seed=5) + testing.large_binding_problems(12)
+
+
+@pytest.fixture(scope="session")
+def infeasible_family() -> testing.Family:
+    """30 problems whose task cannot be met under the limits."""
+    return testing.infeasible_problems(30)

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from capswarm_qp.bench import parse_sizes
 from capswarm_qp.errors import OptionError
+from capswarm_qp.interfaces.bench import parse_sizes
 
 
 def test_bench_smoke(tmp_path: Path) -> None:

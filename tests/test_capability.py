@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 
-from capswarm_qp.capability import capability
-from capswarm_qp.coverage import evaluate_coverage
+import capswarm_qp as cq
+from capswarm_qp.model.capability import capability
+from capswarm_qp.model.coverage import evaluate_coverage
 
 
 def test_jacobian_matches_central_differences(rng: np.random.Generator) -> None:
@@ -69,10 +72,8 @@ def test_unit_at_objective_has_zero_value_and_gradient() -> None:
     assert np.all(np.isfinite(ev.J))
 
 
-def test_paper_stacked_state_reading() -> None:
+def test_paper_stacked_state_reading(example: Callable[[str], cq.Scenario]) -> None:
     # q = [1 2 3 4 4 5 6 7 1 2 3 4]^T is [x..., y..., z...]: unit i at (i, i+3, i).
-    from conftest import example
-
     q = np.array([1, 2, 3, 4, 4, 5, 6, 7, 1, 2, 3, 4], dtype=float)
     sc = example("example_1")
     np.testing.assert_array_equal(sc.initial_positions, q.reshape(3, 4).T)

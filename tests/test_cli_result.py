@@ -5,11 +5,11 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import SCENARIOS, example
 
 import capswarm_qp as cq
 
@@ -19,9 +19,9 @@ def cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]
                           text=True, cwd=cwd, timeout=300)
 
 
-def test_run_writes_result_and_figures(tmp_path: Path) -> None:
+def test_run_writes_result_and_figures(scenarios_dir: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
-    p = cli("run", str(SCENARIOS / "example_1.toml"), "--out", str(out), "--no-progress")
+    p = cli("run", str(scenarios_dir / "example_1.toml"), "--out", str(out), "--no-progress")
     assert p.returncode == 0, p.stderr
     for name in ("result.npz", "meta.json", "trajectories_3d.png", "coverage.png",
                  "top_down.png"):
@@ -32,8 +32,8 @@ def test_run_writes_result_and_figures(tmp_path: Path) -> None:
     assert np.abs(res.coverage[-1] - 1.0).max() <= 1e-3
 
 
-def test_bad_value_exits_2_naming_the_key(tmp_path: Path) -> None:
-    text = (SCENARIOS / "example_1.toml").read_text().replace("max_speed = 1.0",
+def test_bad_value_exits_2_naming_the_key(scenarios_dir: Path, tmp_path: Path) -> None:
+    text = (scenarios_dir / "example_1.toml").read_text().replace("max_speed = 1.0",
                                                             "max_speed = -1.0", 1)
     bad = tmp_path / "bad.toml"
     bad.write_text(text)
@@ -51,18 +51,18 @@ def test_missing_file_exits_2(tmp_path: Path, args: tuple[str, str]) -> None:
     assert p.returncode == 2 and "file not found" in p.stderr and "Traceback" not in p.stderr
 
 
-def test_check_validates(tmp_path: Path) -> None:
-    p = cli("check", str(SCENARIOS / "example_3a.toml"))
+def test_check_validates(scenarios_dir: Path, tmp_path: Path) -> None:
+    p = cli("check", str(scenarios_dir / "example_3a.toml"))
     assert p.returncode == 0 and "4 units, 2 objectives, 1 obstacles" in p.stdout
 
 
-def test_bad_duration_option_exits_2(tmp_path: Path) -> None:
-    p = cli("run", str(SCENARIOS / "example_1.toml"), "--duration", "-1", "--out",
+def test_bad_duration_option_exits_2(scenarios_dir: Path, tmp_path: Path) -> None:
+    p = cli("run", str(scenarios_dir / "example_1.toml"), "--duration", "-1", "--out",
             str(tmp_path / "o"))
     assert p.returncode == 2 and "duration" in p.stderr and "Traceback" not in p.stderr
 
 
-def test_result_round_trip(tmp_path: Path) -> None:
+def test_result_round_trip(example: Callable[[str], cq.Scenario], tmp_path: Path) -> None:
     res = cq.simulate(example("example_3a"), duration=0.5)
     res.save(tmp_path)
     back = cq.Result.load(tmp_path)
@@ -75,7 +75,7 @@ def test_result_round_trip(tmp_path: Path) -> None:
     assert not list(tmp_path.glob(".*.tmp"))  # atomic writes leave no temporary files
 
 
-def test_load_truncated_or_foreign(tmp_path: Path) -> None:
+def test_load_truncated_or_foreign(example: Callable[[str], cq.Scenario], tmp_path: Path) -> None:
     res = cq.simulate(example("example_1"), duration=0.1)
     res.save(tmp_path)
     data = (tmp_path / "result.npz").read_bytes()
@@ -89,8 +89,8 @@ def test_load_truncated_or_foreign(tmp_path: Path) -> None:
         cq.Result.load(tmp_path / "nowhere")
 
 
-def test_run_qp_backend_from_the_command_line(tmp_path: Path) -> None:
-    p = cli("run", str(SCENARIOS / "example_3a.toml"), "--backend", "qp", "--solver", "osqp",
+def test_run_qp_backend_from_the_command_line(scenarios_dir: Path, tmp_path: Path) -> None:
+    p = cli("run", str(scenarios_dir / "example_3a.toml"), "--backend", "qp", "--solver", "osqp",
             "--formulation", "weighted", "--duration", "2", "--out", str(tmp_path / "o"),
             "--no-figures", "--no-progress")
     assert p.returncode == 0, p.stderr
@@ -103,8 +103,9 @@ def test_run_qp_backend_from_the_command_line(tmp_path: Path) -> None:
     (("--backend", "qp", "--solver", "nope"), "solver 'nope' is unknown"),
     (("--solver", "osqp"), "need --backend qp"),
 ])
-def test_bad_solver_flags_exit_2(tmp_path: Path, args: tuple[str, ...], needle: str) -> None:
-    p = cli("run", str(SCENARIOS / "example_1.toml"), *args, "--out", str(tmp_path / "o"))
+def test_bad_solver_flags_exit_2(scenarios_dir: Path, tmp_path: Path, args: tuple[str, ...],
+                                 needle: str) -> None:
+    p = cli("run", str(scenarios_dir / "example_1.toml"), *args, "--out", str(tmp_path / "o"))
     assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
 
 

@@ -3,32 +3,17 @@ against Dykstra's alternating projection (an independent exact method), Clarabel
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
-from conftest import bind_cones, make_doc
-from test_qp import FREE, binding_problems, infeasible_problems
 
 import capswarm_qp as cq
-from capswarm_qp.backends.dual_newton import solve_dual_newton
-from capswarm_qp.backends.pinv import clip_speeds, solve_pinv
-from capswarm_qp.linalg import RowSpace
-from capswarm_qp.step import StepBuilder
-
-
-def dykstra(J: np.ndarray, t: np.ndarray, v: np.ndarray, r: np.ndarray,
-            iters: int = 200000) -> np.ndarray:
-    """Euclidean projection of v onto {J x = t} intersected with the balls (Dykstra)."""
-    rs = RowSpace(J)
-    x, p, q = v.copy(), np.zeros_like(v), np.zeros_like(v)
-    for k in range(iters):
-        y = clip_speeds((x + p).reshape(-1, 3), r)[0].reshape(-1)
-        p = x + p - y
-        xn = y + q - rs.pinv(J @ (y + q) - t)
-        q = y + q - xn
-        if k > 10 and np.abs(xn - x).max() < 1e-15:
-            return xn
-        x = xn
-    return x
+from capswarm_qp.backends.pinv import solve_pinv
+from capswarm_qp.backends.qp.dual_newton import solve_dual_newton
+from capswarm_qp.backends.qp.solvers.osqp_ import OsqpAdapter
+from capswarm_qp.errors import SolveFailure
+from capswarm_qp.testing import Family, dense_start, dykstra, make_doc, paper_command
 
 
 def newton(sc: cq.Scenario, **opts: object) -> cq.Controller:
@@ -36,29 +21,9 @@ def newton(sc: cq.Scenario, **opts: object) -> cq.Controller:
                          distance_constraints=False, **opts)
 
 
-def paper_command(prob: cq.StepProblem) -> np.ndarray:
-    rs = RowSpace(prob.J)
-    return rs.pinv(prob.task) + rs.project(prob.u.reshape(-1))
-
-
-def large_binding(count: int, seed: int = 21):
-    rng = np.random.default_rng(seed)
-    out = []
-    for k in range(count):
-        n = [100, 150, 200][k % 3]
-        sc = cq.random_scenario(n, int(rng.integers(3, 12)), 0, seed=seed + k)
-        prob = StepBuilder(sc).build(sc.initial_positions, 0.0)
-        bind_cones(prob, rng, 3.0)
-        out.append((sc, prob))
-    return out
-
-
-BINDING = binding_problems(280, seed=5) + large_binding(12)
-
-
-def test_nothing_active_one_step_is_eq9() -> None:
+def test_nothing_active_one_step_is_eq9(free_family: Family) -> None:
     worst, worst_one = 0.0, 0.0
-    for sc, prob in FREE:
+    for sc, prob in free_family:
         ref = solve_pinv(prob, sc.controller).qdot
         sol = newton(sc).solve(prob)
         assert sol.solver == "dual-newton" and sol.iterations <= 2  # 2nd: round-off only
@@ -69,9 +34,9 @@ def test_nothing_active_one_step_is_eq9() -> None:
     assert worst <= 1e-10 and worst_one <= 1e-10
 
 
-def test_binding_cones_equal_the_exact_projection() -> None:
+def test_binding_cones_equal_the_exact_projection(binding_family: Family) -> None:
     worst_dyk, worst_cl, newton_steps = 0.0, 0.0, []
-    for sc, prob in BINDING:
+    for sc, prob in binding_family:
         sol = newton(sc).solve(prob)
         assert sol.solver == "dual-newton" and sol.stage == "stage2"
         speed = np.linalg.norm(sol.qdot, axis=1)
@@ -95,8 +60,8 @@ def test_binding_cones_equal_the_exact_projection() -> None:
     assert max(newton_steps) <= 30
 
 
-def test_infeasible_task_handed_to_clarabel() -> None:
-    for sc, prob in infeasible_problems(30):
+def test_infeasible_task_handed_to_clarabel(infeasible_family: Family) -> None:
+    for sc, prob in infeasible_family:
         sol = newton(sc).solve(prob)
         ref = cq.Controller(sc, backend="qp", closed_form_shortcut=False,
                             distance_constraints=False).solve(prob)
@@ -105,15 +70,15 @@ def test_infeasible_task_handed_to_clarabel() -> None:
         np.testing.assert_allclose(sol.qdot, ref.qdot, atol=1e-12)
 
 
-def test_weighted_dual() -> None:
+def test_weighted_dual(free_family: Family, binding_family: Family) -> None:
     w = 1e4
-    for sc, prob in FREE[:40]:
+    for sc, prob in free_family[:40]:
         J, t, u = prob.J, prob.task, prob.u.reshape(-1)
         ref = np.linalg.solve(np.eye(J.shape[1]) + w * J.T @ J, u + w * J.T @ t)
         sol = newton(sc, formulation="weighted", weight=w).solve(prob)
         assert sol.solver == "dual-newton" and sol.stage == "weighted"
         np.testing.assert_allclose(sol.qdot.reshape(-1), ref, atol=1e-9)
-    for sc, prob in BINDING[:40]:
+    for sc, prob in binding_family[:40]:
         sol = newton(sc, formulation="weighted", weight=w).solve(prob)
         cl = cq.Controller(sc, backend="qp", formulation="weighted", weight=w, tolerance=1e-11,
                            closed_form_shortcut=False, distance_constraints=False).solve(prob)
@@ -126,8 +91,8 @@ def test_weighted_dual() -> None:
         assert f(sol.qdot) <= f(cl.qdot) * (1 + 1e-10)
 
 
-def test_warm_start_saves_steps() -> None:
-    sc, prob = BINDING[0]
+def test_warm_start_saves_steps(binding_family: Family) -> None:
+    sc, prob = binding_family[0]
     cold = solve_dual_newton(prob.J, prob.task, prob.u, prob.max_speed)
     warm = solve_dual_newton(prob.J, prob.task * (1 + 1e-3), prob.u, prob.max_speed,
                              lam0=cold.lam)
@@ -146,8 +111,6 @@ def test_rows_inside_d_safe_go_to_the_clarabel_path() -> None:
 
 @pytest.mark.parametrize("formulation", ["strict", "weighted"])
 def test_distance_rows_by_active_set(formulation: str) -> None:
-    from test_qp import dense_start
-
     sc = dense_start()
     res = cq.simulate(sc, backend="qp", duration=3.0)
     opts = {"formulation": formulation, "closed_form_shortcut": False, "weight": 1e4}
@@ -178,15 +141,23 @@ def test_distance_rows_by_active_set(formulation: str) -> None:
     assert solved >= 25 and active >= 1
 
 
-def test_listed_and_runs_an_example() -> None:
+def test_listed_and_runs_an_example(scenarios_dir: Path) -> None:
     assert "dual-newton" in cq.available_solvers()
-    sc = cq.load_scenario(__import__("conftest").SCENARIOS / "example_3b.toml")
+    sc = cq.load_scenario(scenarios_dir / "example_3b.toml")
     res = cq.simulate(sc, backend="qp", solver="dual-newton", duration=3.0)
     assert np.all(np.linalg.norm(res.velocities, axis=2) <= sc.max_speed * (1 + 1e-12))
     assert res.diagnostics["fallbacks"].sum() == 0
 
 
-def test_dual_newton_cannot_be_a_fallback() -> None:
-    sc, _ = FREE[0]
-    with pytest.raises(cq.OptionError, match="first solver"):
-        cq.Controller(sc, backend="qp", solver="clarabel", fallback=("dual-newton",))
+def test_dual_newton_in_the_fallback_chain(monkeypatch: pytest.MonkeyPatch,
+                                           binding_family: Family) -> None:
+    # dual-newton is a strategy like any other: behind a failing first solver it answers
+    def broken(self: object, prog: object, x0: object) -> None:
+        raise SolveFailure("injected")
+
+    monkeypatch.setattr(OsqpAdapter, "solve", broken)
+    sc, prob = binding_family[0]
+    sol = cq.Controller(sc, backend="qp", solver="osqp", fallback=("dual-newton",),
+                        closed_form_shortcut=False, distance_constraints=False).solve(prob)
+    assert sol.solver == "dual-newton" and sol.fallbacks == 1 and sol.stage == "stage2"
+    assert "osqp: injected" in sol.events

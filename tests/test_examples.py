@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import cache
+from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import example
 
 import capswarm_qp as cq
-from capswarm_qp.report import Summary, summarize
+from capswarm_qp.interfaces.report import Summary, summarize
 
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 NAMES = ["example_1", "example_2", "example_3a", "example_3b", "example_4"]
 
 
@@ -20,7 +22,8 @@ def run(name: str, backend: str = "pinv") -> tuple[cq.Scenario, cq.Result, Summa
 
 @cache
 def _run(name: str, backend: str) -> tuple[cq.Scenario, cq.Result, Summary]:
-    sc = example(name)
+    # cached across the tests of this module: one 60 s run per (example, backend)
+    sc = cq.load_scenario(SCENARIOS / f"{name}.toml")
     res = cq.simulate(sc, backend=backend)
     return sc, res, summarize(res, sc)
 
@@ -37,7 +40,7 @@ def test_example_meets_the_papers_claims(name: str, backend: str) -> None:
     assert s.min_obstacle_clearance > 0.0  # never inside the cylinder
     assert np.all(np.isfinite(res.positions)) and np.all(np.isfinite(res.velocities))
     if backend == "qp":  # distance constraints on (the default): surface gaps >= d_safe
-        from capswarm_qp.geometry import min_pair_distance
+        from capswarm_qp.geometry.neighbours import min_pair_distance
 
         r = float(sc.radius.max())
         gap = min(min_pair_distance(p) for p in res.positions) - 2 * r
@@ -52,7 +55,7 @@ def test_units_leave_the_shadows(name: str, backend: str) -> None:
     sc, res, s = run(name, backend)
     assert s.line_of_sight
     # and they did start in a shadow, so the claim is not vacuous
-    from capswarm_qp.shadows import line_of_sight
+    from capswarm_qp.geometry.shadows import line_of_sight
 
     assert not line_of_sight(res.positions[0], sc.objective_positions, sc.obstacles).all()
 
@@ -74,7 +77,7 @@ def test_example_2_fast_unit_never_needed() -> None:
     np.testing.assert_array_equal(r1.positions, r2.positions)
 
 
-def test_deterministic() -> None:
+def test_deterministic(example: Callable[[str], cq.Scenario]) -> None:
     sc = example("example_3a")
     a = cq.simulate(sc, duration=2.0)
     b = cq.simulate(sc, duration=2.0)
@@ -82,11 +85,11 @@ def test_deterministic() -> None:
     np.testing.assert_array_equal(a.velocities, b.velocities)
 
 
-def test_ramp_feed_forward_tracks_a_moving_target() -> None:
+def test_ramp_feed_forward_tracks_a_moving_target(example: Callable[[str], cq.Scenario]) -> None:
     # Start exactly at V = Vd(0) and ramp Vd by 0.25 in 5 s: with dVd/dt in the task the
     # error stays at the Euler discretisation level; without it V lags by
     # rate / K (1 - exp(-K t)) (first-order closed form).
-    from capswarm_qp.scenario import DesiredProfile
+    from capswarm_qp.scenario.profile import DesiredProfile
 
     sc = example("example_1")
     V0, _ = cq.coverage(sc, sc.initial_positions)

@@ -5,9 +5,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from capswarm_qp.fields import objective_repulsion, obstacle_repulsion, unit_repulsion
-from capswarm_qp.geometry import Cylinders, min_pair_distance, neighbour_pairs
-from capswarm_qp.shadows import _wrap, line_of_sight, shadow_field
+from capswarm_qp.geometry import Obstacles, VerticalCylinders, min_pair_distance, neighbour_pairs
+from capswarm_qp.geometry.shadows import line_of_sight
+from capswarm_qp.settings import ShadowSettings
+from capswarm_qp.step.fields.repulsion import point_repulsion, surface_repulsion, unit_repulsion
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def shadow_field(P: np.ndarray, O: np.ndarray, cyl: VerticalCylinders, widening: float,
+                 offset: float) -> tuple[np.ndarray, np.ndarray]:
+    return cyl.shadow_model(O, ShadowSettings(widening=widening, offset=offset)).field(P)
 
 
 def test_unit_repulsion_matches_brute_force(rng: np.random.Generator) -> None:
@@ -44,7 +54,7 @@ def test_coincident_units_get_finite_opposite_pushes() -> None:
 
 
 def test_cylinder_distance_closed_form(rng: np.random.Generator) -> None:
-    cyl = Cylinders(np.array([[3.0, 2.0], [-1.0, 0.5]]), np.array([0.5, 1.2]))
+    cyl = VerticalCylinders(np.array([[3.0, 2.0], [-1.0, 0.5]]), np.array([0.5, 1.2]))
     P = rng.uniform(-4, 6, (200, 3))
     d, normal = cyl.surface_distance(P)
     for c in range(2):
@@ -58,9 +68,10 @@ def test_cylinder_distance_closed_form(rng: np.random.Generator) -> None:
 
 
 def test_obstacle_repulsion_range_and_direction() -> None:
-    cyl = Cylinders(np.array([[0.0, 0.0]]), np.array([0.5]))
+    cyl = VerticalCylinders(np.array([[0.0, 0.0]]), np.array([0.5]))
     P = np.array([[0.7, 0.0, 3.0], [0.0, 1.2, -1.0]])  # 0.2 and 0.7 from the surface
-    v, d = obstacle_repulsion(P, cyl, 0.5)
+    d, normal = cyl.surface_distance(P)
+    v = surface_repulsion(d, normal, 0.5)
     np.testing.assert_allclose(d[:, 0], [0.2, 0.7])
     np.testing.assert_allclose(v[0], [(1 / 0.2 - 2.0) ** 2, 0, 0])
     np.testing.assert_allclose(v[1], 0.0)
@@ -70,12 +81,12 @@ def test_objective_repulsion() -> None:
     O = np.array([[0.0, 0.0, 0.0]])
     P = np.array([[0.0, 0.0, 0.25], [2.0, 0.0, 0.0]])
     diff = P[None] - O[:, None]
-    v = objective_repulsion(diff, np.linalg.norm(diff, axis=2), 0.5)
+    v = point_repulsion(diff, np.linalg.norm(diff, axis=2), 0.5)
     np.testing.assert_allclose(v, [[0, 0, (4.0 - 2.0) ** 2], [0, 0, 0]])
 
 
 def _geometry(rng: np.random.Generator):
-    cyl = Cylinders(np.array([[3.0, 2.0]]), np.array([0.5]))
+    cyl = VerticalCylinders(np.array([[3.0, 2.0]]), np.array([0.5]))
     O = np.array([[1.0, 0.0, 0.0], [4.0, -2.0, 4.0]])
     P = np.column_stack([rng.uniform(-4, 9, 4000), rng.uniform(-6, 10, 4000),
                          rng.uniform(0, 5, 4000)])
@@ -120,7 +131,7 @@ def test_shadow_field_pushes_out_of_the_shadow(rng: np.random.Generator) -> None
 
 
 def test_line_of_sight() -> None:
-    cyl = Cylinders(np.array([[0.0, 0.0]]), np.array([1.0]))
+    cyl = VerticalCylinders(np.array([[0.0, 0.0]]), np.array([1.0]))
     O = np.array([[-3.0, 0.0, 0.0]])
     P = np.array([[3.0, 0.0, 5.0], [3.0, 3.0, 0.0], [-2.0, 0.0, 0.0]])
-    assert line_of_sight(P, O, cyl)[:, 0].tolist() == [False, True, True]
+    assert line_of_sight(P, O, Obstacles([cyl]))[:, 0].tolist() == [False, True, True]

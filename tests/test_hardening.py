@@ -13,34 +13,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import SCENARIOS, make_doc
+from cases import ALL, EXTRA, VALID
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
-from test_scenario import CATALOGUE, VALID, rep
 
 import capswarm_qp as cq
 from capswarm_qp.backends.pinv import solve_pinv
-from capswarm_qp.cli import main
-from capswarm_qp.geometry import min_pair_distance
+from capswarm_qp.geometry.neighbours import min_pair_distance
+from capswarm_qp.interfaces.cli import main
 from capswarm_qp.step import StepBuilder
-
-EXTRA = [
-    ("zero unit radius", rep("max_speed = 1.0", "max_speed = 1.0\nradius = 0.0"),
-     "units[0].radius", "> 0"),
-    ("negative obstacle radius", rep("radius = 0.5", "radius = -0.5"), "obstacles[0].radius",
-     "> 0"),
-    ("infinite coordinate", rep("position = [1.0, 4.0, 1.0]", "position = [1.0, inf, 1.0]"),
-     "units[0].position[1]", "finite"),
-    ("missing obstacle type", rep('type = "cylinder"\n', ""), "obstacles[0].type", "missing"),
-    ("unknown capability key", rep("M = 2.0", "M = 2.0\nN = 3"), "capability.N", "unknown key"),
-    ("swarm and units", VALID + '[swarm]\npositions = "p.npy"\n', "swarm", "not both"),
-    ("generate and units", VALID + "[generate]\nn_units = 3\nn_objectives = 1\n", "units",
-     "together with [generate]"),
-    ("npy missing", VALID.replace("[[units]]\nposition = [1.0, 4.0, 1.0]\nmax_speed = 1.0\n", "")
-     .replace("[[units]]\nposition = [2.0, 5.0, 2.0]\nmax_speed = 1.0\n",
-              '[swarm]\npositions = "absent.npy"\n'), "swarm.positions", "file not found"),
-]
-ALL = CATALOGUE + EXTRA
+from capswarm_qp.testing import make_doc
 
 
 @pytest.mark.parametrize(("case", "text", "key", "message"), EXTRA, ids=[c[0] for c in EXTRA])
@@ -94,10 +76,11 @@ def test_npy_of_the_wrong_shape(tmp_path: Path, capsys: pytest.CaptureFixture[st
     (["--dt", "nan"], "dt must be a finite number"),
     (["--duration", "0"], "duration must be a finite number"),
 ])
-def test_bad_options_at_the_command_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+def test_bad_options_at_the_command_line(scenarios_dir: Path, tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str],
                                          args: list[str], needle: str) -> None:
     try:
-        code = main(["run", str(SCENARIOS / "example_1.toml"), "--out", str(tmp_path / "o"),
+        code = main(["run", str(scenarios_dir / "example_1.toml"), "--out", str(tmp_path / "o"),
                      "--no-progress", *args])
     except SystemExit as exc:  # argparse's own errors exit 2 as well
         code = int(exc.code or 0)
@@ -145,8 +128,8 @@ def test_unit_at_an_objective_during_a_run() -> None:
     assert np.all(np.isfinite(sol.qdot)) and np.linalg.norm(sol.qdot[0]) > 0
 
 
-def test_coincident_units_during_a_run() -> None:
-    sc = cq.load_scenario(SCENARIOS / "example_1.toml")
+def test_coincident_units_during_a_run(scenarios_dir: Path) -> None:
+    sc = cq.load_scenario(scenarios_dir / "example_1.toml")
     P = sc.initial_positions.copy()
     P[1] = P[0]
     for backend in ("pinv", "qp"):
@@ -236,8 +219,8 @@ def test_property_qp_distances_hold_from_any_start_outside_d_safe(seed: int, n: 
 
 
 # ------------------------------------------------------------------ faults and files
-def test_solver_time_limit_falls_back(monkeypatch: pytest.MonkeyPatch) -> None:
-    sc = cq.load_scenario(SCENARIOS / "example_3b.toml")
+def test_solver_time_limit_falls_back(scenarios_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    sc = cq.load_scenario(scenarios_dir / "example_3b.toml")
     res = cq.simulate(sc, backend="qp", solver="clarabel", time_limit=1e-7, duration=0.2)
     stages = res.diagnostics["stage"]
     assert np.all(np.isfinite(res.velocities))
@@ -245,10 +228,10 @@ def test_solver_time_limit_falls_back(monkeypatch: pytest.MonkeyPatch) -> None:
     assert np.any(stages == 5)
 
 
-def test_interrupted_run_saves_a_partial_result(tmp_path: Path) -> None:
+def test_interrupted_run_saves_a_partial_result(scenarios_dir: Path, tmp_path: Path) -> None:
     out = tmp_path / "o"
     proc = subprocess.Popen([sys.executable, "-m", "capswarm_qp", "run",
-                             str(SCENARIOS / "example_3b.toml"), "--out", str(out),
+                             str(scenarios_dir / "example_3b.toml"), "--out", str(out),
                              "--no-progress", "--duration", "600"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             # a shell without job control starts background jobs with
@@ -306,8 +289,9 @@ def test_weighted_closed_form_on_a_singular_gram_does_not_raise() -> None:
 @pytest.mark.parametrize("opts", [{"objective_rho": 0.0}, {"obstacle_rho": 0.0}, {"K": 0.0},
                                   {"rcond": 0.0}, {"speed_tolerance": 5.0},
                                   {"promote_ratio": 2.0}])
-def test_option_overrides_follow_the_loader_rules(opts: dict[str, float]) -> None:
-    sc = cq.load_scenario(SCENARIOS / "example_3a.toml")
+def test_option_overrides_follow_the_loader_rules(scenarios_dir: Path,
+                                                  opts: dict[str, float]) -> None:
+    sc = cq.load_scenario(scenarios_dir / "example_3a.toml")
     with pytest.raises(cq.OptionError):
         cq.simulate(sc, duration=0.05, **opts)
 
@@ -316,29 +300,30 @@ def test_option_overrides_follow_the_loader_rules(opts: dict[str, float]) -> Non
     ({"solver": "daqp", "time_limit": 0.1}, "time_limit"),
     ({"solver": "dual-newton", "tolerance": 1e-8}, "tolerance"),
 ])
-def test_options_a_solver_cannot_honour_are_refused(opts: dict[str, object],
+def test_options_a_solver_cannot_honour_are_refused(scenarios_dir: Path, opts: dict[str, object],
                                                    match: str) -> None:
-    sc = cq.load_scenario(SCENARIOS / "example_1.toml")
+    sc = cq.load_scenario(scenarios_dir / "example_1.toml")
     with pytest.raises(cq.OptionError, match=match):
         cq.Controller(sc, backend="qp", **opts)
 
 
-def test_runs_too_large_to_allocate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    sc = cq.load_scenario(SCENARIOS / "example_1.toml")
+def test_runs_too_large_to_allocate(scenarios_dir: Path, tmp_path: Path,
+                                    capsys: pytest.CaptureFixture[str]) -> None:
+    sc = cq.load_scenario(scenarios_dir / "example_1.toml")
     with pytest.raises(cq.OptionError, match="GB of result arrays"):
         cq.simulate(sc, dt=1e-300)
-    assert main(["run", str(SCENARIOS / "example_1.toml"), "--duration", "1e300",
+    assert main(["run", str(scenarios_dir / "example_1.toml"), "--duration", "1e300",
                  "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "GB of result arrays" in err and "Traceback" not in err
 
 
-def test_unusable_out_folder_fails_before_the_run(tmp_path: Path,
+def test_unusable_out_folder_fails_before_the_run(scenarios_dir: Path, tmp_path: Path,
                                                   capsys: pytest.CaptureFixture[str]) -> None:
     afile = tmp_path / "afile"
     afile.write_text("")
     t0 = time.perf_counter()
-    assert main(["run", str(SCENARIOS / "example_1.toml"), "--out", str(afile),
+    assert main(["run", str(scenarios_dir / "example_1.toml"), "--out", str(afile),
                  "--no-progress"]) == 2
     assert time.perf_counter() - t0 < 2.0  # before the 6,000 steps, not after
     assert "--out" in capsys.readouterr().err

@@ -4,19 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import bind_cones, make_doc, random_positions
 
 import capswarm_qp as cq
 from capswarm_qp.backends.pinv import solve_pinv
 from capswarm_qp.step import build_step
-
-
-def dense_reference(problem: cq.StepProblem) -> np.ndarray:
-    """J^+ task + (I - J^+ J) u with numpy's SVD pseudoinverse (tests only)."""
-    J = problem.J
-    Jp = np.linalg.pinv(J)
-    u = problem.u.reshape(-1)
-    return (Jp @ problem.task + (np.eye(J.shape[1]) - Jp @ J) @ u).reshape(-1, 3)
+from capswarm_qp.testing import bind_cones, dense_reference, make_doc, random_positions
 
 
 def random_problem(rng: np.random.Generator, n: int, m: int, vmax: float = 1e6,

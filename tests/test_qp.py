@@ -3,41 +3,23 @@ distance constraints from FCL geometry, fallbacks."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
-from conftest import bind_cones, make_doc, random_positions
 
 import capswarm_qp as cq
-from capswarm_qp.backends import qp as qpmod
 from capswarm_qp.backends.pinv import solve_pinv
-from capswarm_qp.distance import DistanceModel, DistanceRows
+from capswarm_qp.backends.qp.residuals import QPSolution
+from capswarm_qp.backends.qp.solvers.clarabel_ import ClarabelAdapter
+from capswarm_qp.backends.qp.solvers.osqp_ import OsqpAdapter
+from capswarm_qp.backends.row_space import RowSpace
+from capswarm_qp.geometry.distance import DistanceModel, DistanceRows
+from capswarm_qp.geometry.neighbours import min_pair_distance
 from capswarm_qp.step import StepBuilder
+from capswarm_qp.testing import Family, binding_problems, dense_start, infeasible_problems, make_doc
 
 QP_SOLVERS = ["osqp"] + [s for s in cq.available_solvers() if s.startswith("qpsolvers:")]
-
-
-def free_problems(count: int, seed: int = 7):
-    """Step problems with nothing active: limits far above the demand and no pair within
-    the detection distance; a random secondary vector exercises the null space."""
-    rng = np.random.default_rng(seed)
-    out = []
-    while len(out) < count:
-        n, m = int(rng.integers(2, 8)), int(rng.integers(1, 4))
-        P = random_positions(rng, n, scale=4.0, min_sep=1.4)
-        O = rng.uniform(-4, 4, (m, 3))
-        if np.linalg.norm(P[:, None] - O[None], axis=2).min() < 1.4:
-            continue
-        doc = make_doc(P, O, [float(v) for v in rng.uniform(0.2, 1.5, m)],
-                       defaults={"max_speed": 1e6})
-        sc = cq.scenario_from_dict(doc)
-        prob = StepBuilder(sc, distance_rows=True).build(P, 0.0)
-        assert prob.rows is not None and prob.rows.count == 0
-        prob.u = rng.normal(size=(n, 3))
-        out.append((sc, prob))
-    return out
-
-
-FREE = free_problems(200)
 
 
 def qp_solve(sc: cq.Scenario, prob: cq.StepProblem, **opts: object) -> cq.StepSolution:
@@ -46,9 +28,9 @@ def qp_solve(sc: cq.Scenario, prob: cq.StepProblem, **opts: object) -> cq.StepSo
 
 
 @pytest.mark.parametrize("solver", ["clarabel", "cvxpy"])
-def test_strict_equals_pinv_when_nothing_active_exact(solver: str) -> None:
+def test_strict_equals_pinv_when_nothing_active_exact(free_family: Family, solver: str) -> None:
     worst = 0.0
-    for sc, prob in FREE:
+    for sc, prob in free_family:
         ref = solve_pinv(prob, sc.controller)
         assert ref.iterations == 0
         sol = qp_solve(sc, prob, solver=solver)
@@ -58,9 +40,10 @@ def test_strict_equals_pinv_when_nothing_active_exact(solver: str) -> None:
 
 
 @pytest.mark.parametrize("solver", QP_SOLVERS)
-def test_strict_equals_pinv_when_nothing_active_qpsolvers(solver: str) -> None:
+def test_strict_equals_pinv_when_nothing_active_qpsolvers(free_family: Family,
+                                                          solver: str) -> None:
     worst = 0.0
-    for sc, prob in FREE:
+    for sc, prob in free_family:
         ref = solve_pinv(prob, sc.controller)
         sol = qp_solve(sc, prob, solver=solver)
         assert sol.solver == solver and sol.fallbacks == 0, sol.events
@@ -68,16 +51,16 @@ def test_strict_equals_pinv_when_nothing_active_qpsolvers(solver: str) -> None:
     assert worst <= 1e-5
 
 
-def test_shortcut_returns_the_closed_form_without_a_solver() -> None:
-    sc, prob = FREE[0]
+def test_shortcut_returns_the_closed_form_without_a_solver(free_family: Family) -> None:
+    sc, prob = free_family[0]
     sol = cq.Controller(sc, backend="qp").solve(prob)
     assert sol.stage == "closed_form"
     np.testing.assert_array_equal(sol.qdot, solve_pinv(prob, sc.controller).qdot)
 
 
-def test_weighted_equals_its_closed_form() -> None:
+def test_weighted_equals_its_closed_form(free_family: Family) -> None:
     worst = 0.0
-    for sc, prob in FREE[:60]:
+    for sc, prob in free_family[:60]:
         w = 1e4
         J, task, u = prob.J, prob.task, prob.u.reshape(-1)
         ref = np.linalg.solve(np.eye(J.shape[1]) + w * J.T @ J, u + w * J.T @ task)
@@ -85,23 +68,6 @@ def test_weighted_equals_its_closed_form() -> None:
         assert sol.stage == "weighted" and sol.solver == "clarabel"
         worst = max(worst, float(np.abs(sol.qdot.reshape(-1) - ref).max()))
     assert worst <= 1e-7
-
-
-def binding_problems(count: int, seed: int = 11):
-    """Feasible problems whose paper command qdot^d exceeds the limits."""
-    rng = np.random.default_rng(seed)
-    out = []
-    while len(out) < count:
-        n, m = int(rng.integers(4, 10)), int(rng.integers(1, 4))
-        P = random_positions(rng, n, scale=3.0, min_sep=1.4)
-        O = rng.uniform(-3, 3, (m, 3))
-        if np.linalg.norm(P[:, None] - O[None], axis=2).min() < 1.4:
-            continue
-        sc = cq.scenario_from_dict(make_doc(P, O, [float(v) for v in rng.uniform(0.2, 1.5, m)]))
-        prob = StepBuilder(sc).build(P, 0.0)
-        bind_cones(prob, rng, 5.0)
-        out.append((sc, prob))
-    return out
 
 
 def test_cross_check_with_binding_cones() -> None:
@@ -114,8 +80,6 @@ def test_cross_check_with_binding_cones() -> None:
         qd = solve_pinv(prob, settings.__class__(**{**settings.__dict__,
                                                     "max_iterations": 0})).qdot
         # the unclipped paper command: eq. 9 before any correction
-        from capswarm_qp.linalg import RowSpace
-
         rs = RowSpace(prob.J)
         qd = (rs.pinv(prob.task) + rs.project(prob.u.reshape(-1))).reshape(-1, 3)
         ex = cq.Controller(sc, backend="qp", solver="clarabel").solve(prob)
@@ -131,16 +95,16 @@ def test_cross_check_with_binding_cones() -> None:
     assert max(gaps) > 1e-3  # the iterative correction is measurably suboptimal somewhere
 
 
-def _example_3b_states(step_every: int = 100):
-    sc = cq.load_scenario(__import__("conftest").SCENARIOS / "example_3b.toml")
+def _example_3b_states(scenarios_dir: Path, step_every: int = 100):
+    sc = cq.load_scenario(scenarios_dir / "example_3b.toml")
     res = cq.simulate(sc, duration=30.0)
     builder = StepBuilder(sc)
     return sc, [builder.build(res.positions[k], res.t[k])
                 for k in range(0, res.n_steps, step_every)]
 
 
-def test_example_3b_exact_against_iterative() -> None:
-    sc, problems = _example_3b_states()
+def test_example_3b_exact_against_iterative(scenarios_dir: Path) -> None:
+    sc, problems = _example_3b_states(scenarios_dir)
     ctrl = cq.Controller(sc, backend="qp", distance_constraints=False)
     infeasible = 0
     for prob in problems:
@@ -157,21 +121,6 @@ def test_example_3b_exact_against_iterative() -> None:
     assert infeasible >= 1  # Example 3b's first seconds
 
 
-def infeasible_problems(count: int, seed: int = 3):
-    """Problems whose task (Vd = 3 per objective at 0.01 m/s) cannot be met."""
-    rng = np.random.default_rng(seed)
-    out = []
-    while len(out) < count:
-        n, m = int(rng.integers(3, 7)), int(rng.integers(1, 3))
-        P = random_positions(rng, n, scale=3.0, min_sep=1.4)
-        O = rng.uniform(-3, 3, (m, 3))
-        if np.linalg.norm(P[:, None] - O[None], axis=2).min() < 1.4:
-            continue
-        sc = cq.scenario_from_dict(make_doc(P, O, [3.0] * m, defaults={"max_speed": 0.01}))
-        out.append((sc, StepBuilder(sc).build(P, 0.0)))
-    return out
-
-
 def test_infeasible_task_least_squares() -> None:
     for sc, prob in infeasible_problems(30):
         it = solve_pinv(prob, sc.controller)
@@ -186,7 +135,7 @@ def test_fcl_rows_match_closed_form(rng: np.random.Generator) -> None:
                    obstacles=[{"type": "cylinder", "center": [0.0, 0.0], "radius": 0.7},
                               {"type": "cylinder", "center": [2.5, 0.3], "radius": 0.4}])
     sc = cq.scenario_from_dict(doc)
-    model = DistanceModel(sc)
+    model = DistanceModel(sc.radius, sc.max_speed, sc.obstacles, sc.safety)
     P = np.column_stack([rng.uniform(-2, 4, 400), rng.uniform(-2, 2, 400),
                          rng.uniform(-3, 3, 400)])
     r = sc.radius[0]
@@ -195,7 +144,8 @@ def test_fcl_rows_match_closed_form(rng: np.random.Generator) -> None:
     rows = model._obstacle_rows(P)
     assert rows is not None
     ii, _, _, cc, normal, gap = rows
-    centers, radii = sc.obstacles.centers[cc], sc.obstacles.radii[cc]
+    cylinders = sc.obstacles.groups[0]
+    centers, radii = cylinders.centers[cc], cylinders.radii[cc]
     rel = P[ii, :2] - centers
     dist = np.hypot(rel[:, 0], rel[:, 1])
     np.testing.assert_allclose(gap, dist - radii - r, atol=1e-9)
@@ -225,23 +175,7 @@ def test_rows_and_bounded_slack() -> None:
     assert rows.values(sol.qdot)[k] >= -1e-9  # separation not decreasing
 
 
-def dense_start() -> cq.Scenario:
-    """20 units packed 0.255 m apart (surface gaps 0.055 m, just outside d_safe = 0.05)
-    beside the cylinder, objectives beyond it. The pinv law's fields let gaps fall to
-    0.039 m from this start; the distance rows must not."""
-    sp = 0.255
-    xs, ys, zs = np.meshgrid(-1.0 - sp * np.arange(4), sp * (np.arange(5) - 2), [1.0],
-                             indexing="ij")
-    P = np.column_stack([xs.ravel(), ys.ravel(), zs.ravel()])
-    O = np.array([[3.0, 1.0, 1.0], [3.0, -1.0, 1.0]])
-    doc = make_doc(P, O, [2.0, 2.0], sim={"duration": 8.0},
-                   obstacles=[{"type": "cylinder", "center": [-0.3, 0.0], "radius": 0.5}])
-    return cq.scenario_from_dict(doc)
-
-
 def surface_gaps(sc: cq.Scenario, res: cq.Result) -> tuple[float, float]:
-    from capswarm_qp.geometry import min_pair_distance
-
     r = float(sc.radius.max())
     assert np.all(sc.radius == r)
     unit = min(min_pair_distance(p) for p in res.positions) - 2 * r
@@ -263,22 +197,23 @@ def test_dense_start_no_distance_violation() -> None:
 
 
 @pytest.mark.parametrize("fault", ["raise", "none", "nan"])
-def test_fault_injection_falls_back(monkeypatch: pytest.MonkeyPatch, fault: str) -> None:
+def test_fault_injection_falls_back(scenarios_dir: Path, monkeypatch: pytest.MonkeyPatch,
+                                    fault: str) -> None:
     def broken(self, prog, x0):  # noqa: ANN001
         if fault == "raise":
             raise RuntimeError("injected")
         if fault == "none":
-            return None
-        return np.full(prog.nz, np.nan)
+            return QPSolution(None, "osqp")  # type: ignore[arg-type]
+        return QPSolution(np.full(prog.nz, np.nan), "osqp")
 
-    sc = cq.load_scenario(__import__("conftest").SCENARIOS / "example_3b.toml")
-    monkeypatch.setattr(qpmod.OsqpAdapter, "solve", broken)
+    sc = cq.load_scenario(scenarios_dir / "example_3b.toml")
+    monkeypatch.setattr(OsqpAdapter, "solve", broken)
     res = cq.simulate(sc, backend="qp", solver="osqp", duration=0.5)
     d = res.diagnostics
     assert np.all(d["fallbacks"][d["stage"] >= 2] >= 1)  # every solve fell back to clarabel
     assert np.all(np.isfinite(res.velocities))
     # and with every solver broken: the pinv law, recorded, and the run completes
-    monkeypatch.setattr(qpmod.ClarabelAdapter, "solve", broken)
+    monkeypatch.setattr(ClarabelAdapter, "solve", broken)
     res = cq.simulate(sc, backend="qp", solver="osqp", duration=0.5)
     stages = res.diagnostics["stage"]
     assert np.any(stages == 5) and np.all(np.isfinite(res.velocities))
@@ -287,18 +222,18 @@ def test_fault_injection_falls_back(monkeypatch: pytest.MonkeyPatch, fault: str)
 
 @pytest.mark.parametrize(("opts", "match"), [
     ({"solver": "nope"}, "is unknown"),
-    ({"formulation": "lexi"}, "unknown formulation"),
+    ({"formulation": "lexi"}, "unknown value 'lexi'"),
     ({"facets": 3}, "facets"),
     ({"weight": -1.0}, ">= 0|> 0"),
 ])
-def test_bad_qp_options(opts: dict[str, object], match: str) -> None:
-    sc, _ = FREE[0]
+def test_bad_qp_options(free_family: Family, opts: dict[str, object], match: str) -> None:
+    sc, _ = free_family[0]
     with pytest.raises(cq.OptionError, match=match):
         cq.Controller(sc, backend="qp", **opts)
 
 
-def test_qp_option_rejected_on_pinv() -> None:
-    sc, _ = FREE[0]
+def test_qp_option_rejected_on_pinv(free_family: Family) -> None:
+    sc, _ = free_family[0]
     with pytest.raises(cq.OptionError, match="unknown option 'solver'"):
         cq.Controller(sc, backend="pinv", solver="clarabel")
 
@@ -307,7 +242,7 @@ def test_pruned_rows_do_not_change_the_answer() -> None:
     sc = dense_start()
     res = cq.simulate(sc, backend="qp", duration=1.0)
     full = cq.Controller(sc, backend="qp", closed_form_shortcut=False)
-    full.builder.distance.prune = False
+    full.builder.limit("distance").model.prune = False
     pruned = cq.Controller(sc, backend="qp", closed_form_shortcut=False)
     fewer = 0
     for k in range(0, res.n_steps, 10):

@@ -17,10 +17,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ..linalg import RowSpace
-from ..scenario import ControllerSettings
-from ..solution import StepSolution
-from ..step import StepProblem
+from ..enums import Status
+from ..settings import ControllerSettings
+from ..step.problem import StepProblem
+from .row_space import RowSpace
+from .solution import StepSolution
 
 
 def clip_speeds(
@@ -35,7 +36,7 @@ def clip_speeds(
 
 
 def promoted_units(
-    problem: StepProblem, rows: RowSpace, settings: ControllerSettings
+    problem: StepProblem, row_space: RowSpace, settings: ControllerSettings
 ) -> NDArray[np.intp]:
     """Units whose avoidance must become primary this step.
 
@@ -52,7 +53,7 @@ def promoted_units(
     n = problem.n
     Jc = problem.J.reshape(problem.m, n, 3)[:, cand, :]
     W = np.einsum("mca,ca->mc", Jc, a[cand])  # (m, candidates)
-    kept = norm2[cand] - np.einsum("mc,mc->c", W, rows.solve(W))
+    kept = norm2[cand] - np.einsum("mc,mc->c", W, row_space.solve(W))
     ratio = np.sqrt(np.clip(kept, 0.0, None) / norm2[cand])
     return cand[ratio < settings.promote_ratio]
 
@@ -71,15 +72,15 @@ def solve_pinv(problem: StepProblem, settings: ControllerSettings) -> StepSoluti
     J, task = problem.J, problem.task
     vmax = problem.max_speed
     u = problem.u.reshape(-1).copy()
-    rows = RowSpace(J, settings.rcond)
+    row_space = RowSpace(J, settings.rcond)
 
     unorm = float(np.linalg.norm(u))
-    null_ratio = float(np.linalg.norm(rows.project(u)) / unorm) if unorm > 0 else 1.0
+    null_ratio = float(np.linalg.norm(row_space.project(u)) / unorm) if unorm > 0 else 1.0
 
     promoted = np.zeros(0, dtype=np.intp)
-    J_eff, task_eff, rows_eff = J, task, rows
+    J_eff, task_eff, row_space_eff = J, task, row_space
     if settings.promote and m:
-        promoted = promoted_units(problem, rows, settings)
+        promoted = promoted_units(problem, row_space, settings)
         if promoted.size:
             # Task-priority swap: the promoted units follow their avoidance vector (within
             # their limits); the coverage task is met by the others, in the null space of
@@ -89,11 +90,11 @@ def solve_pinv(problem: StepProblem, settings: ControllerSettings) -> StepSoluti
             task_eff = task - np.einsum("mpa,pa->m", J3[:, promoted, :], x_p)
             J3[:, promoted, :] = 0.0
             J_eff = J3.reshape(m, 3 * n)
-            rows_eff = RowSpace(J_eff, settings.rcond)
+            row_space_eff = RowSpace(J_eff, settings.rcond)
             u3 = u.reshape(n, 3)
             u3[promoted] = x_p
 
-    qdot = rows_eff.pinv(task_eff) + rows_eff.project(u) if m else u
+    qdot = row_space_eff.pinv(task_eff) + row_space_eff.project(u) if m else u
     q3 = qdot.reshape(n, 3)
 
     limit = vmax * (1.0 + settings.speed_tolerance)
@@ -108,19 +109,30 @@ def solve_pinv(problem: StepProblem, settings: ControllerSettings) -> StepSoluti
             break
         # v_corr = clip(qdot) - qdot, unit by unit; then qdot += N v_corr
         shrink = vmax / np.maximum(speed, vmax) - 1.0
-        qdot = qdot + rows_eff.project((q3 * shrink[:, None]).reshape(-1))
+        qdot = qdot + row_space_eff.project((q3 * shrink[:, None]).reshape(-1))
         q3 = qdot.reshape(n, 3)
         iterations += 1
 
     q3, over = clip_speeds(q3, vmax)
     residual = float(np.linalg.norm(J @ q3.reshape(-1) - task)) if m else 0.0
-    status = "ok"
+    status = Status.OK
     if not np.all(np.isfinite(q3)):
         # Never command a non-finite velocity: hold position and report it.
         q3 = np.zeros_like(q3)
-        converged, status = False, "nonfinite"
+        converged, status = False, Status.NONFINITE
     return StepSolution(
         qdot=q3, iterations=iterations, converged=converged, task_residual=residual,
-        null_ratio=null_ratio, promoted=promoted, rank=rows.rank, inverse=rows.method,
+        null_ratio=null_ratio, promoted=promoted, rank=row_space.rank, inverse=row_space.method,
         clipped=bool(over.any()), status=status,
     )
+
+
+class PinvBackend:
+    """The paper's law as a backend (no options beyond the controller settings)."""
+
+    def __init__(self, n: int, settings: ControllerSettings, options: object = None) -> None:
+        self.n = n
+        self.settings = settings
+
+    def solve(self, problem: StepProblem) -> StepSolution:
+        return solve_pinv(problem, self.settings)

@@ -1,0 +1,196 @@
+"""The qp backend: the closed-form shortcut, then the solver chain, then the strict stages.
+
+Formulation document: ``formulations/qp.md``.
+
+Per step:
+
+1. the formulation's closed form (:mod:`.closed_form`); when it meets every constraint it
+   is the provable optimum and no solver runs (``stage = closed_form``);
+2. the program of the formulation (:mod:`.formulations`) goes down the solver chain
+   (``opts.solver`` then ``opts.fallback``): each adapter either declines (outside its
+   scope), fails, or answers; every answer is checked by :func:`.residuals.check`;
+3. strict only: when J x = task cannot be met (every adapter declined or failed stage 2),
+   stage 1 finds the least task residual the limits allow and stage 2 runs again on the
+   set of best-residual commands;
+4. when the chain has nothing left: the paper's law with the radial clip
+   (``stage = fallback_pinv``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ...enums import Formulation, Stage, Status
+from ...errors import OptionError, SolveFailure
+from ...geometry.distance import DistanceRows
+from ...settings import ControllerSettings, QPOptions
+from ...step.problem import StepProblem
+from ..pinv import clip_speeds, solve_pinv
+from ..row_space import RowSpace
+from ..solution import StepSolution
+from .closed_form import closed_form, meets_constraints
+from .formulations import stage1_program, stage2_program, weighted_program
+from .program import Program
+from .residuals import QPSolution, check
+from .solvers import Declined, SolverAdapter, make_chain
+
+
+class QPBackend:
+    """Solves step problems as optimisation problems (see the module docstring).
+
+    Args:
+        n: Number of units.
+        settings: Controller settings (rcond of the closed form, the pinv fallback).
+        opts: The qp options.
+
+    Raises:
+        OptionError: unknown formulation or solver, or an option a solver cannot honour.
+    """
+
+    def __init__(self, n: int, settings: ControllerSettings, opts: QPOptions) -> None:
+        if opts.formulation not in tuple(Formulation):
+            raise OptionError(f"unknown formulation {opts.formulation!r} (expected one of: "
+                              f"{', '.join(Formulation)})")
+        self.n = n
+        self.settings = settings
+        self.opts = opts
+        self.formulation = Formulation(opts.formulation)
+        self.chain: list[SolverAdapter] = make_chain(opts, n)
+        self._last: NDArray[np.float64] | None = None
+        self._inside_balls = False
+
+    # -- one program down the chain ------------------------------------------------
+    def _solve(self, prog_for: Callable[[SolverAdapter], Program], sol: StepSolution,
+               x0: NDArray[np.float64] | None) -> QPSolution:
+        """The first adapter's checked answer; records declines and failures."""
+        failures = 0
+        for adapter in self.chain:
+            prog = prog_for(adapter)
+            why = adapter.accepts(prog)
+            if why is not None:
+                sol.events.append(f"{adapter.name}: {why}")
+                continue
+            try:
+                answer = adapter.solve(prog, x0)
+                check(prog, answer, self.opts.check_tolerance)
+            except Declined as exc:
+                sol.events.append(f"{adapter.name}: {exc}")
+                continue
+            except SolveFailure as exc:
+                failures += 1
+                sol.events.append(f"{adapter.name}: {exc}")
+                sol.fallbacks = max(sol.fallbacks, failures)
+                continue
+            except Exception as exc:  # a solver that raises anything at all
+                failures += 1
+                sol.events.append(f"{adapter.name} raised {type(exc).__name__}: {exc}")
+                sol.fallbacks = max(sol.fallbacks, failures)
+                continue
+            sol.solver = adapter.name
+            sol.iterations = answer.iterations
+            sol.events.extend(answer.events)
+            self._inside_balls = adapter.inside_balls
+            return answer
+        raise SolveFailure("; ".join(sol.events))
+
+    # -- the step ------------------------------------------------------------------
+    def solve(self, problem: StepProblem, rows: DistanceRows | None = None) -> StepSolution:
+        """Solve one step with the problem's distance rows (or ``rows``); never raises for
+        a numerical failure (see the module docstring)."""
+        opts = self.opts
+        n = problem.n
+        if rows is None:
+            rows = problem.rows if problem.rows is not None else DistanceRows.empty()
+        if not opts.distance_constraints:
+            rows = DistanceRows.empty()
+        sol = StepSolution(qdot=np.zeros((n, 3)), rows=rows.count)
+        row_space = RowSpace(problem.J, self.settings.rcond)
+        sol.rank, sol.inverse = row_space.rank, row_space.method
+        u = problem.u.reshape(-1)
+        unorm = float(np.linalg.norm(u))
+        sol.null_ratio = (float(np.linalg.norm(row_space.project(u)) / unorm) if unorm > 0
+                          else 1.0)
+
+        cf = closed_form(problem, row_space, self.formulation, opts.weight)
+        if cf.note:
+            sol.events.append(cf.note)
+        if (opts.closed_form_shortcut and cf.exact_task
+                and meets_constraints(cf.qdot, problem.max_speed, rows)):
+            sol.qdot, sol.stage, sol.solver = cf.qdot, Stage.CLOSED_FORM, "closed_form"
+            sol.task_residual = float(np.linalg.norm(problem.J @ cf.qdot.reshape(-1)
+                                                     - problem.task))
+            self._last = None
+            return sol
+
+        self._inside_balls = False
+        try:
+            answer = self._solve_formulation(problem, rows, sol)
+        except SolveFailure:
+            return self._fallback(problem, sol, rows)
+        z = answer.z
+        x3 = z[: 3 * n].reshape(n, 3)
+        if not self._inside_balls:
+            # remove the solver's tolerance-level cone excess (<= check_tolerance)
+            x3, _ = clip_speeds(x3, problem.max_speed)
+        sol.qdot = x3
+        sol.task_residual = float(np.linalg.norm(problem.J @ x3.reshape(-1) - problem.task))
+        relax = np.flatnonzero(rows.bound > 0.0)
+        if relax.size:
+            slack = np.maximum(rows.bound[relax] - rows.values(x3)[relax], 0.0)
+            sol.relaxed = int((slack > 1e-9).sum())
+            sol.max_relaxation = float(slack.max(initial=0.0))
+        self._last = z
+        return sol
+
+    def _fallback(self, problem: StepProblem, sol: StepSolution, rows: DistanceRows
+                  ) -> StepSolution:
+        """Every solver of the chain failed: the paper's law with the radial clip."""
+        fb = solve_pinv(problem, self.settings)
+        fb.events = sol.events + ["fallback: pinv law with radial clip"]
+        fb.stage, fb.solver, fb.rows = Stage.FALLBACK_PINV, "pinv", rows.count
+        fb.fallbacks = len(self.chain) + 1
+        fb.status = Status.FALLBACK if fb.status == Status.OK else Status.FALLBACK_NONFINITE
+        self._last = None
+        for adapter in self.chain:
+            adapter.reset()
+        return fb
+
+    def _solve_formulation(self, problem: StepProblem, rows: DistanceRows,
+                           sol: StepSolution) -> QPSolution:
+        opts = self.opts
+        if self.formulation == Formulation.WEIGHTED:
+            sol.stage = Stage.WEIGHTED
+            prog = weighted_program(problem, rows, opts)
+            return self._solve(lambda adapter: prog, sol, self._last)
+        # strict: stage 2 with J x = task first
+        sol.stage = Stage.STAGE2
+        prog2 = stage2_program(problem, rows, opts)
+        try:
+            return self._solve(lambda adapter: prog2, sol, self._last)
+        except SolveFailure:
+            pass
+        # the task is not attainable (or every solver failed): stage 1, then stage 2 on
+        # the set of best-residual commands
+        sol.events.append("stage 2 with J x = task failed: stage 1")
+        sol.fallbacks = 0  # expected when the task is unattainable: not a solver failure
+        sol.stage = Stage.STAGE1_2
+        prog1 = stage1_program(problem, rows, opts)
+        answer1 = self._solve(lambda adapter: prog1, sol, None)
+        x1 = answer1.z[: prog1.nx]
+        r1 = float(np.linalg.norm(problem.J @ x1 - problem.task))
+        stage1 = (sol.solver, sol.iterations)
+
+        def stage2_pinned(adapter: SolverAdapter) -> Program:
+            if adapter.residual_cone:
+                return stage2_program(problem, rows, opts, residual=r1 * (1 + 1e-9) + 1e-12)
+            return stage2_program(problem, rows, opts, task=problem.J @ x1)
+
+        try:
+            return self._solve(stage2_pinned, sol, None)
+        except SolveFailure:
+            sol.events.append("stage 2 after stage 1 failed: stage 1 answer used")
+            sol.solver, sol.iterations = stage1
+            return QPSolution(np.concatenate([x1, answer1.z[prog1.nx + prog1.ne:]]), stage1[0])

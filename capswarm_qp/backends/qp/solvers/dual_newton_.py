@@ -1,0 +1,86 @@
+"""The exact speed-ball projection by dual semismooth Newton as a solver of the chain.
+
+Formulation document: ``formulations/dual_newton.md``. It solves strict stage 2 and the
+weighted program, with distance rows through an active-set loop, warm-started from the
+previous step's multipliers. It declines (the chain goes on, no failure counted) stage 1
+and the stage 2 that follows it, rows that start inside d_safe (they need slacks) and a
+task the limits cannot meet (detected from the diverging multipliers).
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ....enums import ProgramKind
+from ....errors import SolveFailure
+from ....settings import QPOptions
+from ..dual_newton import DualNewtonResult, solve_dual_newton, solve_dual_newton_rows
+from ..program import Program
+from ..residuals import QPSolution
+from .base import Declined, SolverAdapter
+
+
+class DualNewtonAdapter(SolverAdapter):
+    """Semismooth Newton on the m-dimensional dual; exact balls, warm-started."""
+
+    name = "dual-newton"
+    module: ClassVar[str] = "numpy"
+    exact_cones: ClassVar[bool] = True
+    settable_tolerance: ClassVar[bool] = False  # stops at |grad| <= 1e-12 (relative)
+    warm_start: ClassVar[bool] = True
+    inside_balls: ClassVar[bool] = True
+    kinds: ClassVar[frozenset[ProgramKind]] = frozenset({ProgramKind.STAGE2,
+                                                        ProgramKind.WEIGHTED})
+
+    def __init__(self, opts: QPOptions, n: int) -> None:
+        super().__init__(opts, n)
+        self._lam: NDArray[np.float64] | None = None
+
+    def accepts(self, prog: Program) -> str | None:
+        why = super().accepts(prog)
+        if why is None and prog.ns:
+            why = "rows inside d_safe need slacks"
+        if why is None and prog.after_stage1:
+            why = "stage 2 after stage 1 goes to a solver with a residual cone"
+        return why
+
+    def reset(self) -> None:
+        self._lam = None
+
+    def solve(self, prog: Program, x0: NDArray[np.float64] | None) -> QPSolution:
+        weight = prog.weight
+        events: list[str] = []
+        try:
+            res: DualNewtonResult
+            if prog.rows.count:
+                rr = solve_dual_newton_rows(prog.J, prog.task, prog.u, prog.vmax, prog.rows,
+                                            lam0=self._lam, weight=weight)
+                res = rr.result
+                if not rr.converged:
+                    self._lam = None
+                    raise Declined(f"active set on {prog.rows.count} rows did not settle in "
+                                   f"{rr.outer} rounds")
+                events.append(f"dual-newton: {rr.active.size} of {prog.rows.count} rows "
+                              f"active ({rr.outer} rounds)")
+                res.lam = res.lam[: prog.J.shape[0]]
+            else:
+                res = solve_dual_newton(prog.J, prog.task, prog.u, prog.vmax,
+                                        lam0=self._lam, weight=weight)
+        except SolveFailure:
+            raise
+        except Exception as exc:  # never let a numerical failure escape the step
+            self._lam = None
+            raise SolveFailure(f"raised {type(exc).__name__}: {exc}") from None
+        if res.infeasible:
+            self._lam = None
+            raise Declined(f"task unattainable under the limits after {res.iterations} steps")
+        if not (res.converged and np.all(np.isfinite(res.x))):
+            self._lam = None
+            raise SolveFailure(f"no convergence after {res.iterations} steps")
+        self._lam = res.lam
+        x = res.x.reshape(-1)
+        z = x if prog.ne == 0 else np.concatenate([x, prog.J @ x - prog.task])
+        return QPSolution(z, self.name, iterations=res.iterations, events=events)

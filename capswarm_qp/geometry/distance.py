@@ -1,0 +1,188 @@
+"""Distance constraints of the qp backend: one linear row per close pair, from geometry.
+
+Formulation document: ``formulations/qp.md`` (section "Distance constraints").
+
+Unit bodies are spheres (per-unit radius), objectives keep-out spheres
+(``safety.objective_radius``), obstacles python-fcl objects. For every pair whose surface
+gap d is below ``safety.detection`` one row of a first-order control barrier function for
+the holonomic model:
+
+    n . (qdot_i - qdot_j) >= -gamma (d - d_safe)      unit i, unit j
+    n . qdot_i            >= -gamma (d - d_safe)      unit i, obstacle or objective
+
+with n the unit normal from the other body to unit i (the gradient of d). A row whose
+right-hand side is below -(vmax_i + vmax_j) cannot bind under the speed cones and is left
+out (provably inactive: the answer is the same with or without it).
+
+Sphere-sphere pairs (unit-unit from a KD-tree, unit-objective from the coverage distances)
+use the exact closed form, vectorised. Unit-obstacle pairs go through python-fcl in
+unsigned mode (``../shared/notes/python-fcl.md``: signed mode is inaccurate and can abort
+the process): a vectorised closed-form bound picks the candidate pairs, FCL gives the gap
+and the witness point w on the obstacle, and n = (c - w) / |c - w| for the unit centre c.
+FCL reports -1 on penetration; the gap and normal then come from the closed form.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+from numpy.typing import NDArray
+
+from ..settings import SafetySettings
+from .neighbours import neighbour_pairs
+from .obstacles import Obstacles
+
+KIND_UNIT, KIND_OBSTACLE, KIND_OBJECTIVE = 0, 1, 2
+
+
+@dataclass
+class DistanceRows:
+    """Rows ``normal . (qdot_i - qdot_j) >= bound`` (j = -1: no second unit).
+
+    Attributes (all of length k): ``i``, ``j`` unit indices; ``kind`` (0 unit, 1 obstacle,
+    2 objective) and ``other`` (index of the other unit, obstacle or objective);
+    ``normal`` ``(k, 3)``; ``gap`` the surface gap d [m]; ``bound`` -gamma (d - d_safe)
+    [m/s]. A row with ``bound > 0`` starts inside d_safe.
+    """
+
+    i: NDArray[np.intp]
+    j: NDArray[np.intp]
+    kind: NDArray[np.int8]
+    other: NDArray[np.intp]
+    normal: NDArray[np.float64]
+    gap: NDArray[np.float64]
+    bound: NDArray[np.float64]
+
+    @property
+    def count(self) -> int:
+        return int(self.i.shape[0])
+
+    @staticmethod
+    def empty() -> DistanceRows:
+        z = np.zeros(0, dtype=np.intp)
+        return DistanceRows(z, z, np.zeros(0, dtype=np.int8), z, np.zeros((0, 3)),
+                            np.zeros(0), np.zeros(0))
+
+    def values(self, qdot: NDArray[np.float64]) -> NDArray[np.float64]:
+        """normal . (qdot_i - qdot_j) for velocities ``(n, 3)``: ``(k,)`` [m/s]."""
+        rel = qdot[self.i].copy()
+        has_j = self.j >= 0
+        rel[has_j] -= qdot[self.j[has_j]]
+        return np.einsum("ka,ka->k", self.normal, rel)
+
+    def violation(self, qdot: NDArray[np.float64]) -> NDArray[np.float64]:
+        """How far each row is violated by ``qdot`` (0 where it holds) [m/s]."""
+        return np.maximum(self.bound - self.values(qdot), 0.0)
+
+
+class DistanceModel:
+    """Builds :class:`DistanceRows` for one swarm; FCL objects are made once.
+
+    Args:
+        radius: Unit body radii ``(n,)`` [m].
+        max_speed: Speed limits ``(n,)`` [m/s] (rows that cannot bind are left out).
+        obstacles: The obstacles.
+        safety: d_safe, gamma, detection range and objective keep-out radius.
+    """
+
+    def __init__(self, radius: NDArray[np.float64], max_speed: NDArray[np.float64],
+                 obstacles: Obstacles, safety: SafetySettings) -> None:
+        self.gamma, self.d_safe, self.detection = safety.gamma, safety.d_safe, safety.detection
+        self.objective_radius = safety.objective_radius
+        self.radius = radius
+        self.vmax = max_speed
+        self.prune = True  # leave out the rows that provably cannot bind
+        self.obstacles = obstacles
+        self._request = fcl.DistanceRequest(enable_nearest_points=True,
+                                            enable_signed_distance=False)
+        self._obstacle_objects = obstacles.fcl_objects()
+        # one sphere per unit, each with its own geometry instance (python-fcl note)
+        self._unit_objects = [fcl.CollisionObject(fcl.Sphere(float(r)), fcl.Transform())
+                              for r in radius]
+
+    def rows(self, positions: NDArray[np.float64], obj_dist: NDArray[np.float64],
+             obj_diff: NDArray[np.float64],
+             obstacle_geometry: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+             ) -> DistanceRows:
+        """Rows at ``positions`` ``(n, 3)``, given the unit-objective distances ``(m, n)``
+        and differences ``p_i - o_j`` ``(m, n, 3)`` already computed for the coverage, and
+        optionally the closed-form obstacle distances and normals (``surface_distance``)."""
+        parts = [self._unit_rows(positions), self._objective_rows(obj_dist, obj_diff),
+                 self._obstacle_rows(positions, obstacle_geometry)]
+        parts = [p for p in parts if p is not None]
+        if not parts:
+            return DistanceRows.empty()
+        cat = [np.concatenate([p[f] for p in parts]) for f in range(6)]
+        i, j, kind, other, normal, gap = cat
+        bound = -self.gamma * (gap - self.d_safe)
+        # a row can bind only if the speed cones allow that much approach speed:
+        # |n . (x_i - x_j)| <= vmax_i + vmax_j, so rows with -bound >= that are provably
+        # inactive and are left out (the answer is unchanged)
+        reach = self.vmax[i] + np.where(j >= 0, self.vmax[np.maximum(j, 0)], 0.0)
+        keep = (-bound < reach) if self.prune else np.ones(bound.shape, dtype=bool)
+        if not keep.all():
+            i, j, kind, other, normal, gap, bound = (a[keep] for a in
+                                                     (i, j, kind, other, normal, gap, bound))
+        return DistanceRows(i.astype(np.intp), j.astype(np.intp), kind.astype(np.int8),
+                            other.astype(np.intp), normal.reshape(-1, 3), gap, bound)
+
+    def _unit_rows(self, P: NDArray[np.float64]) -> tuple[NDArray, ...] | None:
+        reach = 2.0 * float(self.radius.max()) + self.detection
+        pairs = neighbour_pairs(P, reach)
+        if pairs.shape[0] == 0:
+            return None
+        diff = P[pairs[:, 0]] - P[pairs[:, 1]]
+        dist = np.sqrt(np.einsum("pa,pa->p", diff, diff))
+        gap = dist - self.radius[pairs[:, 0]] - self.radius[pairs[:, 1]]
+        keep = gap < self.detection
+        if not keep.any():
+            return None
+        pairs, diff, dist, gap = pairs[keep], diff[keep], dist[keep], gap[keep]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            normal = np.where((dist > 0)[:, None], diff / dist[:, None], [1.0, 0.0, 0.0])
+        return (pairs[:, 0], pairs[:, 1], np.full(len(gap), KIND_UNIT), pairs[:, 1],
+                normal, gap)
+
+    def _objective_rows(self, dist: NDArray[np.float64], diff: NDArray[np.float64]
+                        ) -> tuple[NDArray, ...] | None:
+        gap = dist - self.radius[None, :] - self.objective_radius  # (m, n)
+        jj, ii = np.nonzero(gap < self.detection)
+        if ii.size == 0:
+            return None
+        d = dist[jj, ii]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            normal = np.where((d > 0)[:, None], diff[jj, ii] / d[:, None], [1.0, 0.0, 0.0])
+        return (ii, np.full(ii.size, -1), np.full(ii.size, KIND_OBJECTIVE), jj, normal,
+                gap[jj, ii])
+
+    def _obstacle_rows(self, P: NDArray[np.float64],
+                       geometry: tuple[NDArray, NDArray] | None = None
+                       ) -> tuple[NDArray, ...] | None:
+        if self.obstacles.count == 0:
+            return None
+        # closed-form broad phase (reused from the step's obstacle field when given)
+        d_axis, radial = geometry if geometry is not None else self.obstacles.surface_distance(P)
+        closed_gap = d_axis - self.radius[:, None]
+        ii, cc = np.nonzero(closed_gap < self.detection)
+        if ii.size == 0:
+            return None
+        gap = np.empty(ii.size)
+        normal = np.empty((ii.size, 3))
+        for k, (i, c) in enumerate(zip(ii.tolist(), cc.tolist(), strict=True)):
+            # near (unit, obstacle) candidates only; FCL has no vectorised query
+            unit = self._unit_objects[i]
+            unit.setTranslation(P[i])
+            res = fcl.DistanceResult()
+            d = fcl.distance(unit, self._obstacle_objects[c], self._request, res)
+            if d > 0.0:
+                w = np.asarray(res.nearest_points[1])
+                vec = P[i] - w
+                norm = float(np.sqrt(vec @ vec))
+                if norm > 0.0:
+                    gap[k], normal[k] = d, vec / norm
+                    continue
+            # penetration (FCL returns -1) or contact: the shape's closed form
+            gap[k], normal[k] = closed_gap[i, c], radial[i, c]
+        return (ii, np.full(ii.size, -1), np.full(ii.size, KIND_OBSTACLE), cc, normal, gap)

@@ -1,0 +1,9 @@
+"""Obstacle shape types: the protocol, the registry and one module per shape.
+
+Importing this package registers every shipped shape (``type`` key of the schema).
+"""
+
+from .base import SHAPES, ObstacleShape, ShadowModel, register
+from .vertical_cylinder import VerticalCylinders
+
+__all__ = ["SHAPES", "ObstacleShape", "ShadowModel", "VerticalCylinders", "register"]

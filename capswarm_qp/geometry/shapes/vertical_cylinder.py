@@ -1,0 +1,236 @@
+"""The paper's obstacle: vertical cylinders of unbounded height (``type = "cylinder"``).
+
+Formulation document: ``formulations/secondary_fields.md`` (eq. 7 for the distance,
+eq. 8 for the shadow). The vehicles may not fly over the paper's obstacle (ERRATA:
+settings not stated), so distances, line of sight and shadows are planar: the same at
+every height. Everything is vectorised over points and cylinders.
+
+Shadow (eq. 8). For objective j and cylinder c, seen from the objective, the cylinder
+subtends the angles alpha_c +- beta with beta = asin(R / D) (D the horizontal
+objective-axis distance). The shadow is widened by ``widening`` [rad] on each side ("so
+robots can see around the obstacle"): its edges are alpha_L = alpha_c - beta_w and
+alpha_H = alpha_c + beta_w, beta_w = beta + widening. A unit is in the shadow when its
+horizontal segment to the objective crosses the disk of the equivalent widened radius
+D sin(beta_w) (it is behind the obstacle, inside the cone). The split direction
+alpha_o = alpha_c + ``offset`` [rad] lies slightly to one side of the exact centre, as
+the paper prescribes, to break the symmetry at the centre line.
+
+    alpha_E = alpha_R - alpha_L, alpha_d = alpha_o - pi/2   when alpha_R <= alpha_o
+    alpha_E = alpha_H - alpha_R, alpha_d = alpha_o + pi/2   when alpha_R >  alpha_o
+    v_LOS   = alpha_E^3 [cos alpha_d, sin alpha_d, 0]
+
+summed over every (unit, objective, cylinder) triple, vectorised as ``(n, m, c)`` arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .base import ObstacleShape, register
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    import fcl
+    from matplotlib.axes import Axes
+
+    from ...document import DocumentReader
+    from ...settings import ShadowSettings
+
+#: Height of the python-fcl cylinder standing in for the unbounded one [m] (centred at
+#: z = 0).
+FCL_HEIGHT = 1.0e4
+
+
+@register
+@dataclass(frozen=True)
+class VerticalCylinders(ObstacleShape):
+    """Vertical cylinders of unbounded height.
+
+    Attributes:
+        centers: Axis positions (x, y), shape ``(c, 2)`` [m].
+        radii: Radii, shape ``(c,)`` [m].
+    """
+
+    type_name: ClassVar[str] = "cylinder"
+    keys: ClassVar[frozenset[str]] = frozenset({"type", "center", "radius"})
+
+    centers: NDArray[np.float64]
+    radii: NDArray[np.float64]
+
+    @staticmethod
+    def empty() -> VerticalCylinders:
+        return VerticalCylinders(np.zeros((0, 2)), np.zeros(0))
+
+    @property
+    def count(self) -> int:
+        return int(self.radii.shape[0])
+
+    # -- schema ------------------------------------------------------------------
+    @classmethod
+    def parse(cls, reader: DocumentReader, table: dict[str, Any], path: str
+              ) -> dict[str, Any]:
+        return {"center": reader.vector(table, "center", path, 2),
+                "radius": reader.number(table, "radius", path, positive=True)}
+
+    @classmethod
+    def from_members(cls, members: list[dict[str, Any]]) -> VerticalCylinders:
+        return cls(np.array([m["center"] for m in members], dtype=float).reshape(-1, 2),
+                   np.array([m["radius"] for m in members], dtype=float))
+
+    def to_tables(self) -> list[dict[str, Any]]:
+        return [{"type": self.type_name, "center": [float(v) for v in c], "radius": float(r)}
+                for c, r in zip(self.centers, self.radii, strict=True)]
+
+    # -- distances ---------------------------------------------------------------
+    def surface_distance(self, points: NDArray[np.float64]
+                         ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Signed distance [m] ``(n, c)`` (negative inside) and the horizontal outward
+        unit normal ``(n, c, 3)`` (a fixed horizontal direction for a point exactly on
+        the axis)."""
+        rel = points[:, None, :2] - self.centers[None, :, :]
+        r = np.sqrt(np.einsum("nca,nca->nc", rel, rel))
+        d = r - self.radii[None, :]
+        normal = np.zeros(rel.shape[:2] + (3,))
+        on_axis = r <= 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            normal[:, :, :2] = np.where(on_axis[:, :, None], 0.0, rel / r[:, :, None])
+        normal[on_axis, 0] = 1.0
+        return d, normal
+
+    def blocks_segment(self, a: NDArray[np.float64], b: NDArray[np.float64],
+                       widen: float = 0.0) -> NDArray[np.bool_]:
+        """The 2-D test of the projected segment against each disk (radius + widen)."""
+        a2 = np.asarray(a)[..., None, :2]
+        b2 = np.asarray(b)[..., None, :2]
+        ab = b2 - a2
+        ac = self.centers - a2
+        den = np.einsum("...a,...a->...", ab, ab)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(den > 0.0, np.einsum("...a,...a->...", ac, ab) / den, 0.0)
+        t = np.clip(t, 0.0, 1.0)
+        closest = a2 + t[..., None] * ab - self.centers
+        dist = np.sqrt(np.einsum("...a,...a->...", closest, closest))
+        return dist < (self.radii + widen)
+
+    def fcl_objects(self) -> list[fcl.CollisionObject]:
+        import fcl
+
+        return [fcl.CollisionObject(fcl.Cylinder(float(r), FCL_HEIGHT),
+                                    fcl.Transform(np.array([c[0], c[1], 0.0])))
+                for c, r in zip(self.centers, self.radii, strict=True)]
+
+    # -- shadows -----------------------------------------------------------------
+    def shadow_model(self, objectives: NDArray[np.float64], settings: ShadowSettings
+                     ) -> CylinderShadow:
+        return CylinderShadow(objectives, self, settings.widening, settings.offset)
+
+    def shadow_edges(self, objectives: NDArray[np.float64], length: float
+                     ) -> list[NDArray[np.float64]]:
+        """Each edge starts at the tangent point and runs ``length`` away from the
+        objective."""
+        out = []
+        for o in objectives:
+            for c, r in zip(self.centers, self.radii, strict=True):
+                oc = c - o[:2]
+                D = float(np.hypot(*oc))
+                if D <= r:
+                    continue
+                a_c, beta = np.arctan2(oc[1], oc[0]), np.arcsin(r / D)
+                tangent = np.sqrt(D * D - r * r)
+                for a in (a_c - beta, a_c + beta):
+                    e = np.array([np.cos(a), np.sin(a)])
+                    out.append(np.array([o[:2] + tangent * e, o[:2] + (tangent + length) * e]))
+        return out
+
+    # -- drawing -----------------------------------------------------------------
+    def _circles(self) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+        a = np.linspace(0.0, 2.0 * np.pi, 100)
+        return [(c[0] + r * np.cos(a), c[1] + r * np.sin(a))
+                for c, r in zip(self.centers, self.radii, strict=True)]
+
+    def draw_top(self, ax: Axes) -> None:
+        for x, y in self._circles():
+            ax.fill(x, y, color="0.7")
+
+    def draw_3d(self, ax: Any, z_top: float) -> None:
+        for x, y in self._circles():
+            for z in (0.0, z_top):
+                ax.plot(x, y, np.full_like(x, z), c="0.4", lw=0.8)
+
+    def extent_xy(self) -> NDArray[np.float64]:
+        return self.centers
+
+
+class CylinderShadow:
+    """The static part of eq. (8) for vertical cylinders: per (objective, cylinder)
+    pair, computed once.
+
+    Attributes (all ``(m, c)``): ``D`` horizontal objective-axis distance [m], ``alpha_c``
+    direction of the cylinder from the objective [rad], ``beta`` widened half-angle
+    [rad], ``r_w`` equivalent widened radius [m], and the push directions of both sides.
+    """
+
+    def __init__(self, objectives: NDArray[np.float64], cylinders: VerticalCylinders,
+                 widening: float, offset: float) -> None:
+        self.objectives_xy = objectives[:, :2].copy()
+        self.offset = offset
+        self.n_objectives, self.n_obstacles = objectives.shape[0], cylinders.count
+        oc = cylinders.centers[None, :, :] - self.objectives_xy[:, None, :]  # (m, c, 2)
+        self.D = np.sqrt(np.einsum("mca,mca->mc", oc, oc))
+        self.alpha_c = np.arctan2(oc[..., 1], oc[..., 0])
+        half = np.arcsin(np.minimum(cylinders.radii[None, :] / np.maximum(self.D, 1e-300),
+                                    1.0))
+        self.beta = np.minimum(half + widening, 0.5 * np.pi)
+        self.r_w = self.D * np.sin(self.beta)
+        a_lo = self.alpha_c + offset - 0.5 * np.pi  # alpha_d when alpha_R <= alpha_o
+        a_hi = self.alpha_c + offset + 0.5 * np.pi  # alpha_d when alpha_R >  alpha_o
+        self.dir_lo = np.stack([np.cos(a_lo), np.sin(a_lo)], axis=-1)  # (m, c, 2)
+        self.dir_hi = np.stack([np.cos(a_hi), np.sin(a_hi)], axis=-1)
+        self.axis = np.stack([np.cos(self.alpha_c), np.sin(self.alpha_c)], axis=-1)
+        self.cos_beta = np.cos(self.beta)
+
+    def field(self, positions: NDArray[np.float64]
+              ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """v_LOS ``(n, 3)`` [rad^3] and the in-shadow mask ``(n, m, c)``.
+
+        The cone test runs on dot and cross products for every triple (no trigonometry);
+        angles are computed only for the triples found inside a shadow.
+        """
+        n = positions.shape[0]
+        m, c = self.n_objectives, self.n_obstacles
+        if c == 0 or m == 0:
+            return np.zeros((n, 3)), np.zeros((n, m, c), dtype=bool)
+        op = positions[:, None, :2] - self.objectives_xy[None, :, :]  # (n, m, 2)
+        rng = np.sqrt(np.einsum("nma,nma->nm", op, op))
+        # components of the unit's offset along and across the objective->obstacle axis
+        along = op[:, :, None, 0] * self.axis[None, :, :, 0] + op[:, :, None, 1] * self.axis[
+            None, :, :, 1]  # (n, m, c)
+        in_shadow = along > rng[:, :, None] * self.cos_beta[None]
+        idx = np.nonzero(in_shadow)
+        v = np.zeros((n, 3))
+        if idx[0].size == 0:
+            return v, in_shadow
+        i, j, k = idx
+        a = along[idx]
+        ax = self.axis[j, k]
+        b = op[i, j, 1] * ax[:, 0] - op[i, j, 0] * ax[:, 1]  # cross(axis, offset)
+        r = rng[i, j]
+        D, r_w = self.D[j, k], self.r_w[j, k]
+        # behind the widened disk: beyond the ray's entry point
+        # t = D cos - sqrt(r_w^2 - D^2 sin^2)
+        cos_d, sin_d = a / r, b / r
+        t_enter = D * cos_d - np.sqrt(np.maximum(r_w**2 - (D * sin_d) ** 2, 0.0))
+        behind = (r > t_enter) & (r > 0.0)
+        in_shadow[i[~behind], j[~behind], k[~behind]] = False
+        i, j, k, a, b = i[behind], j[behind], k[behind], a[behind], b[behind]
+        delta = np.arctan2(b, a)
+        beta = self.beta[j, k]
+        low = delta <= self.offset
+        mag = np.where(low, delta + beta, beta - delta) ** 3
+        direction = np.where(low[:, None], self.dir_lo[j, k], self.dir_hi[j, k])
+        for axis in range(2):
+            v[:, axis] = np.bincount(i, weights=mag * direction[:, axis], minlength=n)
+        return v, in_shadow

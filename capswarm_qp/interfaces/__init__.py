@@ -1,0 +1,1 @@
+"""Interfaces: the command line, the benchmark, figures and run summaries."""

@@ -1,0 +1,194 @@
+"""Command line: ``capswarm run SCENARIO`` and ``capswarm check SCENARIO``.
+
+Bad input prints one line naming the file and the key, and exits with code 2 (no
+traceback). An interrupted run (Ctrl-C) saves the partial result and exits with 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+from ..backends import BACKENDS
+from ..enums import Formulation
+from ..errors import CapswarmError, OptionError
+from ..scenario.loader import load_scenario
+
+EXIT_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="capswarm", description="Capability-driven swarm control.")
+    sub = p.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="simulate a scenario, print a summary, write results")
+    run.add_argument("scenario", help="scenario TOML file")
+    run.add_argument("--backend", default="pinv", choices=list(BACKENDS), help="default: pinv")
+    run.add_argument("--solver", default=None,
+                     help="qp backend: clarabel (default), cvxpy, or a qpsolvers solver "
+                          "(osqp, daqp, ...); see 'capswarm solvers'")
+    run.add_argument("--formulation", default=None, choices=[f.value for f in Formulation],
+                     help="qp backend: default strict")
+    run.add_argument("--no-distance-constraints", action="store_true",
+                     help="qp backend: leave out the distance rows")
+    run.add_argument("--out", default=None,
+                     help="output folder (default: runs/<scenario name>)")
+    run.add_argument("--duration", type=float, default=None, help="override [sim].duration [s]")
+    run.add_argument("--dt", type=float, default=None, help="override [sim].dt [s]")
+    run.add_argument("--no-figures", action="store_true", help="do not write the figures")
+    run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    sub.add_parser("solvers", help="list the solvers usable with --backend qp")
+    b = sub.add_parser("bench", help="benchmark backends and solvers across swarm sizes")
+    b.add_argument("--sizes", default="4x2,20x4,100x10,500x20,1000x50",
+                   help="comma-separated NxM (units x objectives)")
+    b.add_argument("--backends", default="pinv,qp", help="comma-separated: pinv, qp")
+    b.add_argument("--solvers", default="clarabel",
+                   help="comma-separated qp solvers (see 'capswarm solvers')")
+    b.add_argument("--formulations", default="strict", help="comma-separated: strict, weighted")
+    b.add_argument("--steps", type=int, default=50, help="measured steps per run")
+    b.add_argument("--warmup", type=int, default=5, help="warm-up steps, not measured")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--no-gap", action="store_true",
+                   help="skip the pinv optimality gap (one exact solve per pinv step)")
+    b.add_argument("--out", default="bench", help="output folder (default: bench)")
+    b.add_argument("--no-progress", action="store_true")
+    chk = sub.add_parser("check", help="validate a scenario file and print what it holds")
+    chk.add_argument("scenario", help="scenario TOML file")
+    return p
+
+
+def _error(message: str) -> int:
+    print(f"capswarm: error: {message}", file=sys.stderr)
+    return EXIT_INPUT
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001
+    print(f"capswarm: warning: {message}", file=sys.stderr)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    warnings.showwarning = _show_warning  # one line, no source location
+    try:
+        if args.command == "check":
+            return _check(args)
+        if args.command == "bench":
+            return _bench(args)
+        if args.command == "solvers":
+            from ..backends.qp.solvers import available_solvers
+
+            print("\n".join(available_solvers()))
+            return 0
+        return _run(args)
+    except CapswarmError as exc:
+        return _error(str(exc))
+    except MemoryError:
+        return _error("out of memory (use a shorter run, a larger dt or fewer units)")
+
+
+def _check(args: argparse.Namespace) -> int:
+    sc = load_scenario(args.scenario)
+    print(f"{args.scenario}: ok: {sc.name}: {sc.n_units} units, {sc.n_objectives} objectives, "
+          f"{sc.obstacles.count} obstacles, dt {sc.dt} s, duration {sc.duration} s")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from .bench import markdown_table, parse_sizes, run_bench, write_outputs
+
+    sizes = parse_sizes(args.sizes)
+    backends = [b for b in args.backends.split(",") if b]
+    solvers = [s for s in args.solvers.split(",") if s]
+    forms = [f for f in args.formulations.split(",") if f]
+    for f in forms:
+        if f not in tuple(Formulation):
+            raise OptionError(f"--formulations: unknown formulation {f!r} (expected one of: "
+                              f"{', '.join(Formulation)})")
+    if "qp" in backends:
+        from ..backends.qp.solvers import make_chain
+        from ..settings import QPOptions
+
+        for s in solvers:  # fail before running anything
+            make_chain(QPOptions(solver=s), 1)
+    n_cfg = len(sizes) * (("pinv" in backends) + ("qp" in backends) * len(solvers) * len(forms))
+    bar = tqdm(total=n_cfg, disable=args.no_progress, unit="run", leave=False)
+
+    def progress(label: str) -> None:
+        bar.set_description(label)
+        bar.update(1)
+
+    try:
+        results = run_bench(sizes, backends, solvers, forms, args.steps, args.warmup,
+                            args.seed, gap=not args.no_gap, progress=progress)
+    finally:
+        bar.close()
+    paths = write_outputs(results, Path(args.out))
+    print(markdown_table(results))
+    print("written: " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from ..sim.simulate import SimulationInterrupted, simulate
+    from .plots import save_figures
+    from .report import format_summary, summarize
+
+    sc = load_scenario(args.scenario)
+    options: dict[str, object] = {}
+    qp_flags = {"solver": args.solver, "formulation": args.formulation}
+    if args.no_distance_constraints:
+        qp_flags["distance_constraints"] = False
+    given = {k: v for k, v in qp_flags.items() if v is not None}
+    if given and args.backend != "qp":
+        raise OptionError(f"--{'/--'.join(k.replace('_', '-') for k in given)} "
+                          f"need --backend qp")
+    options.update(given)
+    from ..sim.controller import Controller
+
+    Controller(sc, args.backend, **options)  # bad options fail before anything is written
+    out = Path(args.out) if args.out else Path("runs") / sc.name
+    try:  # fail on an unusable output folder before the run, not after it
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OptionError(f"--out {out}: cannot create the output folder ({exc.strerror})"
+                          ) from None
+    bar = tqdm(total=1, disable=args.no_progress, unit="step", desc=sc.name, leave=False)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    try:
+        result = simulate(sc, args.backend, duration=args.duration, dt=args.dt,
+                          progress=progress, **options)
+    except SimulationInterrupted as exc:
+        bar.close()
+        exc.result.save(out)
+        print(f"capswarm: interrupted at t = {exc.result.t[-1]:.3f} s; partial result "
+              f"({exc.result.n_steps} steps) saved to {out}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        bar.close()
+    try:
+        result.save(out)
+        figures = [] if args.no_figures else save_figures(result, sc, out)
+    except OSError as exc:
+        raise OptionError(f"--out {out}: cannot write the result ({exc.strerror})") from None
+    print(f"{sc.name}: {result.n_steps} steps of {result.meta['dt']} s with backend "
+          f"{args.backend}")
+    print(format_summary(summarize(result, sc)))
+    print(f"\nresult written to {out}/ (result.npz, meta.json"
+          + (", " + ", ".join(p.name for p in figures) if figures else "") + ")")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,140 @@
+"""Figures of a run: 3-D trajectories, coverage against time, top-down view with shadows.
+
+Uses matplotlib's object API (no pyplot state), so it works without a display.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+from numpy.typing import NDArray
+
+from ..atomic import write_atomic
+from ..scenario.record import Scenario
+from ..sim.result import Result
+
+
+def shadow_lines(scenario: Scenario, length: float = 20.0) -> list[NDArray[np.float64]]:
+    """The two edges (unwidened) of every shadow, as ``(2, 2)`` xy segments [m], from
+    each obstacle shape's own model (running ``length`` away from the objective)."""
+    out: list[NDArray[np.float64]] = []
+    for group in scenario.obstacles.groups:
+        out += group.shadow_edges(scenario.objective_positions, length)
+    return out
+
+
+#: Trajectories are drawn with at most this many samples per line (the figure does not
+#: change visibly; rendering 6,000-sample 3-D lines is slow).
+MAX_SAMPLES = 1500
+
+
+def _decimate(P: NDArray[np.float64]) -> NDArray[np.float64]:
+    stride = max(1, int(np.ceil(P.shape[0] / MAX_SAMPLES)))
+    if stride == 1:
+        return P
+    return np.concatenate([P[::stride], P[-1:]])
+
+
+def figure_3d(result: Result, scenario: Scenario) -> Figure:
+    """3-D trajectories, start markers (triangles), objectives, obstacles, ground shadows."""
+    fig = Figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    P = _decimate(result.positions)
+    for i in range(P.shape[1]):  # one line per unit: plotting, not the control loop
+        ax.plot(P[:, i, 0], P[:, i, 1], P[:, i, 2], lw=1.2, label=f"unit {i + 1}")
+    ax.scatter(P[0, :, 0], P[0, :, 1], P[0, :, 2], marker="^", s=50, c="k", label="start")
+    O = scenario.objective_positions
+    ax.scatter(O[:, 0], O[:, 1], O[:, 2], marker="*", s=120, c="r", label="objectives")
+    top = max(float(P[:, :, 2].max()), float(O[:, 2].max()), 1.0)
+    for group in scenario.obstacles.groups:
+        group.draw_3d(ax, top)
+    lim = _limits(result, scenario)
+    for seg in shadow_lines(scenario):
+        seg = _clip_segment(seg, lim)
+        ax.plot(seg[:, 0], seg[:, 1], [0.0, 0.0], "k:", lw=0.8)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title(f"{scenario.name}: 3-D motion (shadows at z = 0)")
+    ax.legend(fontsize=7, loc="upper left")
+    return fig
+
+
+def figure_coverage(result: Result, scenario: Scenario) -> Figure:
+    """Coverage V_j(t) against Vd_j(t)."""
+    fig = Figure(figsize=(7, 4))
+    ax = fig.add_subplot()
+    for j in range(result.coverage.shape[1]):
+        line, = ax.plot(result.t, result.coverage[:, j], label=f"V_{j + 1}")
+        ax.plot(result.t, result.desired[:, j], "--", c=line.get_color(), lw=0.8,
+                label=f"Vd_{j + 1}")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("coverage")
+    ax.set_title(f"{scenario.name}: capability coverage")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def figure_top(result: Result, scenario: Scenario) -> Figure:
+    """Top-down view: trajectories, obstacles, objectives and shadow lines (dotted)."""
+    fig = Figure(figsize=(6, 6))
+    ax = fig.add_subplot()
+    P = _decimate(result.positions)
+    for i in range(P.shape[1]):
+        ax.plot(P[:, i, 0], P[:, i, 1], lw=1.2, label=f"unit {i + 1}")
+    ax.scatter(P[0, :, 0], P[0, :, 1], marker="^", c="k", s=40, label="start", zorder=3)
+    ax.scatter(P[-1, :, 0], P[-1, :, 1], marker="o", c="k", s=15, label="end", zorder=3)
+    O = scenario.objective_positions
+    ax.scatter(O[:, 0], O[:, 1], marker="*", c="r", s=120, label="objectives", zorder=3)
+    for group in scenario.obstacles.groups:
+        group.draw_top(ax)
+    lim = _limits(result, scenario)
+    for seg in shadow_lines(scenario):
+        seg = _clip_segment(seg, lim)
+        ax.plot(seg[:, 0], seg[:, 1], "k:", lw=0.8)
+    ax.set_xlim(lim[0], lim[1])
+    ax.set_ylim(lim[2], lim[3])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{scenario.name}: top-down view")
+    ax.legend(fontsize=7)
+    return fig
+
+
+def _limits(result: Result, scenario: Scenario) -> tuple[float, float, float, float]:
+    pts = np.concatenate([result.positions[:, :, :2].reshape(-1, 2),
+                          scenario.objective_positions[:, :2], scenario.obstacles.extent_xy()])
+    lo, hi = pts.min(axis=0) - 1.0, pts.max(axis=0) + 1.0
+    return float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])
+
+
+def _clip_segment(seg: NDArray[np.float64], lim: tuple[float, float, float, float]
+                  ) -> NDArray[np.float64]:
+    """Shorten a segment (from its start) to stay within the plot box."""
+    a, b = seg
+    d = b - a
+    t_max = 1.0
+    for axis, (lo, hi) in enumerate(((lim[0], lim[1]), (lim[2], lim[3]))):
+        if d[axis] > 0:
+            t_max = min(t_max, max((hi - a[axis]) / d[axis], 0.0))
+        elif d[axis] < 0:
+            t_max = min(t_max, max((lo - a[axis]) / d[axis], 0.0))
+    return np.array([a, a + t_max * d])
+
+
+def save_figures(result: Result, scenario: Scenario, directory: str | Path) -> list[Path]:
+    """Write ``trajectories_3d.png``, ``coverage.png`` and ``top_down.png`` atomically."""
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, make in (("trajectories_3d.png", figure_3d), ("coverage.png", figure_coverage),
+                       ("top_down.png", figure_top)):
+        fig = make(result, scenario)
+        path = out / name
+        write_atomic(path, lambda fh, fig=fig: fig.savefig(fh, format="png", dpi=110))
+        paths.append(path)
+    return paths

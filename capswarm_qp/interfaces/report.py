@@ -1,0 +1,90 @@
+"""Run summaries: the figures of merit the command line prints and the tests check."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..model.coverage import evaluate_coverage
+from ..scenario.record import Scenario
+from ..sim.result import Result
+
+
+@dataclass
+class Summary:
+    """Figures of merit of one run.
+
+    Attributes:
+        final_V / final_Vd: Coverage and desired coverage at the last sample ``(m,)``.
+        settling_time: Per objective, time to settle within 2 % [s] (inf: never).
+        min_unit_distance: Smallest unit-unit centre distance over the run [m].
+        min_obstacle_clearance: Smallest centre distance to an obstacle surface [m]
+            (inf without obstacles).
+        max_speed_ratio: Per unit, the largest commanded speed over its limit [-].
+        line_of_sight: Whether, at the end, every unit providing >= 10 % of an objective's
+            coverage sees it past the unwidened obstacles.
+        iterations_mean / iterations_max: Speed-correction iterations per step.
+        unconverged_steps: Steps whose correction hit its cap (then radially clipped).
+        promoted_steps: Steps with avoidance promoted to the primary task.
+    """
+
+    final_V: NDArray[np.float64]
+    final_Vd: NDArray[np.float64]
+    settling_time: NDArray[np.float64]
+    min_unit_distance: float
+    min_obstacle_clearance: float
+    max_speed_ratio: NDArray[np.float64]
+    line_of_sight: bool
+    iterations_mean: float
+    iterations_max: int
+    unconverged_steps: int
+    promoted_steps: int
+
+
+def summarize(result: Result, scenario: Scenario) -> Summary:
+    """Compute the :class:`Summary` of a run of ``scenario``."""
+    last = result.positions[-1]
+    ev = evaluate_coverage(last, scenario.objective_positions, scenario.G, scenario.A,
+                           scenario.k, scenario.M)
+    d = result.diagnostics
+    it = d.get("iterations", np.zeros(0))
+    ratio = result.speed_ratio(scenario.max_speed)
+    return Summary(
+        final_V=result.coverage[-1], final_Vd=result.desired[-1],
+        settling_time=result.settling_time(0.02),
+        min_unit_distance=float(result.min_unit_distance().min()),
+        min_obstacle_clearance=float(result.obstacle_clearance(scenario.obstacles).min()),
+        max_speed_ratio=ratio.max(axis=0) if ratio.size else np.zeros(scenario.n_units),
+        line_of_sight=result.final_line_of_sight(scenario.objective_positions,
+                                                 scenario.obstacles, ev.f),
+        iterations_mean=float(it.mean()) if it.size else 0.0,
+        iterations_max=int(it.max()) if it.size else 0,
+        unconverged_steps=int((~d["converged"]).sum()) if "converged" in d else 0,
+        promoted_steps=int((d["promoted"] > 0).sum()) if "promoted" in d else 0,
+    )
+
+
+def format_summary(s: Summary) -> str:
+    """A plain-text table of a :class:`Summary`."""
+    lines = ["objective   final V     Vd          |V - Vd|    settles (2 %)"]
+    for j, (v, vd, ts) in enumerate(zip(s.final_V, s.final_Vd, s.settling_time, strict=True)):
+        settle = f"{ts:8.2f} s" if np.isfinite(ts) else "   never"
+        lines.append(f"{j:<11d} {v:<11.6f} {vd:<11.6f} {abs(v - vd):<11.2e} {settle}")
+    lines.append("")
+    lines.append("unit   max speed / limit")
+    for i, r in enumerate(s.max_speed_ratio):
+        lines.append(f"{i:<6d} {r:.6f}{'  OVER LIMIT' if r > 1.0 + 1e-9 else ''}")
+    lines.append("")
+    clear = (f"{s.min_obstacle_clearance:.4f} m" if np.isfinite(s.min_obstacle_clearance)
+             else "no obstacles")
+    lines += [
+        f"min unit-unit distance     {s.min_unit_distance:.4f} m",
+        f"min obstacle clearance     {clear}",
+        f"line of sight at the end   {'yes' if s.line_of_sight else 'NO'}",
+        f"speed-correction iters     mean {s.iterations_mean:.2f}, max {s.iterations_max}, "
+        f"capped steps {s.unconverged_steps}",
+        f"steps with promoted avoid. {s.promoted_steps}",
+    ]
+    return "\n".join(lines)

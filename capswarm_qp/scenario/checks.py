@@ -1,0 +1,78 @@
+"""Checks of a scenario's geometry at load, and warnings about degenerate set-ups.
+
+See ``scenarios/README.md`` (sections "Checks on the geometry" and "Warnings").
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from ..document import DocumentReader
+from ..errors import CapswarmWarning
+from ..geometry.neighbours import neighbour_pairs
+from .record import Scenario
+
+
+def _fmt(x: float) -> str:
+    return repr(int(x)) if float(x).is_integer() else repr(float(x))
+
+
+def check_geometry(r: DocumentReader, sc: Scenario) -> None:
+    """Refuse unit bodies that start inside or touching an obstacle, on another unit or
+    on an objective, and objectives inside an obstacle."""
+    q = sc.initial_positions
+    if sc.obstacles.count:
+        d, _ = sc.obstacles.surface_distance(q)
+        bad = np.argwhere(d < sc.radius[:, None])
+        if bad.size:
+            i, c = bad[0]
+            raise r.fail(f"units[{i}].position", f"unit body (radius {_fmt(sc.radius[i])}) "
+                         f"starts inside or touching obstacles[{c}]")
+        d_o, _ = sc.obstacles.surface_distance(sc.objective_positions)
+        bad = np.argwhere(d_o <= 0.0)
+        if bad.size:
+            j, c = bad[0]
+            raise r.fail(f"objectives[{j}].position", f"lies inside obstacles[{c}]")
+    pairs = neighbour_pairs(q, 2.0 * float(sc.radius.max()))
+    if pairs.size:
+        dist = np.linalg.norm(q[pairs[:, 0]] - q[pairs[:, 1]], axis=1)
+        overlap = dist < sc.radius[pairs[:, 0]] + sc.radius[pairs[:, 1]]
+        if overlap.any():
+            i, j = pairs[np.argmax(overlap)]
+            i, j = min(i, j), max(i, j)
+            raise r.fail(f"units[{j}].position", f"unit starts on units[{i}] (centres "
+                         f"{dist[np.argmax(overlap)]:.3g} m apart, bodies overlap)")
+    diff = q[None, :, :] - sc.objective_positions[:, None, :]
+    dist = np.linalg.norm(diff, axis=2)
+    bad = np.argwhere(dist < sc.radius[None, :])
+    if bad.size:
+        j, i = bad[0]
+        raise r.fail(f"units[{i}].position", f"unit starts on objectives[{j}]")
+
+
+def warn_degenerate(sc: Scenario) -> None:
+    """Warn (:class:`~capswarm_qp.errors.CapswarmWarning`) about valid but degenerate
+    set-ups: unreachable desired values, more task rows than coordinates, coincident
+    objectives."""
+    src = sc.source
+    total = float(sc.G.sum())
+    for j, prof in enumerate(sc.desired_profiles):
+        peak = float(prof.values.max())
+        if peak > total:
+            warnings.warn(f"{src}: objectives[{j}].desired: {peak:g} exceeds the swarm's total "
+                          f"capability sum(G) = {total:g}: it cannot be reached (V saturates "
+                          f"below it)", CapswarmWarning, stacklevel=4)
+    if sc.n_objectives > 3 * sc.n_units:
+        warnings.warn(f"{src}: {sc.n_objectives} objectives for {3 * sc.n_units} coordinates: "
+                      f"J has more rows than columns; the task is met in the least-squares "
+                      f"sense (truncated pseudoinverse)", CapswarmWarning, stacklevel=4)
+    O = sc.objective_positions
+    if sc.n_objectives > 1:
+        dup = neighbour_pairs(O, 1e-9)
+        if dup.size:
+            a, b = sorted(dup[0])
+            warnings.warn(f"{src}: objectives[{a}] and objectives[{b}] are at the same point: J "
+                          f"loses rank; unless their desired values are equal the task is met "
+                          f"in the least-squares sense", CapswarmWarning, stacklevel=4)

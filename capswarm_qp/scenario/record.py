@@ -1,0 +1,166 @@
+"""The validated scenario: :class:`Scenario`, its document form and validated copies.
+
+``Scenario.to_dict()`` is a document of the loader's own schema (``scenarios/README.md``),
+so ``scenario_from_dict(sc.to_dict()) == sc``; ``Scenario.replace(...)`` goes through the
+same loader, so a changed value is refused exactly as it would be in a file.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import ScenarioError
+from ..geometry.obstacles import Obstacles
+from ..settings import ControllerSettings, SafetySettings, SettingsGroup, ShadowSettings
+from .profile import DesiredProfile
+
+#: Per-unit array fields and their key in ``[[units]]``.
+UNIT_FIELDS = {"initial_positions": "position", "max_speed": "max_speed", "G": "G", "A": "A",
+               "k": "k", "radius": "radius"}
+#: Per-objective fields and their key in ``[[objectives]]``.
+OBJECTIVE_FIELDS = {"objective_positions": "position", "desired_profiles": "desired"}
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A validated scenario: units, objectives, obstacles, gains and simulation settings.
+
+    Per-unit arrays have length n; positions are ``(n, 3)`` [m]. Two scenarios are equal
+    when their documents (:meth:`to_dict`) are; ``source`` does not count.
+    """
+
+    name: str
+    description: str
+    dt: float
+    duration: float
+    controller: ControllerSettings
+    shadows: ShadowSettings
+    M: float
+    G: NDArray[np.float64]
+    A: NDArray[np.float64]
+    k: NDArray[np.float64]
+    max_speed: NDArray[np.float64]
+    radius: NDArray[np.float64]
+    initial_positions: NDArray[np.float64]
+    objective_positions: NDArray[np.float64]
+    desired_profiles: tuple[DesiredProfile, ...]
+    obstacles: Obstacles = field(default_factory=Obstacles.empty)
+    safety: SafetySettings = field(default_factory=SafetySettings)
+    source: str = "<memory>"
+
+    @property
+    def n_units(self) -> int:
+        return int(self.initial_positions.shape[0])
+
+    @property
+    def n_objectives(self) -> int:
+        return int(self.objective_positions.shape[0])
+
+    def desired(self, time: float) -> NDArray[np.float64]:
+        """Desired coverage Vd(t), shape ``(m,)``."""
+        return np.array([p.value(time) for p in self.desired_profiles])
+
+    def desired_rate(self, time: float) -> NDArray[np.float64]:
+        """dVd/dt at ``time``, shape ``(m,)`` [1/s]."""
+        return np.array([p.rate(time) for p in self.desired_profiles])
+
+    def to_dict(self) -> dict[str, Any]:
+        """The scenario as a document of the loader's schema (JSON-serialisable; stored
+        with results): every per-unit value is written out."""
+        units = [{"position": [float(v) for v in p], "max_speed": float(s), "G": float(g),
+                  "A": float(a), "k": float(kk), "radius": float(r)}
+                 for p, s, g, a, kk, r in zip(self.initial_positions, self.max_speed, self.G,
+                                              self.A, self.k, self.radius, strict=True)]
+        objectives = [{"position": [float(v) for v in o], "desired": prof.to_document()}
+                      for o, prof in zip(self.objective_positions, self.desired_profiles,
+                                         strict=True)]
+        return {
+            "name": self.name,
+            "description": self.description,
+            "sim": {"dt": float(self.dt), "duration": float(self.duration)},
+            "controller": self.controller.as_dict(),
+            "capability": {"M": float(self.M)},
+            "shadows": self.shadows.as_dict(),
+            "safety": self.safety.as_dict(),
+            "units": units,
+            "objectives": objectives,
+            "obstacles": self.obstacles.to_tables(),
+        }
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Scenario):
+            return NotImplemented
+        return self.to_dict() == other.to_dict()
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def replace(self, **changes: Any) -> Scenario:
+        """A copy with some fields changed, validated exactly like a file's values.
+
+        Per-unit fields (``max_speed``, ``radius``, ``G``, ``A``, ``k``,
+        ``initial_positions``) take a scalar or one value per unit; errors name the key
+        of the equivalent file (``units[2].max_speed: must be > 0, got -1``).
+
+        Raises:
+            ScenarioError: an unknown field or an invalid value.
+        """
+        from .loader import scenario_from_dict
+
+        doc = copy.deepcopy(self.to_dict())
+        for name, value in changes.items():
+            _apply(doc, name, value, self)
+        return scenario_from_dict(doc, source=self.source)
+
+
+def _listed(value: Any) -> Any:
+    return value.tolist() if isinstance(value, np.ndarray) else value
+
+
+def _apply(doc: dict[str, Any], name: str, value: Any, sc: Scenario) -> None:
+    """Write one record field into a document of the schema."""
+    src = sc.source
+    if name in ("name", "description"):
+        doc[name] = value
+    elif name in ("dt", "duration"):
+        doc["sim"][name] = _listed(value)
+    elif name == "M":
+        doc["capability"]["M"] = _listed(value)
+    elif name in ("controller", "shadows", "safety"):
+        if not isinstance(value, SettingsGroup):
+            raise ScenarioError(src, name, f"expected a {type(getattr(sc, name)).__name__}, "
+                                           f"got {type(value).__name__}")
+        doc[name] = value.as_dict()
+    elif name == "obstacles":
+        if not isinstance(value, Obstacles):
+            raise ScenarioError(src, name, f"expected Obstacles, got {type(value).__name__}")
+        doc["obstacles"] = value.to_tables()
+    elif name in UNIT_FIELDS:
+        _per_member(doc["units"], UNIT_FIELDS[name], value, name, src,
+                    vector=name == "initial_positions")
+    elif name in OBJECTIVE_FIELDS:
+        key = OBJECTIVE_FIELDS[name]
+        if key == "desired":
+            value = [p.to_document() if isinstance(p, DesiredProfile) else p for p in value]
+        _per_member(doc["objectives"], key, value, name, src, vector=key == "position")
+    elif name == "source":
+        pass  # kept: the copy reports errors against the same file
+    else:
+        raise ScenarioError(src, name, "not a field of Scenario")
+
+
+def _per_member(tables: list[dict[str, Any]], key: str, value: Any, name: str, src: str,
+                vector: bool) -> None:
+    value = _listed(value)
+    count = len(tables)
+    scalar = not isinstance(value, (list, tuple)) or (vector and value and not isinstance(
+        value[0], (list, tuple)))
+    values = [value] * count if scalar else list(value)
+    if len(values) != count:
+        raise ScenarioError(src, name, f"expected {count} values, got {len(values)}")
+    for tbl, v in zip(tables, values, strict=True):
+        tbl[key] = _listed(v)

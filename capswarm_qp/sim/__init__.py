@@ -1,0 +1,7 @@
+"""Simulation and results: the controller, the closed loop, the saved run."""
+
+from .controller import Controller
+from .result import Result
+from .simulate import SimulationInterrupted, simulate
+
+__all__ = ["Controller", "Result", "SimulationInterrupted", "simulate"]

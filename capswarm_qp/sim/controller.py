@@ -1,0 +1,107 @@
+"""The controller: builds each step's problem and hands it to the chosen backend."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..backends import BACKENDS, StepBackend, StepSolution
+from ..errors import OptionError
+from ..scenario.record import Scenario
+from ..settings import ControllerSettings, SettingError, SettingsGroup
+from ..step.builder import StepBuilder
+from ..step.problem import StepProblem
+
+
+def split_options(backend: str, options: dict[str, Any], base: ControllerSettings
+                  ) -> tuple[ControllerSettings, SettingsGroup | None]:
+    """Controller settings with the overrides in ``options`` applied, and the backend's
+    own options group; every value is checked by its declaration.
+
+    Raises:
+        OptionError: unknown backend or option, or an invalid value.
+    """
+    if backend not in BACKENDS:
+        raise OptionError(f"unknown backend {backend!r} (expected one of: "
+                          f"{', '.join(BACKENDS)})")
+    kind = BACKENDS[backend]
+    ctrl_names = set(base.as_dict())
+    own_names = {n for n, *_ in kind.options.declarations()} if kind.options else set()
+    unknown = sorted(set(options) - ctrl_names - own_names)
+    if unknown:
+        allowed = sorted(ctrl_names | own_names)
+        raise OptionError(f"unknown option {unknown[0]!r} for backend {backend!r} "
+                          f"(expected one of: {', '.join(allowed)})")
+    try:
+        settings = base.updated(**{k: v for k, v in options.items() if k in ctrl_names})
+        own = (kind.options.from_values({k: v for k, v in options.items() if k in own_names})
+               if kind.options else None)
+    except SettingError as exc:
+        raise OptionError(f"option {exc.key!r}: {exc.message}") from None
+    return settings, own
+
+
+class Controller:
+    """Velocity controller for one scenario.
+
+    Args:
+        scenario: A validated :class:`~capswarm_qp.scenario.Scenario`.
+        backend: ``"pinv"`` (the paper's law) or ``"qp"`` (the optimisation problem).
+        **options: Overrides of the scenario's ``[controller]`` settings, e.g.
+            ``promote=False`` or ``max_iterations=1000``; for ``backend="qp"`` also the
+            fields of :class:`~capswarm_qp.settings.QPOptions` (``formulation``,
+            ``solver``, ``distance_constraints``, ``facets``, ``weight``, ...). Each is
+            checked by its declaration in :mod:`capswarm_qp.settings`.
+
+    Raises:
+        OptionError: unknown backend or option, or an invalid option value.
+    """
+
+    def __init__(self, scenario: Scenario, backend: str = "pinv", **options: Any) -> None:
+        self.settings, self.backend_options = split_options(backend, options,
+                                                            scenario.controller)
+        self.scenario = scenario
+        self.backend = backend
+        self.options = dict(options)
+        self.solver: StepBackend = BACKENDS[backend].make(scenario.n_units, self.settings,
+                                                          self.backend_options)
+        distance_rows = bool(getattr(self.backend_options, "distance_constraints", False))
+        self.builder = StepBuilder(scenario, self.settings, distance_rows=distance_rows)
+
+    @property
+    def qp_options(self) -> Any:
+        """The qp backend's options (None for other backends)."""
+        return self.backend_options
+
+    def build(self, positions: NDArray[np.float64], time: float) -> StepProblem:
+        """The step problem at ``positions`` ``(n, 3)`` [m] and time ``time`` [s]."""
+        return self.builder.build(positions, time)
+
+    def solve(self, problem: StepProblem) -> StepSolution:
+        """Solve a step problem with this controller's backend."""
+        return self.solver.solve(problem)
+
+    def run_step(self, positions: NDArray[np.float64], time: float
+                 ) -> tuple[StepProblem, StepSolution]:
+        """Build and solve one step, timing both parts."""
+        t0 = _clock()
+        problem = self.build(positions, time)
+        t1 = _clock()
+        sol = self.solve(problem)
+        t2 = _clock()
+        sol.build_time, sol.solve_time = t1 - t0, t2 - t1
+        return problem, sol
+
+    def step_full(self, positions: NDArray[np.float64], time: float) -> StepSolution:
+        """Build and solve one step; the solution with its diagnostics."""
+        return self.run_step(positions, time)[1]
+
+    def step(self, positions: NDArray[np.float64], time: float) -> NDArray[np.float64]:
+        """Commanded velocities ``(n, 3)`` [m/s] at ``positions`` and time ``time`` [s]."""
+        return self.step_full(positions, time).qdot
+
+
+_clock = time.perf_counter

@@ -1,0 +1,65 @@
+"""What the secondary fields and limits of one step share: :class:`StepContext`.
+
+Each shared evaluation (coverage, obstacle distances, neighbour pairs) is computed at most
+once per step, whichever term asks for it first, in the way mink's tasks and limits share
+one configuration.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..geometry.neighbours import neighbour_pairs
+from ..model.coverage import CoverageEval
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from ..scenario.record import Scenario
+    from ..settings import ControllerSettings
+
+
+class StepContext:
+    """The state of one step and its shared evaluations.
+
+    Attributes:
+        positions: Unit positions ``(n, 3)`` [m].
+        time: Time [s].
+        scenario: The scenario.
+        settings: The controller settings in force.
+        coverage: V, J and the unit-objective geometry at ``positions``.
+        outputs: Auxiliary arrays that terms record for the step problem (e.g. the
+            line-of-sight field's ``in_shadow`` mask), by name.
+    """
+
+    def __init__(self, positions: NDArray[np.float64], time: float, scenario: Scenario,
+                 settings: ControllerSettings, coverage: CoverageEval) -> None:
+        self.positions = positions
+        self.time = time
+        self.scenario = scenario
+        self.settings = settings
+        self.coverage = coverage
+        self.outputs: dict[str, Any] = {}
+        self._obstacle_geometry: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self._pairs: dict[float, tuple[NDArray[np.intp], NDArray[np.float64],
+                                       NDArray[np.float64]]] = {}
+
+    @property
+    def obstacle_geometry(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """Signed surface distance ``(n, c)`` [m] and outward normals ``(n, c, 3)`` of
+        every (unit, obstacle) pair; None without obstacles."""
+        if self._obstacle_geometry is None and self.scenario.obstacles.count:
+            self._obstacle_geometry = self.scenario.obstacles.surface_distance(self.positions)
+        return self._obstacle_geometry
+
+    def unit_pairs(self, radius: float
+                   ) -> tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.float64]]:
+        """Unit pairs ``(p, 2)`` closer than ``radius`` [m], ``p_i - p_j`` ``(p, 3)`` [m]
+        and their centre distances ``(p,)`` [m]."""
+        if radius not in self._pairs:
+            pairs = neighbour_pairs(self.positions, radius)
+            diff = self.positions[pairs[:, 0]] - self.positions[pairs[:, 1]]
+            d = np.sqrt(np.einsum("pa,pa->p", diff, diff))
+            self._pairs[radius] = (pairs, diff, d)
+        return self._pairs[radius]

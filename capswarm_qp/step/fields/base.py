@@ -1,0 +1,62 @@
+"""The secondary-field protocol and the ordered registry of field types.
+
+Formulation document: ``formulations/secondary_fields.md``.
+
+A secondary field contributes a velocity-like vector per unit to the secondary task
+u = K_N sum_f v_f (eq. 9); the builder loops over the registered fields in order
+(mink's ``solve_ik`` loops over tasks in the same way). A field marked ``avoidance`` is
+collision avoidance: it also enters ``u_avoid``, which avoidance promotion (Section
+III.B.1) may raise to the primary task. Adding a field is one file with a subclass and a
+:func:`register_field` call.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import TYPE_CHECKING, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ...errors import CapswarmError
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from ...scenario.record import Scenario
+    from ...settings import ControllerSettings
+    from ..context import StepContext
+
+
+class SecondaryField(ABC):
+    """One term of the secondary task."""
+
+    #: Name of the field (diagnostics, documents).
+    name: ClassVar[str]
+    #: Whether the field is collision avoidance (enters ``u_avoid``).
+    avoidance: ClassVar[bool]
+    #: Position in the sum (ascending): the order fixes the round-off of u.
+    order: ClassVar[int]
+
+    @classmethod
+    @abstractmethod
+    def create(cls, scenario: Scenario, settings: ControllerSettings
+               ) -> SecondaryField | None:
+        """The field for a scenario, with its static parts built once; None when it
+        cannot act (e.g. obstacle repulsion without obstacles)."""
+
+    @abstractmethod
+    def value(self, ctx: StepContext) -> NDArray[np.float64]:
+        """The field at the step's positions, ``(n, 3)``, before the gain K_N (repulsion
+        fields in [1/m^2], the shadow field in [rad^3])."""
+
+
+#: Field types in the order their vectors are summed (ascending ``order``).
+FIELDS: list[type[SecondaryField]] = []
+
+
+def register_field(cls: type[SecondaryField]) -> type[SecondaryField]:
+    """Class decorator: insert a field type into :data:`FIELDS` by its ``order``."""
+    if any(f.name == cls.name for f in FIELDS):
+        raise CapswarmError(f"secondary field {cls.name!r} registered twice")
+    FIELDS.append(cls)
+    FIELDS.sort(key=lambda f: f.order)
+    return cls

@@ -1,0 +1,82 @@
+"""Repulsion fields of the secondary task: paper eq. (7) with ERRATA item 3.
+
+Formulation document: ``formulations/secondary_fields.md``.
+
+Each field has magnitude (1/d - 1/rho)^2 when d < rho and 0 otherwise (the paper prints
+">= rho"), directed away from the other unit, the obstacle surface or the objective.
+Distances are floored at ``D_FLOOR`` so that coincident points give a large finite push
+(in a fixed direction when the direction itself is undefined) instead of inf or NaN.
+The three fields are :mod:`.unit_repulsion`, :mod:`.obstacle_repulsion` and
+:mod:`.objective_repulsion`; the functions here are their vectorised kernels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ...geometry.neighbours import neighbour_pairs
+
+#: Smallest distance used in the 1/d term [m]; below it the magnitude saturates.
+D_FLOOR = 1e-6
+#: Push direction used when two points coincide (normalised below).
+FALLBACK_DIRECTION = np.array([1.0, 0.5, 0.25]) / np.linalg.norm([1.0, 0.5, 0.25])
+
+
+def repulsion_magnitude(d: NDArray[np.float64], rho: float) -> NDArray[np.float64]:
+    """(1/d - 1/rho)^2 where d < rho, else 0 (d floored at ``D_FLOOR``) [1/m^2]."""
+    de = np.maximum(d, D_FLOOR)
+    return np.where(d < rho, (1.0 / de - 1.0 / rho) ** 2, 0.0)
+
+
+def pair_repulsion(n: int, pairs: NDArray[np.intp], diff: NDArray[np.float64],
+                   d: NDArray[np.float64], rho: float) -> NDArray[np.float64]:
+    """v_r ``(n, 3)`` [1/m^2] from neighbour pairs ``(p, 2)``, their ``p_i - p_j``
+    ``(p, 3)`` [m] and distances ``(p,)`` [m]: each pair pushes both units apart."""
+    v = np.zeros((n, 3))
+    if pairs.shape[0] == 0:
+        return v
+    with np.errstate(divide="ignore", invalid="ignore"):
+        direction = np.where((d > 0.0)[:, None], diff / d[:, None], FALLBACK_DIRECTION)
+    push = repulsion_magnitude(d, rho)[:, None] * direction
+    for axis in range(3):
+        v[:, axis] += np.bincount(pairs[:, 0], weights=push[:, axis], minlength=n)
+        v[:, axis] -= np.bincount(pairs[:, 1], weights=push[:, axis], minlength=n)
+    return v
+
+
+def unit_repulsion(
+    positions: NDArray[np.float64], rho: float
+) -> tuple[NDArray[np.float64], NDArray[np.intp], NDArray[np.float64]]:
+    """Unit-unit repulsion v_r for every unit.
+
+    Args:
+        positions: Shape ``(n, 3)`` [m].
+        rho: Range of the field [m].
+
+    Returns:
+        ``(v, pairs, d)``: v of shape ``(n, 3)`` [1/m^2], the neighbour pairs found by
+        the KD-tree ``(p, 2)`` and their distances ``(p,)`` [m].
+    """
+    pairs = neighbour_pairs(positions, rho)
+    diff = positions[pairs[:, 0]] - positions[pairs[:, 1]]
+    d = np.sqrt(np.einsum("pa,pa->p", diff, diff))
+    return pair_repulsion(positions.shape[0], pairs, diff, d, rho), pairs, d
+
+
+def surface_repulsion(d: NDArray[np.float64], normal: NDArray[np.float64], rho: float
+                      ) -> NDArray[np.float64]:
+    """v_c ``(n, 3)`` [1/m^2] from signed surface distances ``(n, c)`` [m] and outward
+    normals ``(n, c, 3)``."""
+    return np.einsum("nc,nca->na", repulsion_magnitude(d, rho), normal)
+
+
+def point_repulsion(diff: NDArray[np.float64], dist: NDArray[np.float64], rho: float
+                    ) -> NDArray[np.float64]:
+    """v_o ``(n, 3)`` [1/m^2] from ``p_i - o_j`` ``(m, n, 3)`` [m] and distances
+    ``(m, n)`` [m]."""
+    mag = repulsion_magnitude(dist, rho)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        direction = np.where((dist > 0.0)[:, :, None], diff / dist[:, :, None],
+                             FALLBACK_DIRECTION)
+    return np.einsum("mn,mna->na", mag, direction)

@@ -1,0 +1,7 @@
+"""Limits: hard bounds on the command (speed balls, distance rows), one module each."""
+
+from .base import LIMITS, Limit, register_limit
+from .distance import DistanceLimit
+from .speed import SpeedLimit
+
+__all__ = ["LIMITS", "DistanceLimit", "Limit", "SpeedLimit", "register_limit"]

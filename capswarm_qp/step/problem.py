@@ -1,0 +1,66 @@
+"""One control step as plain arrays: :class:`StepProblem`.
+
+Formulation document: ``formulations/pinv.md`` (the task and the secondary vector);
+the backends in :mod:`capswarm_qp.backends` solve a StepProblem, they never build one
+(:mod:`capswarm_qp.step.builder` does).
+
+    task = K (Vd - V) + dVd/dt                          [1/s]
+    u    = K_N (v_r + v_c + v_o + v_LOS)                [m/s]
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..geometry.distance import DistanceRows
+
+
+@dataclass
+class StepProblem:
+    """Everything a backend needs for one step; plain arrays, no solver objects.
+
+    Attributes:
+        time: Time of the step [s].
+        positions: ``(n, 3)`` [m].
+        J: Coverage Jacobian, flat unit-major ``(m, 3n)``: column ``3*i + a`` is unit i,
+            axis a [1/m].
+        V: Coverage ``(m,)``.
+        desired: Vd(t) ``(m,)``.
+        task: ``K (Vd - V) + dVd/dt`` ``(m,)`` [1/s].
+        u: Secondary velocity ``K_N v`` ``(n, 3)`` [m/s].
+        u_avoid: The collision-avoidance part of u (no line-of-sight term) ``(n, 3)`` [m/s].
+        max_speed: Radius of each unit's speed ball ``(n,)`` [m/s] (the speed limit).
+        clearance: Per unit, the smallest of: centre distance to another unit within the
+            repulsion range, to an objective, and distance to an obstacle surface
+            ``(n,)`` [m].
+        f: Per-unit capability at each objective ``(m, n)``.
+        in_shadow: ``(n, m, c)`` mask of units in each widened shadow.
+        rows: Distance rows (qp backend with distance constraints), else None.
+    """
+
+    time: float
+    positions: NDArray[np.float64]
+    J: NDArray[np.float64]
+    V: NDArray[np.float64]
+    desired: NDArray[np.float64]
+    task: NDArray[np.float64]
+    u: NDArray[np.float64]
+    u_avoid: NDArray[np.float64]
+    max_speed: NDArray[np.float64]
+    clearance: NDArray[np.float64]
+    f: NDArray[np.float64]
+    in_shadow: NDArray[np.bool_] = field(repr=False)
+    rows: DistanceRows | None = None
+
+    @property
+    def n(self) -> int:
+        """Number of units."""
+        return int(self.positions.shape[0])
+
+    @property
+    def m(self) -> int:
+        """Number of task rows (objectives)."""
+        return int(self.V.shape[0])

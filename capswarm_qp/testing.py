@@ -1,0 +1,179 @@
+"""Families of step problems and reference methods for tests of backends and solvers.
+
+The families (nothing active, binding speed cones, unattainable task, large binding,
+a packed start among obstacles) are what the project's test-suite and solver conformance
+suite run on; a new solver adapter can be checked against them the same way. Every
+family is deterministic in its seed. The references are independent of the package's
+solvers: numpy's SVD pseudoinverse and Dykstra's alternating projection.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .backends.pinv import clip_speeds
+from .backends.row_space import RowSpace
+from .scenario.generate import random_scenario
+from .scenario.loader import scenario_from_dict
+from .scenario.record import Scenario
+from .step.builder import StepBuilder
+from .step.problem import StepProblem
+
+#: A problem family: (scenario, step problem) pairs.
+Family = list[tuple[Scenario, StepProblem]]
+
+
+def make_doc(positions: NDArray[np.float64], objectives: NDArray[np.float64],
+             desired: Any = 1.0, **sections: Any) -> dict[str, Any]:
+    """A scenario document with the given unit and objective positions [m]; ``desired``
+    is one value for every objective or a list; ``sections`` are added as tables."""
+    if not isinstance(desired, list):
+        desired = [desired] * len(objectives)
+    doc: dict[str, Any] = {
+        "units": [{"position": [float(x) for x in p]} for p in positions],
+        "objectives": [{"position": [float(x) for x in o], "desired": d}
+                       for o, d in zip(objectives, desired, strict=True)],
+    }
+    doc.update(sections)
+    return doc
+
+
+def random_positions(rng: np.random.Generator, n: int, scale: float = 3.0,
+                     min_sep: float = 0.3) -> NDArray[np.float64]:
+    """n points in the cube [-scale, scale]^3, at least ``min_sep`` apart [m]."""
+    pts: list[NDArray[np.float64]] = []
+    while len(pts) < n:
+        p = rng.uniform(-scale, scale, 3)
+        if all(np.linalg.norm(p - q) >= min_sep for q in pts):
+            pts.append(p)
+    return np.array(pts)
+
+
+def bind_cones(prob: StepProblem, rng: np.random.Generator, push: float) -> None:
+    """Make the speed cones bind on a feasible problem (in place): x0 = J^+ task meets
+    the task with every |x0_i| strictly below its new limit, and a secondary vector
+    ``push`` times the largest |x0_i| drives the paper's command over the limits."""
+    x0 = (np.linalg.pinv(prob.J) @ prob.task).reshape(prob.n, 3)
+    s0 = np.linalg.norm(x0, axis=1)
+    prob.max_speed = 1.1 * s0 + 0.1 * s0.max()
+    prob.u = rng.normal(size=(prob.n, 3)) * push * s0.max()
+
+
+def _clear(P: NDArray[np.float64], O: NDArray[np.float64], gap: float) -> bool:
+    return bool(np.linalg.norm(P[:, None] - O[None], axis=2).min() >= gap)
+
+
+def free_problems(count: int, seed: int = 7) -> Family:
+    """Nothing active: limits far above the demand, no pair within the detection
+    distance; a random secondary vector exercises the null space."""
+    rng = np.random.default_rng(seed)
+    out: Family = []
+    while len(out) < count:
+        n, m = int(rng.integers(2, 8)), int(rng.integers(1, 4))
+        P = random_positions(rng, n, scale=4.0, min_sep=1.4)
+        O = rng.uniform(-4, 4, (m, 3))
+        if not _clear(P, O, 1.4):
+            continue
+        doc = make_doc(P, O, [float(v) for v in rng.uniform(0.2, 1.5, m)],
+                       defaults={"max_speed": 1e6})
+        sc = scenario_from_dict(doc)
+        prob = StepBuilder(sc, distance_rows=True).build(P, 0.0)
+        assert prob.rows is not None and prob.rows.count == 0
+        prob.u = rng.normal(size=(n, 3))
+        out.append((sc, prob))
+    return out
+
+
+def binding_problems(count: int, seed: int = 11) -> Family:
+    """Feasible problems whose paper command qdot^d exceeds the limits."""
+    rng = np.random.default_rng(seed)
+    out: Family = []
+    while len(out) < count:
+        n, m = int(rng.integers(4, 10)), int(rng.integers(1, 4))
+        P = random_positions(rng, n, scale=3.0, min_sep=1.4)
+        O = rng.uniform(-3, 3, (m, 3))
+        if not _clear(P, O, 1.4):
+            continue
+        sc = scenario_from_dict(make_doc(P, O, [float(v) for v in rng.uniform(0.2, 1.5, m)]))
+        prob = StepBuilder(sc).build(P, 0.0)
+        bind_cones(prob, rng, 5.0)
+        out.append((sc, prob))
+    return out
+
+
+def large_binding_problems(count: int, seed: int = 21) -> Family:
+    """Binding problems of 100, 150 and 200 units (random scenarios)."""
+    rng = np.random.default_rng(seed)
+    out: Family = []
+    for k in range(count):
+        n = [100, 150, 200][k % 3]
+        sc = random_scenario(n, int(rng.integers(3, 12)), 0, seed=seed + k)
+        prob = StepBuilder(sc).build(sc.initial_positions, 0.0)
+        bind_cones(prob, rng, 3.0)
+        out.append((sc, prob))
+    return out
+
+
+def infeasible_problems(count: int, seed: int = 3) -> Family:
+    """Problems whose task (Vd = 3 per objective at 0.01 m/s) cannot be met."""
+    rng = np.random.default_rng(seed)
+    out: Family = []
+    while len(out) < count:
+        n, m = int(rng.integers(3, 7)), int(rng.integers(1, 3))
+        P = random_positions(rng, n, scale=3.0, min_sep=1.4)
+        O = rng.uniform(-3, 3, (m, 3))
+        if not _clear(P, O, 1.4):
+            continue
+        sc = scenario_from_dict(make_doc(P, O, [3.0] * m, defaults={"max_speed": 0.01}))
+        out.append((sc, StepBuilder(sc).build(P, 0.0)))
+    return out
+
+
+def dense_start(duration: float = 8.0) -> Scenario:
+    """20 units packed 0.255 m apart (surface gaps 0.055 m, just outside d_safe = 0.05)
+    beside a cylinder, objectives beyond it. The pinv law's fields let gaps fall to
+    0.039 m from this start; the distance rows must not."""
+    sp = 0.255
+    xs, ys, zs = np.meshgrid(-1.0 - sp * np.arange(4), sp * (np.arange(5) - 2), [1.0],
+                             indexing="ij")
+    P = np.column_stack([xs.ravel(), ys.ravel(), zs.ravel()])
+    O = np.array([[3.0, 1.0, 1.0], [3.0, -1.0, 1.0]])
+    doc = make_doc(P, O, [2.0, 2.0], sim={"duration": duration},
+                   obstacles=[{"type": "cylinder", "center": [-0.3, 0.0], "radius": 0.5}])
+    return scenario_from_dict(doc)
+
+
+def paper_command(prob: StepProblem) -> NDArray[np.float64]:
+    """Eq. 9 before any correction, J^+ task + N u, flat ``(3n,)`` [m/s]."""
+    row_space = RowSpace(prob.J)
+    return row_space.pinv(prob.task) + row_space.project(prob.u.reshape(-1))
+
+
+def dense_reference(prob: StepProblem) -> NDArray[np.float64]:
+    """J^+ task + (I - J^+ J) u with numpy's SVD pseudoinverse ``(n, 3)`` (tests only:
+    forms the 3n x 3n projector)."""
+    J = prob.J
+    Jp = np.linalg.pinv(J)
+    u = prob.u.reshape(-1)
+    return (Jp @ prob.task + (np.eye(J.shape[1]) - Jp @ J) @ u).reshape(-1, 3)
+
+
+def dykstra(J: NDArray[np.float64], task: NDArray[np.float64], v: NDArray[np.float64],
+            radius: NDArray[np.float64], iters: int = 200000) -> NDArray[np.float64]:
+    """Euclidean projection of v ``(3n,)`` onto {J x = task} intersected with the balls
+    of ``radius`` ``(n,)`` (Dykstra's alternating projection, an independent exact
+    method)."""
+    row_space = RowSpace(J)
+    x, p, q = v.copy(), np.zeros_like(v), np.zeros_like(v)
+    for k in range(iters):
+        y = clip_speeds((x + p).reshape(-1, 3), radius)[0].reshape(-1)
+        p = x + p - y
+        xn = y + q - row_space.pinv(J @ (y + q) - task)
+        q = y + q - xn
+        if k > 10 and np.abs(xn - x).max() < 1e-15:
+            return xn
+        x = xn
+    return x

@@ -1,0 +1,108 @@
+"""The bad-input catalogue: scenario texts that must be refused, with the key and the
+message each must name (used at the API and at the command line)."""
+
+from __future__ import annotations
+
+VALID = """\
+name = "t"
+[sim]
+dt = 0.01
+duration = 1.0
+[controller]
+K = 0.2
+K_N = 1000.0
+rho = 0.5
+[capability]
+G = 1.0
+A = 0.3
+k = 1.0
+M = 2.0
+[[units]]
+position = [1.0, 4.0, 1.0]
+max_speed = 1.0
+[[units]]
+position = [2.0, 5.0, 2.0]
+max_speed = 1.0
+[[objectives]]
+position = [1.0, 0.0, 0.0]
+desired = 1.0
+[[obstacles]]
+type = "cylinder"
+center = [3.0, 2.0]
+radius = 0.5
+"""
+
+
+
+def rep(old: str, new: str) -> str:
+    assert old in VALID
+    return VALID.replace(old, new, 1)
+
+
+CATALOGUE = [
+    ("not toml", "this is = = not toml", "", "not valid TOML"),
+    ("unknown top key", "colour = 1\n" + VALID, "colour", "unknown key"),
+    ("unknown sim key", rep("dt = 0.01", "dt = 0.01\nsteps = 3"), "sim.steps", "unknown key"),
+    ("unknown unit key", rep("max_speed = 1.0", "max_speed = 1.0\nspeed = 2"),
+     "units[0].speed", "unknown key"),
+    ("string for number", rep("dt = 0.01", 'dt = "fast"'), "sim.dt", "expected a number"),
+    ("bool for number", rep("K = 0.2", "K = true"), "controller.K", "expected a number"),
+    ("nan", rep("K_N = 1000.0", "K_N = nan"), "controller.K_N", "finite"),
+    ("inf", rep("duration = 1.0", "duration = inf"), "sim.duration", "finite"),
+    ("zero dt", rep("dt = 0.01", "dt = 0.0"), "sim.dt", "> 0"),
+    ("negative duration", rep("duration = 1.0", "duration = -2.0"), "sim.duration", "> 0"),
+    ("negative speed", rep("max_speed = 1.0", "max_speed = -1"), "units[0].max_speed",
+     "must be > 0, got -1"),
+    ("zero speed", rep("max_speed = 1.0", "max_speed = 0"), "units[0].max_speed", "> 0"),
+    ("zero k", rep("k = 1.0", "k = 0.0"), "capability.k", "> 0"),
+    ("negative G", rep("G = 1.0", "G = -1.0"), "capability.G", "> 0"),
+    ("M below one", rep("M = 2.0", "M = 0.5"), "capability.M", ">= 1"),
+    ("two coordinates", rep("position = [1.0, 4.0, 1.0]", "position = [1.0, 4.0]"),
+     "units[0].position", "expected 3 coordinates"),
+    ("four coordinates", rep("position = [1.0, 4.0, 1.0]", "position = [1.0, 4.0, 1.0, 2.0]"),
+     "units[0].position", "expected 3 coordinates"),
+    ("string coordinate", rep("position = [1.0, 4.0, 1.0]", 'position = [1.0, "a", 1.0]'),
+     "units[0].position[1]", "expected a number"),
+    ("no units", VALID.replace("[[units]]\nposition = [1.0, 4.0, 1.0]\nmax_speed = 1.0\n", "")
+     .replace("[[units]]\nposition = [2.0, 5.0, 2.0]\nmax_speed = 1.0\n", ""), "units",
+     "at least one"),
+    ("no objectives", rep("[[objectives]]\nposition = [1.0, 0.0, 0.0]\ndesired = 1.0\n", ""),
+     "objectives", "at least one"),
+    ("missing desired", rep("desired = 1.0\n", ""), "objectives[0].desired", "missing"),
+    ("missing position", rep("position = [2.0, 5.0, 2.0]\n", ""), "units[1].position",
+     "missing"),
+    ("duplicate units", rep("position = [2.0, 5.0, 2.0]", "position = [1.0, 4.0, 1.0]"),
+     "units[1].position", "starts on units[0]"),
+    ("unit inside obstacle", rep("position = [2.0, 5.0, 2.0]", "position = [3.1, 2.0, 2.0]"),
+     "units[1].position", "inside or touching obstacles[0]"),
+    ("unit on objective", rep("position = [2.0, 5.0, 2.0]", "position = [1.0, 0.0, 0.0]"),
+     "units[1].position", "starts on objectives[0]"),
+    ("objective inside obstacle", rep("position = [1.0, 0.0, 0.0]", "position = [3.0, 2.2, 0.0]"),
+     "objectives[0].position", "inside obstacles[0]"),
+    ("unknown obstacle type", rep('type = "cylinder"', 'type = "cone"'), "obstacles[0].type",
+     "unknown obstacle type"),
+    ("zero obstacle radius", rep("radius = 0.5", "radius = 0.0"), "obstacles[0].radius", "> 0"),
+    ("sim not a table", VALID.replace("[sim]\ndt = 0.01\nduration = 1.0\n", "sim = 3\n"),
+     "sim", "expected a table"),
+    ("ramp not increasing", rep("desired = 1.0", "desired = [[0.0, 1.0], [0.0, 2.0]]"),
+     "objectives[0].desired", "strictly increasing"),
+]
+
+
+EXTRA = [
+    ("zero unit radius", rep("max_speed = 1.0", "max_speed = 1.0\nradius = 0.0"),
+     "units[0].radius", "> 0"),
+    ("negative obstacle radius", rep("radius = 0.5", "radius = -0.5"), "obstacles[0].radius",
+     "> 0"),
+    ("infinite coordinate", rep("position = [1.0, 4.0, 1.0]", "position = [1.0, inf, 1.0]"),
+     "units[0].position[1]", "finite"),
+    ("missing obstacle type", rep('type = "cylinder"\n', ""), "obstacles[0].type", "missing"),
+    ("unknown capability key", rep("M = 2.0", "M = 2.0\nN = 3"), "capability.N", "unknown key"),
+    ("swarm and units", VALID + '[swarm]\npositions = "p.npy"\n', "swarm", "not both"),
+    ("generate and units", VALID + "[generate]\nn_units = 3\nn_objectives = 1\n", "units",
+     "together with [generate]"),
+    ("npy missing", VALID.replace("[[units]]\nposition = [1.0, 4.0, 1.0]\nmax_speed = 1.0\n", "")
+     .replace("[[units]]\nposition = [2.0, 5.0, 2.0]\nmax_speed = 1.0\n",
+              '[swarm]\npositions = "absent.npy"\n'), "swarm.positions", "file not found"),
+]
+ALL = CATALOGUE + EXTRA
