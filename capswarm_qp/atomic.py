@@ -9,7 +9,8 @@ from pathlib import Path
 from typing import IO, Any
 
 
-def write_atomic(path: str | Path, writer: Callable[[IO[Any]], None], binary: bool = True) -> None:
+def write_atomic(path: str | Path, writer: Callable[[IO[Any]], object], binary: bool = True
+                 ) -> None:
     """Call ``writer(fh)`` on a temporary file in the target's folder, then rename it."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)

@@ -71,7 +71,8 @@ class DocumentReader:
         section = cls.SECTION
         tbl = self.table(doc, section, section)
         try:
-            return cls.from_values(tbl, prefix=f"{section}.")  # type: ignore[no-any-return]
+            group: G = cls.from_values(tbl, prefix=f"{section}.")
+            return group
         except SettingError as exc:
             raise self.fail(exc.key, exc.message) from None
 

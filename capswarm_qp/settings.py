@@ -8,7 +8,7 @@ checked by a test) all read these declarations; the checks are :func:`check_valu
 each group's ``cross_check``, so a value is accepted or refused by the same rule wherever
 it comes from. Nothing here imports the scenario loader or a backend.
 
-Regenerate the README table with ``python -m capswarm_qp.settings``.
+Print the tables with ``capswarm settings`` (the README holds the same text).
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ import types
 import typing
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from functools import cache
 from typing import Any, ClassVar
 
 from .enums import Formulation
@@ -64,8 +63,14 @@ class Spec:
     none_means: str = ""
     in_file: bool = True
 
-    def allowed(self) -> str:
+    def allowed(self, kind: Any = float) -> str:
         """The bounds as text, e.g. ``"> 0"``, ``"[0, 1)"``, ``"integer >= 0"``."""
+        if kind is bool:
+            return "true, false"
+        if typing.get_origin(kind) is tuple:
+            return "list of names"
+        if kind is str and self.choices is None:
+            return "a name"
         if self.choices is not None:
             names = self.choices() if callable(self.choices) else self.choices
             return ", ".join(names)
@@ -199,9 +204,13 @@ class SettingsGroup:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}  # type: ignore[arg-type]
 
 
-@cache
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
 def _hints(cls: type) -> dict[str, Any]:
-    return typing.get_type_hints(cls)
+    if cls not in _HINTS:
+        _HINTS[cls] = typing.get_type_hints(cls)
+    return _HINTS[cls]
 
 
 HALF_PI = 0.5 * math.pi
@@ -362,21 +371,18 @@ def _default_text(spec: Spec, default: Any) -> str:
         return "[" + ", ".join(f'"{v}"' for v in default) + "]"
     if isinstance(default, str):
         return f'"{default}"'
-    return _num(default) if not (isinstance(default, float) and abs(default) < 1e-3
-                                 or abs(default) >= 1e4) else f"{default:g}"
+    if isinstance(default, float) and (abs(default) < 1e-3 or abs(default) >= 1e4):
+        mantissa, exponent = f"{default:e}".split("e")
+        return f"{float(mantissa):g}e{int(exponent)}"
+    return _num(default)
 
 
 def markdown_table(groups: tuple[type[SettingsGroup], ...] = FILE_GROUPS) -> str:
     """The settings as a Markdown table (key, default, unit, allowed values, meaning)."""
     lines = ["| key | default | unit | allowed | meaning |", "|---|---|---|---|---|"]
     for group in groups:
-        for name, spec, _kind, default in group.declarations():
+        for name, spec, kind, default in group.declarations():
             key = f"{group.SECTION}.{name}" if group.SECTION else name
             lines.append(f"| `{key}` | {_default_text(spec, default)} | {spec.unit or '-'} | "
-                         f"{spec.allowed()} | {spec.help} |")
+                         f"{spec.allowed(kind)} | {spec.help} |")
     return "\n".join(lines) + "\n"
-
-
-if __name__ == "__main__":  # pragma: no cover - documentation helper
-    print(markdown_table())
-    print(markdown_table((QPOptions,)))

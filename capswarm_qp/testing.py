@@ -62,46 +62,49 @@ def bind_cones(prob: StepProblem, rng: np.random.Generator, push: float) -> None
     prob.u = rng.normal(size=(prob.n, 3)) * push * s0.max()
 
 
-def _clear(P: NDArray[np.float64], O: NDArray[np.float64], gap: float) -> bool:
-    return bool(np.linalg.norm(P[:, None] - O[None], axis=2).min() >= gap)
+def _family(count: int, seed: int, units: tuple[int, int], objectives: tuple[int, int],
+            scale: float, make: Any) -> Family:
+    """``count`` problems from random layouts: ``n`` units and ``m`` objectives drawn from
+    the half-open ranges, every unit-objective pair at least 1.4 m apart; ``make(rng, P, O)``
+    turns a layout into a (scenario, problem) pair."""
+    rng = np.random.default_rng(seed)
+    out: Family = []
+    while len(out) < count:
+        n, m = int(rng.integers(*units)), int(rng.integers(*objectives))
+        P = random_positions(rng, n, scale=scale, min_sep=1.4)
+        O = rng.uniform(-scale, scale, (m, 3))
+        if np.linalg.norm(P[:, None] - O[None], axis=2).min() >= 1.4:
+            out.append(make(rng, P, O))
+    return out
 
 
 def free_problems(count: int, seed: int = 7) -> Family:
     """Nothing active: limits far above the demand, no pair within the detection
     distance; a random secondary vector exercises the null space."""
-    rng = np.random.default_rng(seed)
-    out: Family = []
-    while len(out) < count:
-        n, m = int(rng.integers(2, 8)), int(rng.integers(1, 4))
-        P = random_positions(rng, n, scale=4.0, min_sep=1.4)
-        O = rng.uniform(-4, 4, (m, 3))
-        if not _clear(P, O, 1.4):
-            continue
-        doc = make_doc(P, O, [float(v) for v in rng.uniform(0.2, 1.5, m)],
+    def make(rng: np.random.Generator, P: NDArray[np.float64], O: NDArray[np.float64]
+             ) -> tuple[Scenario, StepProblem]:
+        doc = make_doc(P, O, [float(v) for v in rng.uniform(0.2, 1.5, len(O))],
                        defaults={"max_speed": 1e6})
         sc = scenario_from_dict(doc)
         prob = StepBuilder(sc, distance_rows=True).build(P, 0.0)
         assert prob.rows is not None and prob.rows.count == 0
-        prob.u = rng.normal(size=(n, 3))
-        out.append((sc, prob))
-    return out
+        prob.u = rng.normal(size=(len(P), 3))
+        return sc, prob
+
+    return _family(count, seed, (2, 8), (1, 4), 4.0, make)
 
 
 def binding_problems(count: int, seed: int = 11) -> Family:
     """Feasible problems whose paper command qdot^d exceeds the limits."""
-    rng = np.random.default_rng(seed)
-    out: Family = []
-    while len(out) < count:
-        n, m = int(rng.integers(4, 10)), int(rng.integers(1, 4))
-        P = random_positions(rng, n, scale=3.0, min_sep=1.4)
-        O = rng.uniform(-3, 3, (m, 3))
-        if not _clear(P, O, 1.4):
-            continue
-        sc = scenario_from_dict(make_doc(P, O, [float(v) for v in rng.uniform(0.2, 1.5, m)]))
+    def make(rng: np.random.Generator, P: NDArray[np.float64], O: NDArray[np.float64]
+             ) -> tuple[Scenario, StepProblem]:
+        sc = scenario_from_dict(make_doc(P, O, [float(v) for v in
+                                                rng.uniform(0.2, 1.5, len(O))]))
         prob = StepBuilder(sc).build(P, 0.0)
         bind_cones(prob, rng, 5.0)
-        out.append((sc, prob))
-    return out
+        return sc, prob
+
+    return _family(count, seed, (4, 10), (1, 4), 3.0, make)
 
 
 def large_binding_problems(count: int, seed: int = 21) -> Family:
@@ -119,17 +122,12 @@ def large_binding_problems(count: int, seed: int = 21) -> Family:
 
 def infeasible_problems(count: int, seed: int = 3) -> Family:
     """Problems whose task (Vd = 3 per objective at 0.01 m/s) cannot be met."""
-    rng = np.random.default_rng(seed)
-    out: Family = []
-    while len(out) < count:
-        n, m = int(rng.integers(3, 7)), int(rng.integers(1, 3))
-        P = random_positions(rng, n, scale=3.0, min_sep=1.4)
-        O = rng.uniform(-3, 3, (m, 3))
-        if not _clear(P, O, 1.4):
-            continue
-        sc = scenario_from_dict(make_doc(P, O, [3.0] * m, defaults={"max_speed": 0.01}))
-        out.append((sc, StepBuilder(sc).build(P, 0.0)))
-    return out
+    def make(rng: np.random.Generator, P: NDArray[np.float64], O: NDArray[np.float64]
+             ) -> tuple[Scenario, StepProblem]:
+        sc = scenario_from_dict(make_doc(P, O, [3.0] * len(O), defaults={"max_speed": 0.01}))
+        return sc, StepBuilder(sc).build(P, 0.0)
+
+    return _family(count, seed, (3, 7), (1, 3), 3.0, make)
 
 
 def dense_start(duration: float = 8.0) -> Scenario:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import pytest
 from cases import CATALOGUE, VALID, rep
 
 import capswarm_qp as cq
+from capswarm_qp.settings import FILE_GROUPS, QPOptions, markdown_table
 
 
 def write(tmp_path: Path, text: str) -> Path:
@@ -79,3 +81,69 @@ def test_every_shipped_scenario_loads(scenarios_dir: Path) -> None:
     assert len(files) >= 5
     for f in files:
         cq.load_scenario(f)
+
+
+@pytest.mark.parametrize(("marker", "groups"), [
+    ("settings-table", FILE_GROUPS), ("qp-options-table", (QPOptions,))])
+def test_readme_table_equals_the_declarations(marker: str, groups: tuple[type, ...]) -> None:
+    text = (Path(__file__).resolve().parent.parent / "scenarios" / "README.md").read_text()
+    start, end = f"<!-- {marker}:start -->\n", f"<!-- {marker}:end -->"
+    assert start in text and end in text
+    table = text[text.index(start) + len(start):text.index(end)]
+    assert table == markdown_table(groups)
+
+
+def test_to_dict_round_trips_every_shipped_scenario(scenarios_dir: Path) -> None:
+    for f in sorted(scenarios_dir.glob("*.toml")):
+        sc = cq.load_scenario(f)
+        doc = sc.to_dict()
+        back = cq.scenario_from_dict(json.loads(json.dumps(doc)), source=str(f))
+        assert back == sc, f.name
+        for name in ("initial_positions", "max_speed", "G", "A", "k", "radius",
+                     "objective_positions"):
+            np.testing.assert_array_equal(getattr(back, name), getattr(sc, name))
+        assert back.controller == sc.controller and back.safety == sc.safety
+        assert back.desired_profiles == sc.desired_profiles
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_to_dict_round_trips_random_scenarios(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    sc = cq.random_scenario(int(rng.integers(1, 30)), int(rng.integers(1, 6)),
+                            int(rng.integers(0, 3)), seed=seed,
+                            controller={"K": float(rng.uniform(0.1, 1.0)),
+                                        "obstacle_rho": 0.3},
+                            shadows={"widening": 0.2, "offset": -0.1})
+    ramp = tuple(cq.scenario.DesiredProfile(np.array([0.0, float(rng.uniform(1, 9))]),
+                                            np.array([p.values[0], p.values[0] + 0.3]))
+                 for p in sc.desired_profiles)
+    sc = sc.replace(desired_profiles=ramp)
+    assert cq.scenario_from_dict(sc.to_dict()) == sc
+    # equality is not vacuous: any changed value breaks it
+    assert sc.replace(max_speed=sc.max_speed * 1.5) != sc
+    assert sc.replace(controller=sc.controller.updated(K=2.0)) != sc
+
+
+@pytest.mark.parametrize(("changes", "key", "message"), [
+    ({"max_speed": -1.0}, "units[0].max_speed", "must be > 0, got -1"),
+    ({"radius": 0.0}, "units[0].radius", "> 0"),
+    ({"dt": float("nan")}, "sim.dt", "finite"),
+    ({"M": 0.5}, "capability.M", ">= 1"),
+    ({"initial_positions": [[0.0, 0.0, 0.0]]}, "initial_positions", "expected 4 values"),
+    ({"speed": 1.0}, "speed", "not a field"),
+])
+def test_replace_validates_like_the_loader(example: Callable[[str], cq.Scenario],
+                                           changes: dict[str, object], key: str,
+                                           message: str) -> None:
+    sc = example("example_3a")
+    with pytest.raises(cq.ScenarioError) as info:
+        sc.replace(**changes)
+    assert info.value.key == key and message in str(info.value)
+
+
+def test_replace_keeps_what_is_not_changed(example: Callable[[str], cq.Scenario]) -> None:
+    sc = example("example_3b")
+    faster = sc.replace(max_speed=[0.5, 0.5, 1.0, 1.0])
+    np.testing.assert_array_equal(faster.max_speed, [0.5, 0.5, 1.0, 1.0])
+    assert faster.replace(max_speed=sc.max_speed) == sc
+    assert faster.source == sc.source and faster.obstacles == sc.obstacles

@@ -109,9 +109,9 @@ class DistanceModel:
         """Rows at ``positions`` ``(n, 3)``, given the unit-objective distances ``(m, n)``
         and differences ``p_i - o_j`` ``(m, n, 3)`` already computed for the coverage, and
         optionally the closed-form obstacle distances and normals (``surface_distance``)."""
-        parts = [self._unit_rows(positions), self._objective_rows(obj_dist, obj_diff),
+        found = [self._unit_rows(positions), self._objective_rows(obj_dist, obj_diff),
                  self._obstacle_rows(positions, obstacle_geometry)]
-        parts = [p for p in parts if p is not None]
+        parts = [p for p in found if p is not None]
         if not parts:
             return DistanceRows.empty()
         cat = [np.concatenate([p[f] for p in parts]) for f in range(6)]

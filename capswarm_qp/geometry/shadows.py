@@ -63,4 +63,4 @@ def line_of_sight(positions: NDArray[np.float64], objectives: NDArray[np.float64
     if obstacles.count == 0:
         return np.ones((n, m), dtype=bool)
     blocked = obstacles.blocks_segment(positions[:, None, :], objectives[None, :, :])
-    return ~blocked.any(axis=-1)
+    return np.logical_not(blocked.any(axis=-1))

@@ -7,6 +7,7 @@ traceback). An interrupted run (Ctrl-C) saves the partial result and exits with 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import warnings
 from collections.abc import Sequence
@@ -41,6 +42,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--no-figures", action="store_true", help="do not write the figures")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     sub.add_parser("solvers", help="list the solvers usable with --backend qp")
+    sub.add_parser("settings", help="print every setting: default, unit, bounds, meaning")
     b = sub.add_parser("bench", help="benchmark backends and solvers across swarm sizes")
     b.add_argument("--sizes", default="4x2,20x4,100x10,500x20,1000x50",
                    help="comma-separated NxM (units x objectives)")
@@ -65,7 +67,8 @@ def _error(message: str) -> int:
     return EXIT_INPUT
 
 
-def _show_warning(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001
+def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  file: object = None, line: str | None = None) -> None:
     print(f"capswarm: warning: {message}", file=sys.stderr)
 
 
@@ -77,6 +80,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _check(args)
         if args.command == "bench":
             return _bench(args)
+        if args.command == "settings":
+            from ..settings import FILE_GROUPS, QPOptions, markdown_table
+
+            print("Scenario files:\n\n" + markdown_table(FILE_GROUPS)
+                  + "\nRun options of the qp backend:\n\n" + markdown_table((QPOptions,)))
+            return 0
         if args.command == "solvers":
             from ..backends.qp.solvers import available_solvers
 
@@ -87,6 +96,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _error(str(exc))
     except MemoryError:
         return _error("out of memory (use a shorter run, a larger dt or fewer units)")
+    except BrokenPipeError:  # output piped into a reader that stopped (e.g. head)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
 
 
 def _check(args: argparse.Namespace) -> int:

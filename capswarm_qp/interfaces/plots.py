@@ -5,7 +5,9 @@ Uses matplotlib's object API (no pyplot state), so it works without a display.
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
+from typing import IO, Any
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -126,6 +128,10 @@ def _clip_segment(seg: NDArray[np.float64], lim: tuple[float, float, float, floa
     return np.array([a, a + t_max * d])
 
 
+def _save_png(fig: Figure, fh: IO[Any]) -> None:
+    fig.savefig(fh, format="png", dpi=110)
+
+
 def save_figures(result: Result, scenario: Scenario, directory: str | Path) -> list[Path]:
     """Write ``trajectories_3d.png``, ``coverage.png`` and ``top_down.png`` atomically."""
     out = Path(directory)
@@ -135,6 +141,6 @@ def save_figures(result: Result, scenario: Scenario, directory: str | Path) -> l
                        ("top_down.png", figure_top)):
         fig = make(result, scenario)
         path = out / name
-        write_atomic(path, lambda fh, fig=fig: fig.savefig(fh, format="png", dpi=110))
+        write_atomic(path, partial(_save_png, fig))
         paths.append(path)
     return paths

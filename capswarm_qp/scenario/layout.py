@@ -33,13 +33,14 @@ def random_document(
         raise OptionError("need n_units >= 1, n_objectives >= 1 and n_obstacles >= 0")
     rng = np.random.default_rng(seed)
     side = int(np.ceil((2 * n_units) ** (1 / 3)))  # grid with room to spare
-    grid = np.stack(np.meshgrid(*(np.arange(side),) * 3, indexing="ij"), -1).reshape(-1, 3)
-    grid = grid.astype(float) + rng.uniform(-0.2, 0.2, grid.shape)
+    cells = np.stack(np.meshgrid(*(np.arange(side),) * 3, indexing="ij"), -1).reshape(-1, 3)
+    grid = cells.astype(float) + rng.uniform(-0.2, 0.2, cells.shape)
     grid[:, 2] += 1.0  # above the ground
     lo, hi = grid.min(axis=0), grid.max(axis=0)
     objectives = rng.uniform(lo, hi, (n_objectives, 3))
 
-    centers, radii = [], []
+    centers: list[np.ndarray] = []
+    radii: list[float] = []
     for _ in range(n_obstacles):  # obstacles only: few, placed once
         for _attempt in range(1000):
             c = rng.uniform(lo[:2], hi[:2])

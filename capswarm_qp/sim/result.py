@@ -96,7 +96,9 @@ class Result:
         if missing:
             raise ResultError(f"{npz_path}: missing arrays {missing}")
         diags = {k[5:]: v for k, v in arrays.items() if k.startswith("diag_")}
-        return cls(*(arrays[k] for k in _ARRAYS), diagnostics=diags, meta=meta)
+        return cls(t=arrays["t"], positions=arrays["positions"],
+                   velocities=arrays["velocities"], coverage=arrays["coverage"],
+                   desired=arrays["desired"], diagnostics=diags, meta=meta)
 
     # ------------------------------------------------------------------ summaries
     def settling_time(self, tolerance: float = 0.02) -> NDArray[np.float64]:

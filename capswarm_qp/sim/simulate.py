@@ -87,7 +87,8 @@ def simulate(
     vel = np.empty((steps, n, 3))
     cov = np.empty((steps + 1, m))
     des = np.empty((steps + 1, m))
-    diag = {k: np.zeros(steps, dtype=dt_) for k, dt_ in DIAGNOSTIC_FIELDS.items()}
+    diag: dict[str, np.ndarray] = {k: np.zeros(steps, dtype=kind)
+                                   for k, kind in DIAGNOSTIC_FIELDS.items()}
     q = scenario.initial_positions.astype(float).copy()
     done = 0
     report_every = max(1, steps // 100)

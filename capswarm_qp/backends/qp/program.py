@@ -41,7 +41,8 @@ class Block:
     rhs: NDArray[np.float64]
 
     def matvec(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.bincount(self.rows, weights=self.vals * z[self.cols], minlength=self.nrows)
+        out = np.bincount(self.rows, weights=self.vals * z[self.cols], minlength=self.nrows)
+        return out.astype(np.float64, copy=False)
 
     def csc(self, ncols: int) -> sp.csc_matrix:
         return sp.csc_matrix((self.vals, (self.rows, self.cols)), shape=(self.nrows, ncols))

@@ -1,0 +1,121 @@
+"""Direct tests of the building blocks: speed sets, row-space algebra, program assembly,
+atomic writes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial import HalfspaceIntersection
+
+from capswarm_qp.atomic import write_atomic
+from capswarm_qp.backends.qp.formulations import stage1_program, stage2_program
+from capswarm_qp.backends.qp.program import Block, CscCache, dense_block, stack_blocks
+from capswarm_qp.backends.qp.speed_sets import polyhedral_directions, worst_case_speed_loss
+from capswarm_qp.backends.row_space import RowSpace
+from capswarm_qp.errors import OptionError
+from capswarm_qp.settings import QPOptions
+from capswarm_qp.testing import dense_start
+
+
+@pytest.mark.parametrize("facets", [6, 14, 26, 32, 64])
+def test_inscribed_polytope_never_exceeds_the_ball(facets: int) -> None:
+    D, s = polyhedral_directions(facets)
+    # the polytope's vertices, from an independent half-space intersection
+    hs = HalfspaceIntersection(np.column_stack([D, -s * np.ones(facets)]), np.zeros(3))
+    radii = np.linalg.norm(hs.intersections, axis=1)
+    assert radii.max() <= 1.0 + 1e-12  # never outside the unit ball
+    assert radii.max() >= 1.0 - 1e-9  # and touching it: the scale is the largest possible
+    # the worst speed loss is at a facet centre: 1 - s
+    assert worst_case_speed_loss(facets) == pytest.approx(1.0 - s)
+    assert np.linalg.norm(D, axis=1) == pytest.approx(np.ones(facets))
+
+
+def test_polytope_refuses_too_few_facets() -> None:
+    with pytest.raises(OptionError, match="at least 6"):
+        polyhedral_directions(4)
+
+
+@pytest.mark.parametrize(("m", "n"), [(1, 1), (3, 4), (5, 40)])
+def test_row_space_equals_the_dense_pseudoinverse(rng: np.random.Generator, m: int,
+                                                  n: int) -> None:
+    J = rng.normal(size=(m, 3 * n))
+    rs = RowSpace(J)
+    assert rs.method == "cholesky" and rs.rank == m
+    b, v = rng.normal(size=m), rng.normal(size=3 * n)
+    Jp = np.linalg.pinv(J)
+    np.testing.assert_allclose(rs.pinv(b), Jp @ b, atol=1e-12)
+    Nv = rs.project(v)
+    np.testing.assert_allclose(Nv, v - Jp @ (J @ v), atol=1e-12)
+    np.testing.assert_allclose(J @ Nv, 0.0, atol=1e-12)  # in the null space
+    np.testing.assert_allclose(rs.project(Nv), Nv, atol=1e-12)  # idempotent
+
+
+def test_row_space_truncates_a_rank_deficient_jacobian(rng: np.random.Generator) -> None:
+    A = rng.normal(size=(2, 12))
+    J = np.vstack([A, A[0] + A[1], 2 * A[0]])  # rank 2 of 4 rows
+    rs = RowSpace(J)
+    assert rs.method == "truncated" and rs.rank == 2
+    b = rng.normal(size=4)
+    np.testing.assert_allclose(rs.pinv(b), np.linalg.pinv(J, rcond=1e-10) @ b, atol=1e-10)
+    zero = RowSpace(np.zeros((2, 6)))
+    assert zero.rank == 0 and np.all(zero.pinv(np.ones(2)) == 0.0)
+
+
+def test_block_matvec_stack_and_csc_cache(rng: np.random.Generator) -> None:
+    M1, M2 = rng.normal(size=(3, 5)), rng.normal(size=(2, 4))
+    b = stack_blocks([dense_block(M1), dense_block(M2, col0=1, sign=-1.0)])
+    dense = np.zeros((5, 5))
+    dense[:3] = M1
+    dense[3:, 1:] = -M2
+    z = rng.normal(size=5)
+    np.testing.assert_allclose(b.matvec(z), dense @ z, atol=1e-14)
+    np.testing.assert_allclose(b.csc(5).toarray(), dense)
+    cache = CscCache()
+    a1, same1 = cache.csc("k", b, 5)
+    b.vals = b.vals * 2.0  # new values, same pattern
+    a2, same2 = cache.csc("k", b, 5)
+    assert not same1 and same2
+    np.testing.assert_allclose(a2.toarray(), 2.0 * dense)
+    np.testing.assert_array_equal(a1.indices, a2.indices)
+    assert Block.empty().nrows == 0
+
+
+def test_program_blocks_equal_a_dense_assembly() -> None:
+    sc = dense_start()
+    from capswarm_qp.step import StepBuilder
+
+    prob = StepBuilder(sc, distance_rows=True).build(sc.initial_positions, 0.0)
+    rows = prob.rows
+    assert rows is not None and rows.count > 0
+    rows.bound[:2] = np.abs(rows.bound[:2]) + 0.01  # two rows inside d_safe: slacks
+    opts = QPOptions()
+    for prog in (stage2_program(prob, rows, opts), stage1_program(prob, rows, opts)):
+        nx, ne, ns = prog.nx, prog.ne, prog.ns
+        assert ns == 2 and prog.nz == nx + ne + ns
+        E = prog.eq.csc(prog.nz).toarray()
+        np.testing.assert_array_equal(E[:, :nx], prob.J)
+        if ne:
+            np.testing.assert_array_equal(E[:, nx:nx + ne], -np.eye(ne))
+        G = prog.ineq.csc(prog.nz).toarray()
+        assert G.shape[0] == rows.count + 2 * ns
+        x = np.random.default_rng(1).normal(size=(prob.n, 3))
+        z = np.concatenate([x.reshape(-1), np.zeros(ne + ns)])
+        # row k: -n . (x_i - x_j) <= -bound  <=>  rows.values(x) >= bound
+        np.testing.assert_allclose(G[: rows.count] @ z, -rows.values(x), atol=1e-12)
+        np.testing.assert_array_equal(prog.ineq.rhs[: rows.count], -rows.bound)
+
+
+def test_atomic_write_keeps_the_old_file_on_failure(tmp_path: Path) -> None:
+    path = tmp_path / "f.txt"
+    write_atomic(path, lambda fh: fh.write("old"), binary=False)
+
+    def broken(fh: object) -> None:
+        fh.write("half")  # type: ignore[attr-defined]
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError):
+        write_atomic(path, broken, binary=False)
+    assert path.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.txt"]  # no temporary left
