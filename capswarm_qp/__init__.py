@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .backends import BACKENDS, StepSolution
+from .backends.qp.formulations import FORMULATIONS as _FORMULATIONS
 from .backends.qp.solvers import available_solvers
 from .enums import Backend, Formulation, Stage, Status
 from .errors import CapswarmError, CapswarmWarning, OptionError, ResultError, ScenarioError
@@ -26,8 +27,8 @@ from .step import StepProblem, build_step
 
 __version__ = "0.2.0"
 
-#: Formulation names of the qp backend.
-FORMULATIONS = tuple(f.value for f in Formulation)
+#: Formulation names of the qp backend (the registry's keys).
+FORMULATIONS = tuple(_FORMULATIONS)
 
 
 def coverage(

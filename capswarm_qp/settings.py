@@ -317,10 +317,10 @@ class SafetySettings(SettingsGroup):
                                                      f"got {self.detection}")
 
 
-def _solver_names() -> tuple[str, ...]:
-    from .backends.qp.solvers import solver_names
+def _formulation_names() -> tuple[str, ...]:
+    from .backends.qp.formulations import FORMULATIONS
 
-    return solver_names()
+    return tuple(FORMULATIONS)
 
 
 @dataclass(frozen=True)
@@ -328,8 +328,7 @@ class QPOptions(SettingsGroup):
     """Run options of the qp backend (``formulations/qp.md``); not in scenario files."""
 
     formulation: str = setting(Formulation.STRICT.value, "", "strict (lexicographic) or "
-                               "weighted", choices=tuple(f.value for f in Formulation),
-                               in_file=False)
+                               "weighted", choices=_formulation_names, in_file=False)
     solver: str = setting("clarabel", "", "first solver of the chain (see 'capswarm "
                           "solvers')", in_file=False)
     distance_constraints: bool = setting(True, "", "add the distance rows", in_file=False)

@@ -10,7 +10,7 @@ import pytest
 from scipy.spatial import HalfspaceIntersection
 
 from capswarm_qp.atomic import write_atomic
-from capswarm_qp.backends.qp.formulations import stage1_program, stage2_program
+from capswarm_qp.backends.qp.assembly import stage1_program, stage2_program
 from capswarm_qp.backends.qp.program import Block, CscCache, dense_block, stack_blocks
 from capswarm_qp.backends.qp.speed_sets import polyhedral_directions, worst_case_speed_loss
 from capswarm_qp.backends.row_space import RowSpace

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from capswarm_qp.backends.pinv import solve_pinv
-from capswarm_qp.backends.qp.formulations import stage2_program, weighted_program
+from capswarm_qp.backends.qp.assembly import stage2_program, weighted_program
 from capswarm_qp.backends.qp.residuals import check
 from capswarm_qp.backends.qp.solvers import SOLVERS, SolverAdapter, available_solvers
 from capswarm_qp.backends.qp.speed_sets import polyhedral_directions

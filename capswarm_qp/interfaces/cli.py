@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ..backends import BACKENDS
-from ..enums import Formulation
+from ..backends.qp.formulations import FORMULATIONS
 from ..errors import CapswarmError, OptionError
 from ..scenario.loader import load_scenario
 
@@ -31,7 +31,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--solver", default=None,
                      help="qp backend: clarabel (default), cvxpy, or a qpsolvers solver "
                           "(osqp, daqp, ...); see 'capswarm solvers'")
-    run.add_argument("--formulation", default=None, choices=[f.value for f in Formulation],
+    run.add_argument("--formulation", default=None, choices=list(FORMULATIONS),
                      help="qp backend: default strict")
     run.add_argument("--no-distance-constraints", action="store_true",
                      help="qp backend: leave out the distance rows")
@@ -119,9 +119,9 @@ def _bench(args: argparse.Namespace) -> int:
     solvers = [s for s in args.solvers.split(",") if s]
     forms = [f for f in args.formulations.split(",") if f]
     for f in forms:
-        if f not in tuple(Formulation):
+        if f not in FORMULATIONS:
             raise OptionError(f"--formulations: unknown formulation {f!r} (expected one of: "
-                              f"{', '.join(Formulation)})")
+                              f"{', '.join(FORMULATIONS)})")
     if "qp" in backends:
         from ..backends.qp.solvers import make_chain
         from ..settings import QPOptions

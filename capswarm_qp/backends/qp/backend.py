@@ -6,13 +6,12 @@ Per step:
 
 1. the formulation's closed form (:mod:`.closed_form`); when it meets every constraint it
    is the provable optimum and no solver runs (``stage = closed_form``);
-2. the program of the formulation (:mod:`.formulations`) goes down the solver chain
-   (``opts.solver`` then ``opts.fallback``): each adapter either declines (outside its
-   scope), fails, or answers; every answer is checked by :func:`.residuals.check`;
-3. strict only: when J x = task cannot be met (every adapter declined or failed stage 2),
-   stage 1 finds the least task residual the limits allow and stage 2 runs again on the
-   set of best-residual commands;
-4. when the chain has nothing left: the paper's law with the radial clip
+2. the formulation (:mod:`.formulations`, by name) sends its programs down the solver
+   chain (``opts.solver`` then ``opts.fallback``): each adapter either declines (outside
+   its scope), fails, or answers; every answer is checked by :func:`.residuals.check`
+   (strict: when J x = task cannot be met, stage 1 finds the least task residual the
+   limits allow and stage 2 runs again on the set of best-residual commands);
+3. when the chain has nothing left: the paper's law with the radial clip
    (``stage = fallback_pinv``).
 """
 
@@ -23,7 +22,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from ...enums import Formulation, Stage, Status
+from ...enums import Stage, Status
 from ...errors import OptionError, SolveFailure
 from ...geometry.distance import DistanceRows
 from ...settings import ControllerSettings, QPOptions
@@ -31,8 +30,8 @@ from ...step.problem import StepProblem
 from ..pinv import clip_speeds, solve_pinv
 from ..row_space import RowSpace
 from ..solution import StepSolution
-from .closed_form import closed_form, meets_constraints
-from .formulations import stage1_program, stage2_program, weighted_program
+from .closed_form import meets_constraints
+from .formulations import FORMULATIONS, QPFormulation
 from .program import Program
 from .residuals import QPSolution, check
 from .solvers import Declined, SolverAdapter, make_chain
@@ -51,13 +50,13 @@ class QPBackend:
     """
 
     def __init__(self, n: int, settings: ControllerSettings, opts: QPOptions) -> None:
-        if opts.formulation not in tuple(Formulation):
+        if opts.formulation not in FORMULATIONS:
             raise OptionError(f"unknown formulation {opts.formulation!r} (expected one of: "
-                              f"{', '.join(Formulation)})")
+                              f"{', '.join(FORMULATIONS)})")
         self.n = n
         self.settings = settings
         self.opts = opts
-        self.formulation = Formulation(opts.formulation)
+        self.formulation: QPFormulation = FORMULATIONS[opts.formulation](opts)
         self.chain: list[SolverAdapter] = make_chain(opts, n)
         self._last: NDArray[np.float64] | None = None
         self._inside_balls = False
@@ -114,7 +113,7 @@ class QPBackend:
         sol.null_ratio = (float(np.linalg.norm(row_space.project(u)) / unorm) if unorm > 0
                           else 1.0)
 
-        cf = closed_form(problem, row_space, self.formulation, opts.weight)
+        cf = self.formulation.closed_form(problem, row_space)
         if cf.note:
             sol.events.append(cf.note)
         if (opts.closed_form_shortcut and cf.exact_task
@@ -127,7 +126,7 @@ class QPBackend:
 
         self._inside_balls = False
         try:
-            answer = self._solve_formulation(problem, rows, sol)
+            answer = self.formulation.solve(self._solve, problem, rows, sol, self._last)
         except SolveFailure:
             return self._fallback(problem, sol, rows)
         z = answer.z
@@ -157,40 +156,3 @@ class QPBackend:
         for adapter in self.chain:
             adapter.reset()
         return fb
-
-    def _solve_formulation(self, problem: StepProblem, rows: DistanceRows,
-                           sol: StepSolution) -> QPSolution:
-        opts = self.opts
-        if self.formulation == Formulation.WEIGHTED:
-            sol.stage = Stage.WEIGHTED
-            prog = weighted_program(problem, rows, opts)
-            return self._solve(lambda adapter: prog, sol, self._last)
-        # strict: stage 2 with J x = task first
-        sol.stage = Stage.STAGE2
-        prog2 = stage2_program(problem, rows, opts)
-        try:
-            return self._solve(lambda adapter: prog2, sol, self._last)
-        except SolveFailure:
-            pass
-        # the task is not attainable (or every solver failed): stage 1, then stage 2 on
-        # the set of best-residual commands
-        sol.events.append("stage 2 with J x = task failed: stage 1")
-        sol.fallbacks = 0  # expected when the task is unattainable: not a solver failure
-        sol.stage = Stage.STAGE1_2
-        prog1 = stage1_program(problem, rows, opts)
-        answer1 = self._solve(lambda adapter: prog1, sol, None)
-        x1 = answer1.z[: prog1.nx]
-        r1 = float(np.linalg.norm(problem.J @ x1 - problem.task))
-        stage1 = (sol.solver, sol.iterations)
-
-        def stage2_pinned(adapter: SolverAdapter) -> Program:
-            if adapter.residual_cone:
-                return stage2_program(problem, rows, opts, residual=r1 * (1 + 1e-9) + 1e-12)
-            return stage2_program(problem, rows, opts, task=problem.J @ x1)
-
-        try:
-            return self._solve(stage2_pinned, sol, None)
-        except SolveFailure:
-            sol.events.append("stage 2 after stage 1 failed: stage 1 answer used")
-            sol.solver, sol.iterations = stage1
-            return QPSolution(np.concatenate([x1, answer1.z[prog1.nx + prog1.ne:]]), stage1[0])

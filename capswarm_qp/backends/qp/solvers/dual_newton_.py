@@ -45,7 +45,21 @@ class DualNewtonAdapter(SolverAdapter):
             why = "rows inside d_safe need slacks"
         if why is None and prog.after_stage1:
             why = "stage 2 after stage 1 goes to a solver with a residual cone"
+        if why is None and not self._models(prog):
+            why = "program costs differ from |x - u|^2 (+ w |e|^2)"
         return why
+
+    @staticmethod
+    def _models(prog: Program) -> bool:
+        """Whether the program's costs are those the dual solves (accepted by structure,
+        not by name): 1/2 z' diag(p) z + q' z with p_x = 2, q_x = -2 u, p_e = 2 w."""
+        nx, ne = prog.nx, prog.ne
+        if not (np.all(prog.p[:nx] == 2.0) and np.array_equal(prog.q[:nx], -2.0 * prog.u)):
+            return False
+        if ne:
+            return prog.weight is not None and bool(np.all(prog.p[nx:nx + ne]
+                                                           == 2.0 * prog.weight))
+        return True
 
     def reset(self) -> None:
         self._lam = None

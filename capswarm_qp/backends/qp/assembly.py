@@ -1,6 +1,8 @@
-"""One builder per program of the qp backend's formulations.
+"""Program assembly shared by every formulation: the cost vectors over z = [x, e, s], the
+slacks of the rows that start inside d_safe, the pattern key.
 
-Formulation document: ``formulations/qp.md`` (sections "Strict", "Weighted").
+Formulation document: ``formulations/qp.md`` (section "Variables and assembly"). The
+builders of the built-in programs:
 
     strict, stage 2:   min |x - u|^2             s.t. J x = task (or |J x - task| <= r_1), C
     strict, stage 1:   min |e|^2 + eps |x|^2     s.t. J x - e = task, C
@@ -24,10 +26,13 @@ from ...step.problem import StepProblem
 from .program import Program
 
 
-def _program(problem: StepProblem, rows: DistanceRows, kind: ProgramKind, opts: QPOptions,
+def assemble(problem: StepProblem, rows: DistanceRows, kind: ProgramKind, opts: QPOptions,
              task: NDArray[np.float64], x_cost: tuple[float, bool], e_cost: float,
-             residual: float | None = None) -> Program:
-    """Common assembly: ``x_cost = (p_x, track_u)``, ``e_cost`` the Hessian of e."""
+             residual: float | None = None, weight: float | None = None) -> Program:
+    """Common assembly of min 1/2 z' diag(p) z + q' z: ``x_cost = (p_x, track_u)`` (the
+    Hessian of x, and whether q_x = -2 u), ``e_cost`` the Hessian of e (no e when the
+    kind is stage 2), ``residual`` the stage-2 residual bound, ``weight`` recorded for
+    structure-exploiting solvers."""
     n, m = problem.n, problem.m
     nx = 3 * n
     u = problem.u.reshape(-1)
@@ -44,8 +49,7 @@ def _program(problem: StepProblem, rows: DistanceRows, kind: ProgramKind, opts: 
     p[nx + ne:] = 2.0 * opts.regularization
     q[nx + ne:] = opts.slack_penalty
     prog = Program(kind=kind, J=problem.J, task=task, u=u, rows=rows, relax=relax, ne=ne,
-                   p=p, q=q, vmax=problem.max_speed.astype(float),
-                   weight=opts.weight if kind == ProgramKind.WEIGHTED else None)
+                   p=p, q=q, vmax=problem.max_speed.astype(float), weight=weight)
     if residual is not None:
         prog.R, prog.r0, prog.r_max = problem.J, problem.task, float(residual)
     prog.key = (kind.value, residual is not None, n, m, ns, rows.count,
@@ -64,7 +68,7 @@ def stage2_program(problem: StepProblem, rows: DistanceRows, opts: QPOptions,
         task: Replace the right-hand side of J x = task (after stage 1, on QP-only
             solvers: J x = J x_1).
     """
-    prog = _program(problem, rows, ProgramKind.STAGE2, opts,
+    prog = assemble(problem, rows, ProgramKind.STAGE2, opts,
                     problem.task if task is None else task, (2.0, True), 0.0, residual)
     prog.after_stage1 = residual is not None or task is not None
     return prog
@@ -73,11 +77,11 @@ def stage2_program(problem: StepProblem, rows: DistanceRows, opts: QPOptions,
 def stage1_program(problem: StepProblem, rows: DistanceRows, opts: QPOptions) -> Program:
     """Strict stage 1: min |e|^2 + eps |x|^2 s.t. J x - e = task, C (the least task
     residual the limits allow)."""
-    return _program(problem, rows, ProgramKind.STAGE1, opts, problem.task,
+    return assemble(problem, rows, ProgramKind.STAGE1, opts, problem.task,
                     (2.0 * opts.regularization, False), 2.0)
 
 
 def weighted_program(problem: StepProblem, rows: DistanceRows, opts: QPOptions) -> Program:
     """Weighted: min w |e|^2 + |x - u|^2 s.t. J x - e = task, C."""
-    return _program(problem, rows, ProgramKind.WEIGHTED, opts, problem.task, (2.0, True),
-                    2.0 * opts.weight)
+    return assemble(problem, rows, ProgramKind.WEIGHTED, opts, problem.task, (2.0, True),
+                    2.0 * opts.weight, weight=opts.weight)
