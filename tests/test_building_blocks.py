@@ -119,3 +119,24 @@ def test_atomic_write_keeps_the_old_file_on_failure(tmp_path: Path) -> None:
         write_atomic(path, broken, binary=False)
     assert path.read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["f.txt"]  # no temporary left
+
+
+def test_residuals_from_the_structure_equal_the_sparse_blocks(rng: np.random.Generator
+                                                              ) -> None:
+    from capswarm_qp.backends.qp.residuals import measure
+    from capswarm_qp.step import StepBuilder
+
+    sc = dense_start()
+    prob = StepBuilder(sc, distance_rows=True).build(sc.initial_positions, 0.0)
+    rows = prob.rows
+    assert rows is not None
+    rows.bound[:3] = np.abs(rows.bound[:3]) + 0.01
+    for prog in (stage2_program(prob, rows, QPOptions()),
+                 stage1_program(prob, rows, QPOptions())):
+        for _ in range(5):
+            z = rng.normal(size=prog.nz)
+            res = measure(prog, z)
+            eq = float(np.abs(prog.eq.matvec(z) - prog.eq.rhs).max())
+            ineq = float(np.max(prog.ineq.matvec(z) - prog.ineq.rhs, initial=0.0))
+            assert res.equality == pytest.approx(eq, rel=1e-12, abs=1e-12)
+            assert res.rows == pytest.approx(ineq, rel=1e-12, abs=1e-12)

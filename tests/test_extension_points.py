@@ -183,9 +183,8 @@ class Damped(QPFormulation):
     def solve(self, chain: Chain, problem: Any, rows: Any, sol: Any, x0: Any) -> QPSolution:
         sol.stage = self.stage
         prog = assemble(problem, rows, ProgramKind.WEIGHTED, self.opts, problem.task,
-                        (2.0 * (1 + self.lam), False), 2.0 * self.opts.weight,
+                        (2.0 * (1 + self.lam), True), 2.0 * self.opts.weight,
                         weight=self.opts.weight)
-        prog.q[: prog.nx] = -2.0 * problem.u.reshape(-1)
         return chain(lambda adapter: prog, sol, x0)
 
 

@@ -20,6 +20,10 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from ..settings import ControllerSettings
 
 
+_NO_DIFF = np.zeros((0, 3))
+_NO_DIST = np.zeros(0)
+
+
 class StepContext:
     """The state of one step and its shared evaluations.
 
@@ -59,7 +63,9 @@ class StepContext:
         and their centre distances ``(p,)`` [m]."""
         if radius not in self._pairs:
             pairs = neighbour_pairs(self.positions, radius)
-            diff = self.positions[pairs[:, 0]] - self.positions[pairs[:, 1]]
-            d = np.sqrt(np.einsum("pa,pa->p", diff, diff))
-            self._pairs[radius] = (pairs, diff, d)
+            if pairs.shape[0]:
+                diff = self.positions[pairs[:, 0]] - self.positions[pairs[:, 1]]
+                self._pairs[radius] = (pairs, diff, np.sqrt(np.einsum("pa,pa->p", diff, diff)))
+            else:
+                self._pairs[radius] = (pairs, _NO_DIFF, _NO_DIST)
         return self._pairs[radius]

@@ -34,22 +34,13 @@ def assemble(problem: StepProblem, rows: DistanceRows, kind: ProgramKind, opts: 
     kind is stage 2), ``residual`` the stage-2 residual bound, ``weight`` recorded for
     structure-exploiting solvers."""
     n, m = problem.n, problem.m
-    nx = 3 * n
-    u = problem.u.reshape(-1)
     ne = 0 if kind == ProgramKind.STAGE2 else m
     relax = np.flatnonzero(rows.bound > 0.0)
     ns = relax.size
-    nz = nx + ne + ns
-    p = np.empty(nz)
-    q = np.zeros(nz)
-    p[:nx] = x_cost[0]
-    if x_cost[1]:
-        q[:nx] = -2.0 * u
-    p[nx:nx + ne] = e_cost
-    p[nx + ne:] = 2.0 * opts.regularization
-    q[nx + ne:] = opts.slack_penalty
-    prog = Program(kind=kind, J=problem.J, task=task, u=u, rows=rows, relax=relax, ne=ne,
-                   p=p, q=q, vmax=problem.max_speed.astype(float), weight=weight)
+    prog = Program(kind=kind, J=problem.J, task=task, u=problem.u.reshape(-1), rows=rows,
+                   relax=relax, ne=ne, x_hessian=float(x_cost[0]), track_u=bool(x_cost[1]),
+                   e_hessian=float(e_cost), slack_hessian=2.0 * opts.regularization,
+                   slack_cost=opts.slack_penalty, vmax=problem.max_speed, weight=weight)
     if residual is not None:
         prog.R, prog.r0, prog.r_max = problem.J, problem.task, float(residual)
     prog.key = (kind.value, residual is not None, n, m, ns, rows.count,

@@ -131,11 +131,14 @@ class QPBackend:
             return self._fallback(problem, sol, rows)
         z = answer.z
         x3 = z[: 3 * n].reshape(n, 3)
+        sol.task_residual = answer.residuals.task
         if not self._inside_balls:
             # remove the solver's tolerance-level cone excess (<= check_tolerance)
-            x3, _ = clip_speeds(x3, problem.max_speed)
+            x3, over = clip_speeds(x3, problem.max_speed)
+            if over.any():
+                sol.task_residual = float(np.linalg.norm(problem.J @ x3.reshape(-1)
+                                                         - problem.task))
         sol.qdot = x3
-        sol.task_residual = float(np.linalg.norm(problem.J @ x3.reshape(-1) - problem.task))
         relax = np.flatnonzero(rows.bound > 0.0)
         if relax.size:
             slack = np.maximum(rows.bound[relax] - rows.values(x3)[relax], 0.0)

@@ -36,9 +36,9 @@ def meets_constraints(qdot: NDArray[np.float64], max_speed: NDArray[np.float64],
                       rows: DistanceRows) -> bool:
     """Whether ``qdot`` ``(n, 3)`` is finite, inside every speed ball and meets every
     distance row (to a relative 1e-12)."""
-    if not np.all(np.isfinite(qdot)):
+    if not np.isfinite(qdot).all():
         return False
-    if not np.all(np.linalg.norm(qdot, axis=1) <= max_speed):
+    if not (np.sqrt(np.einsum("na,na->n", qdot, qdot)) <= max_speed).all():
         return False
     return rows.count == 0 or bool(
         np.all(rows.values(qdot) >= rows.bound - 1e-12 * (1 + np.abs(rows.bound))))

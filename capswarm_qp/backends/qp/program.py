@@ -104,7 +104,12 @@ class Program:
             ``(m,)`` [1/s]; u: secondary velocity, flat ``(3n,)`` [m/s].
         rows: The distance rows n . (x_i - x_j) >= bound - s.
         relax: Indices of the rows that start inside d_safe (they get a slack each).
-        p, q: Diagonal of the Hessian and linear cost over z.
+        x_hessian, track_u: The cost of x is x_hessian/2 |x|^2, minus 2 u . x when
+            ``track_u`` (i.e. |x - u|^2 for x_hessian = 2).
+        e_hessian: The cost of e is e_hessian/2 |e|^2.
+        slack_hessian, slack_cost: The cost of each slack, slack_hessian/2 s^2 + slack_cost s.
+        p, q: Diagonal of the Hessian and linear cost over z (built from the above on
+            first use).
         vmax: Speed-ball radii ``(n,)`` [m/s].
         weight: w of the weighted formulation (None otherwise).
         R, r0, r_max: The stage-2 residual bound |R x - r0| <= r_max (None: absent).
@@ -119,8 +124,11 @@ class Program:
     rows: DistanceRows
     relax: NDArray[np.intp]
     ne: int
-    p: NDArray[np.float64]
-    q: NDArray[np.float64]
+    x_hessian: float
+    track_u: bool
+    e_hessian: float
+    slack_hessian: float
+    slack_cost: float
     vmax: NDArray[np.float64]
     weight: float | None = None
     R: NDArray[np.float64] | None = None
@@ -144,6 +152,26 @@ class Program:
     @property
     def nz(self) -> int:
         return self.nx + self.ne + self.ns
+
+    @cached_property
+    def p(self) -> NDArray[np.float64]:
+        """Diagonal of the Hessian over z ``(nz,)``."""
+        nx, ne = self.nx, self.ne
+        p = np.empty(self.nz)
+        p[:nx] = self.x_hessian
+        p[nx:nx + ne] = self.e_hessian
+        p[nx + ne:] = self.slack_hessian
+        return p
+
+    @cached_property
+    def q(self) -> NDArray[np.float64]:
+        """Linear cost over z ``(nz,)``."""
+        nx, ne = self.nx, self.ne
+        q = np.zeros(self.nz)
+        if self.track_u:
+            q[:nx] = -2.0 * self.u
+        q[nx + ne:] = self.slack_cost
+        return q
 
     @cached_property
     def eq(self) -> Block:

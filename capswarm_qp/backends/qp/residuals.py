@@ -25,12 +25,14 @@ class Residuals:
 
     Attributes:
         equality: max |eq z - eq.rhs| [1/s] (0 without equalities).
+        task: |J x - task| (2-norm) [1/s].
         rows: Largest violation of ``ineq z <= ineq.rhs`` [m/s] (0 when none).
         cone: Largest relative speed excess max_i |x_i| / vmax_i - 1 [-] (<= 0 inside).
         residual_bound: |R x - r0| - r_max [1/s] (0 without the bound).
     """
 
     equality: float = 0.0
+    task: float = 0.0
     rows: float = 0.0
     cone: float = -1.0
     residual_bound: float = 0.0
@@ -56,16 +58,37 @@ class QPSolution:
 
 
 def measure(prog: Program, z: NDArray[np.float64]) -> Residuals:
-    """The residuals of ``z`` for ``prog`` (no judgement)."""
+    """The residuals of ``z`` for ``prog`` (no judgement), from the program's structure
+    (J, the rows, the slacks) rather than its sparse blocks, which a structure-exploiting
+    solver never needs to assemble; ``tests/test_building_blocks.py`` checks that both
+    give the same numbers."""
     res = Residuals()
-    if prog.eq.nrows:
-        res.equality = float(np.abs(prog.eq.matvec(z) - prog.eq.rhs).max())
-    if prog.ineq.nrows:
-        res.rows = float(np.max(prog.ineq.matvec(z) - prog.ineq.rhs, initial=0.0))
-    x3 = z[: prog.nx].reshape(-1, 3)
-    res.cone = float(np.max(np.linalg.norm(x3, axis=1) / prog.vmax - 1.0, initial=-1.0))
+    nx, ne = prog.nx, prog.ne
+    x = z[:nx]
+    if prog.J.shape[0]:
+        Jx = prog.J @ x
+        err = Jx - prog.task
+        res.task = float(np.sqrt(err @ err))
+        if prog.R is None:
+            res.equality = float(np.abs(err - z[nx:nx + ne] if ne else err).max())
+    rows = prog.rows
+    if rows.count:
+        x3 = x.reshape(-1, 3)
+        slack = np.zeros(rows.count)
+        s = z[nx + ne:]
+        slack[prog.relax] = s
+        res.rows = float(max(np.max(rows.bound - slack - rows.values(x3), initial=0.0),
+                             np.max(-s, initial=0.0),
+                             np.max(s - rows.bound[prog.relax], initial=0.0)))
+    x3 = x.reshape(-1, 3)
+    if x3.shape[0]:
+        res.cone = float((np.sqrt(np.einsum("na,na->n", x3, x3)) / prog.vmax).max()) - 1.0
     if prog.R is not None and prog.r0 is not None:
-        res.residual_bound = float(np.linalg.norm(prog.R @ z[: prog.nx] - prog.r0)) - prog.r_max
+        if prog.R is prog.J and prog.r0 is prog.task:  # as assembled: reuse J x - task
+            res.residual_bound = res.task - prog.r_max
+        else:
+            r = prog.R @ x - prog.r0
+            res.residual_bound = float(np.sqrt(r @ r)) - prog.r_max
     return res
 
 
@@ -80,13 +103,13 @@ def check(prog: Program, solution: QPSolution, tolerance: float) -> None:
     if z is None:
         raise SolveFailure("no solution returned")
     z = np.asarray(z)
-    if z.shape != (prog.nz,) or not np.all(np.isfinite(z)):
+    if z.shape != (prog.nz,) or not np.isfinite(z).all():
         raise SolveFailure("non-finite or mis-shaped solution")
     res = measure(prog, z)
     solution.residuals = res
-    if prog.eq.nrows and res.equality > tolerance * max(1.0, float(np.abs(prog.eq.rhs).max())):
+    if res.equality > tolerance * max(1.0, float(np.abs(prog.task).max(initial=0.0))):
         raise SolveFailure(f"equality residual {res.equality:.2e}")
-    if prog.ineq.nrows and res.rows > tolerance * max(1.0, float(np.abs(prog.ineq.rhs).max())):
+    if res.rows > tolerance * max(1.0, float(np.abs(prog.rows.bound).max(initial=0.0))):
         raise SolveFailure(f"row violation {res.rows:.2e}")
     if res.cone > tolerance:
         raise SolveFailure("speed cone violated")

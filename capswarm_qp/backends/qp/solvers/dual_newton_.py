@@ -53,13 +53,10 @@ class DualNewtonAdapter(SolverAdapter):
     def _models(prog: Program) -> bool:
         """Whether the program's costs are those the dual solves (accepted by structure,
         not by name): 1/2 z' diag(p) z + q' z with p_x = 2, q_x = -2 u, p_e = 2 w."""
-        nx, ne = prog.nx, prog.ne
-        if not (np.all(prog.p[:nx] == 2.0) and np.array_equal(prog.q[:nx], -2.0 * prog.u)):
+        if not (prog.x_hessian == 2.0 and prog.track_u):
             return False
-        if ne:
-            return prog.weight is not None and bool(np.all(prog.p[nx:nx + ne]
-                                                           == 2.0 * prog.weight))
-        return True
+        return prog.ne == 0 or (prog.weight is not None
+                                and prog.e_hessian == 2.0 * prog.weight)
 
     def reset(self) -> None:
         self._lam = None
