@@ -22,9 +22,10 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 from .enums import Formulation
+from .errors import CapswarmError
 
 
-class SettingError(ValueError):
+class SettingError(CapswarmError, ValueError):
     """A value breaks its declaration; ``key`` is the setting's name within its group.
 
     Internal: the loader turns it into a :class:`~capswarm_qp.errors.ScenarioError`

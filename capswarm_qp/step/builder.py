@@ -54,11 +54,12 @@ class StepBuilder:
                                     scenario.obstacles.count), dtype=bool)
 
     def limit(self, name: str) -> Any:
-        """The limit called ``name`` (e.g. ``"distance"``), or KeyError."""
+        """The limit called ``name`` (e.g. ``"distance"``)."""
         for lim in self.limits:
             if lim.name == name:
                 return lim
-        raise KeyError(name)
+        raise OptionError(f"no limit {name!r} in this step (active: "
+                          f"{', '.join(lim.name for lim in self.limits)})")
 
     def task(self, V: NDArray[np.float64], time: float
              ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
