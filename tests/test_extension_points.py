@@ -20,6 +20,7 @@ from capswarm_qp.backends.qp.solvers import SOLVERS, SolverAdapter
 from capswarm_qp.backends.qp.solvers.base import Declined
 from capswarm_qp.enums import ProgramKind, Stage
 from capswarm_qp.geometry import SHAPES, ObstacleShape
+from capswarm_qp.step import StepBuilder
 from capswarm_qp.step.fields import FIELDS, SecondaryField
 from capswarm_qp.testing import Family, dykstra, make_doc
 
@@ -80,7 +81,8 @@ def test_a_new_field_is_one_class_and_one_registration(
     monkeypatch.setattr("capswarm_qp.step.builder.FIELDS",
                         sorted([*FIELDS, GroundRepulsion], key=lambda f: f.order))
     after = cq.build_step(sc, P, 0.0)
-    push = sc.controller.K_N * (1 / 0.25 - 2.0) ** 2
+    gain = StepBuilder(sc).K_R  # an avoidance field: the repulsion gain
+    push = gain * (1 / 0.25 - 2.0) ** 2
     np.testing.assert_allclose(after.u - before.u, [[0, 0, push], [0, 0, 0]], rtol=1e-12)
     np.testing.assert_allclose(after.u_avoid - before.u_avoid, after.u - before.u)
 

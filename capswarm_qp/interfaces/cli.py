@@ -12,6 +12,7 @@ import sys
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from ..backends import BACKENDS
 from ..backends.qp.formulations import FORMULATIONS
@@ -154,7 +155,7 @@ def _run(args: argparse.Namespace) -> int:
     from .report import format_summary, summarize
 
     sc = load_scenario(args.scenario)
-    options: dict[str, object] = {}
+    options: dict[str, Any] = {}
     qp_flags = {"solver": args.solver, "formulation": args.formulation}
     if args.no_distance_constraints:
         qp_flags["distance_constraints"] = False

@@ -50,6 +50,8 @@ class Controller:
     Args:
         scenario: A validated :class:`~capswarm_qp.scenario.Scenario`.
         backend: ``"pinv"`` (the paper's law) or ``"qp"`` (the optimisation problem).
+        dt: The closed loop's time step [s] (the stable fields' repulsion gain follows
+            it); default: the scenario's ``sim.dt``.
         **options: Overrides of the scenario's ``[controller]`` settings, e.g.
             ``promote=False`` or ``max_iterations=1000``; for ``backend="qp"`` also the
             fields of :class:`~capswarm_qp.settings.QPOptions` (``formulation``,
@@ -60,7 +62,8 @@ class Controller:
         OptionError: unknown backend or option, or an invalid option value.
     """
 
-    def __init__(self, scenario: Scenario, backend: str = "pinv", **options: Any) -> None:
+    def __init__(self, scenario: Scenario, backend: str = "pinv", dt: float | None = None,
+                 **options: Any) -> None:
         self.settings, self.backend_options = split_options(backend, options,
                                                             scenario.controller)
         self.scenario = scenario
@@ -69,7 +72,9 @@ class Controller:
         self.solver: StepBackend = BACKENDS[backend].make(scenario.n_units, self.settings,
                                                           self.backend_options)
         distance_rows = bool(getattr(self.backend_options, "distance_constraints", False))
-        self.builder = StepBuilder(scenario, self.settings, distance_rows=distance_rows)
+        self.dt = float(dt if dt is not None else scenario.dt)
+        self.builder = StepBuilder(scenario, self.settings, distance_rows=distance_rows,
+                                   dt=self.dt)
 
     @property
     def qp_options(self) -> Any:

@@ -80,7 +80,7 @@ def simulate(
                           f"{need / 1e9:.3g} GB of result arrays (limit "
                           f"{MAX_RESULT_BYTES / 1e9:g} GB): shorten the run or enlarge dt")
     steps = max(1, int(round(ratio)))
-    ctrl = Controller(scenario, backend, **options)
+    ctrl = Controller(scenario, backend, dt=dt, **options)
 
     t = dt * np.arange(steps + 1)
     pos = np.empty((steps + 1, n, 3))

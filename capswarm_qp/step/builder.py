@@ -9,7 +9,11 @@ parts (shadow geometry, python-fcl objects, constant desired values) are built o
 scenario.
 
     task = K (Vd - V) + dVd/dt                          [1/s]
-    u    = K_N (v_r + v_c + v_o + v_LOS)                [m/s]
+    u    = K_N (v_r + v_c + v_o + v_LOS)                [m/s]   (fields = "paper")
+    u    = K_R (v_r + v_c + v_o) + clip_i(K_N v_LOS)    [m/s]   (fields = "stable")
+
+with clip_i the radial clip of each unit's shadow push to its speed limit and K_R the
+repulsion gain (``formulations/smooth_commands.md``).
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from numpy.typing import NDArray
 
 from ..errors import OptionError
 from ..model.coverage import evaluate_coverage
-from ..settings import ControllerSettings
+from ..settings import ControllerSettings, repulsion_gain
 from .context import StepContext
 from .fields import FIELDS, SecondaryField
 from .limits import LIMITS, Limit
@@ -38,12 +42,19 @@ class StepBuilder:
         scenario: The scenario.
         settings: Controller settings (gains, ranges); default: the scenario's own.
         distance_rows: Whether the distance rows are computed (qp backend).
+        dt: The closed loop's time step [s] (the stable repulsion gain follows it);
+            default: the scenario's.
     """
 
     def __init__(self, scenario: Scenario, settings: ControllerSettings | None = None,
-                 distance_rows: bool = False) -> None:
+                 distance_rows: bool = False, dt: float | None = None) -> None:
         self.scenario = scenario
         self.settings = settings if settings is not None else scenario.controller
+        self.dt = float(dt if dt is not None else scenario.dt)
+        #: The paper's sum K_N (v_avoid + v_LOS), bit for bit, when nothing overrides it.
+        self.paper_sum = self.settings.fields == "paper" and self.settings.K_R is None
+        self.clip_shadow = self.settings.fields == "stable"
+        self.K_R = repulsion_gain(self.settings, self.dt, float(scenario.max_speed.max()))
         made_fields = [f.create(scenario, self.settings) for f in FIELDS]
         self.fields: list[SecondaryField] = [f for f in made_fields if f is not None]
         made_limits = [lim.create(scenario, distance_rows) for lim in LIMITS.values()]
@@ -97,15 +108,31 @@ class StepBuilder:
                 v_other = v if v_other is None else v_other + v
         if v_avoid is None:
             v_avoid = np.zeros((n, 3))
-        u = settings.K_N * (v_avoid if v_other is None else v_avoid + v_other)
+        if self.paper_sum:
+            u_avoid = settings.K_N * v_avoid
+            u = settings.K_N * (v_avoid if v_other is None else v_avoid + v_other)
+        else:
+            u_avoid = self.K_R * v_avoid
+            u = u_avoid if v_other is None else u_avoid + self._shadow_push(v_other)
 
         limits: dict[str, Any] = {lim.target: lim.compute(ctx) for lim in self.limits}
         return StepProblem(
             time=float(time), positions=positions, J=cov.J.reshape(cov.J.shape[0], 3 * n),
-            V=cov.V, desired=desired, task=task, u=u, u_avoid=settings.K_N * v_avoid,
+            V=cov.V, desired=desired, task=task, u=u, u_avoid=u_avoid,
             clearance=self.clearance(ctx), f=cov.f,
             in_shadow=ctx.outputs.get("in_shadow", self._no_shadow), **limits,
         )
+
+    def _shadow_push(self, v_other: NDArray[np.float64]) -> NDArray[np.float64]:
+        """K_N times the non-avoidance fields, each unit's push radially clipped to its
+        speed limit under the stable fields (no unit can fly it faster anyway)."""
+        push = self.settings.K_N * v_other
+        if not self.clip_shadow:
+            return push
+        norm = np.sqrt(np.einsum("na,na->n", push, push))
+        vmax = self.scenario.max_speed
+        scale: NDArray[np.float64] = vmax / np.maximum(norm, vmax)
+        return push * scale[:, None]
 
     def clearance(self, ctx: StepContext) -> NDArray[np.float64]:
         """Per unit, the smallest centre distance to an objective or to another unit
@@ -122,7 +149,8 @@ class StepBuilder:
 
 
 def build_step(scenario: Scenario, positions: NDArray[np.float64], time: float,
-               settings: ControllerSettings | None = None) -> StepProblem:
+               settings: ControllerSettings | None = None, dt: float | None = None
+               ) -> StepProblem:
     """One step problem (see :class:`StepBuilder`; use it directly in a loop).
 
     Args:
@@ -130,5 +158,6 @@ def build_step(scenario: Scenario, positions: NDArray[np.float64], time: float,
         positions: ``(n, 3)`` [m].
         time: Time [s].
         settings: Controller settings (gains, ranges); default: the scenario's own.
+        dt: Time step of the loop [s]; default: the scenario's.
     """
-    return StepBuilder(scenario, settings).build(positions, time)
+    return StepBuilder(scenario, settings, dt=dt).build(positions, time)

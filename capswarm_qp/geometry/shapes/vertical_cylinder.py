@@ -20,6 +20,9 @@ the paper prescribes, to break the symmetry at the centre line.
     v_LOS   = alpha_E^3 [cos alpha_d, sin alpha_d, 0]
 
 summed over every (unit, objective, cylinder) triple, vectorised as ``(n, m, c)`` arrays.
+With ``blend`` b > 0 the two pushes are mixed by the smoothstep w of
+(alpha_R - alpha_o + b) / (2 b) within b of alpha_o, so that the field is continuous
+across the split (``formulations/smooth_commands.md``); b = 0 is the paper's switch.
 """
 
 from __future__ import annotations
@@ -125,7 +128,8 @@ class VerticalCylinders(ObstacleShape):
     # -- shadows -----------------------------------------------------------------
     def shadow_model(self, objectives: NDArray[np.float64], settings: ShadowSettings
                      ) -> CylinderShadow:
-        return CylinderShadow(objectives, self, settings.widening, settings.offset)
+        return CylinderShadow(objectives, self, settings.widening, settings.offset,
+                              settings.blend or 0.0)
 
     def shadow_edges(self, objectives: NDArray[np.float64], length: float
                      ) -> list[NDArray[np.float64]]:
@@ -174,9 +178,10 @@ class CylinderShadow:
     """
 
     def __init__(self, objectives: NDArray[np.float64], cylinders: VerticalCylinders,
-                 widening: float, offset: float) -> None:
+                 widening: float, offset: float, blend: float = 0.0) -> None:
         self.objectives_xy = objectives[:, :2].copy()
         self.offset = offset
+        self.blend = blend
         self.n_objectives, self.n_obstacles = objectives.shape[0], cylinders.count
         oc = cylinders.centers[None, :, :] - self.objectives_xy[:, None, :]  # (m, c, 2)
         self.D = np.sqrt(np.einsum("mca,mca->mc", oc, oc))
@@ -228,9 +233,15 @@ class CylinderShadow:
         i, j, k, a, b = i[behind], j[behind], k[behind], a[behind], b[behind]
         delta = np.arctan2(b, a)
         beta = self.beta[j, k]
-        low = delta <= self.offset
-        mag = np.where(low, delta + beta, beta - delta) ** 3
-        direction = np.where(low[:, None], self.dir_lo[j, k], self.dir_hi[j, k])
+        if self.blend > 0.0:
+            w = np.clip((delta - self.offset + self.blend) / (2.0 * self.blend), 0.0, 1.0)
+            w = w * w * (3.0 - 2.0 * w)  # smoothstep: 0 on the low side, 1 on the high
+            push = (((1.0 - w) * (delta + beta) ** 3)[:, None] * self.dir_lo[j, k]
+                    + (w * (beta - delta) ** 3)[:, None] * self.dir_hi[j, k])
+        else:
+            low = delta <= self.offset
+            mag = np.where(low, delta + beta, beta - delta) ** 3
+            push = mag[:, None] * np.where(low[:, None], self.dir_lo[j, k], self.dir_hi[j, k])
         for axis in range(2):
-            v[:, axis] = np.bincount(i, weights=mag * direction[:, axis], minlength=n)
+            v[:, axis] = np.bincount(i, weights=push[:, axis], minlength=n)
         return v, in_shadow

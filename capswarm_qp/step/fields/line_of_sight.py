@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ...geometry.shadows import ShadowField
+from ...settings import shadow_blend
 from .base import SecondaryField, register_field
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
@@ -32,8 +34,9 @@ class LineOfSight(SecondaryField):
     def create(cls, scenario: Scenario, settings: ControllerSettings) -> LineOfSight | None:
         if not (scenario.shadows.enabled and scenario.obstacles.count):
             return None
-        return cls(ShadowField(scenario.objective_positions, scenario.obstacles,
-                               scenario.shadows))
+        shadows = dataclasses.replace(scenario.shadows,
+                                      blend=shadow_blend(scenario.shadows, settings))
+        return cls(ShadowField(scenario.objective_positions, scenario.obstacles, shadows))
 
     def value(self, ctx: StepContext) -> NDArray[np.float64]:
         v, in_shadow = self.shadows.field(ctx.positions)

@@ -1,14 +1,9 @@
-"""One source of truth for every setting: its default, unit, bounds and one line of help.
+"""The machinery of the settings declarations: :func:`setting`, :class:`Spec`,
+:func:`check_value`, :class:`SettingsGroup`, :func:`markdown_table`.
 
-Each group of settings is a frozen dataclass whose fields are declared with
-:func:`setting`. The scenario loader (``[sim]``, ``[controller]``, ``[capability]``,
-``[shadows]``, ``[defaults]``, ``[safety]``), ``Controller(**options)`` overrides, the
-command line's choices and the table in ``scenarios/README.md`` (:func:`markdown_table`,
-checked by a test) all read these declarations; the checks are :func:`check_value` and
-each group's ``cross_check``, so a value is accepted or refused by the same rule wherever
-it comes from. Nothing here imports the scenario loader or a backend.
-
-Print the tables with ``capswarm settings`` (the README holds the same text).
+A setting is a dataclass field whose metadata holds its :class:`Spec` (unit, help,
+bounds); :func:`check_value` enforces it the same way for a file, an API call and the
+command line; :func:`markdown_table` renders the declarations for the documentation.
 """
 
 from __future__ import annotations
@@ -21,8 +16,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from .enums import Formulation
-from .errors import CapswarmError
+from ..errors import CapswarmError
 
 
 class SettingError(CapswarmError, ValueError):
@@ -214,154 +208,6 @@ def _hints(cls: type) -> dict[str, Any]:
     return _HINTS[cls]
 
 
-HALF_PI = 0.5 * math.pi
-
-
-@dataclass(frozen=True)
-class SimSettings(SettingsGroup):
-    """``[sim]``: time step and length of a run."""
-
-    SECTION: ClassVar[str] = "sim"
-    dt: float = setting(0.01, "s", "time step of the closed loop (forward Euler)",
-                        low=0.0, low_open=True)
-    duration: float = setting(60.0, "s", "length of a run", low=0.0, low_open=True)
-
-
-@dataclass(frozen=True)
-class ControllerSettings(SettingsGroup):
-    """``[controller]``: gains and options of the paper's law (``formulations/pinv.md``)."""
-
-    SECTION: ClassVar[str] = "controller"
-    K: float = setting(0.2, "1/s", "task gain (paper 0.2)", low=0.0, low_open=True)
-    K_N: float = setting(1000.0, "m^3/s", "null-space gain, multiplies fields in 1/m^2 "
-                         "(paper 1000)", low=0.0)
-    rho: float = setting(0.5, "m", "range of unit-unit repulsion (paper 0.5)", low=0.0,
-                         low_open=True)
-    obstacle_rho: float = setting(None, "m", "range of obstacle repulsion, from the "
-                                         "surface", low=0.0, low_open=True,
-                                         none_means="same as rho")
-    objective_rho: float = setting(None, "m", "range of objective repulsion",
-                                          low=0.0, low_open=True, none_means="same as rho")
-    max_iterations: int = setting(500, "-", "cap of the speed-correction loop", low=0)
-    speed_tolerance: float = setting(1e-6, "-", "relative speed excess accepted as "
-                                     "converged", low=0.0, high=1.0, high_open=True)
-    promote: bool = setting(True, "", "avoidance may be promoted to the primary task")
-    promote_distance: float = setting(0.3, "m", "critical clearance for promotion", low=0.0)
-    promote_ratio: float = setting(0.05, "-", "null-space ratio that counts as vanished",
-                                   low=0.0, high=1.0, high_open=True)
-    rcond: float = setting(1e-12, "-", "eigenvalue cut-off of J J^T (truncated inverse)",
-                           low=0.0, low_open=True)
-    feed_forward: bool = setting(True, "", "include dVd/dt in the task (eq. 6, 9)")
-
-    def __post_init__(self) -> None:
-        # None (the declared default) means "same as rho": resolved once, so the record
-        # always holds numbers
-        for name in ("obstacle_rho", "objective_rho"):
-            if getattr(self, name) is None:
-                object.__setattr__(self, name, self.rho)
-
-
-@dataclass(frozen=True)
-class CapabilitySettings(SettingsGroup):
-    """``[capability]``: defaults of eq. 1 for every unit (``M`` is scenario-wide)."""
-
-    SECTION: ClassVar[str] = "capability"
-    G: float = setting(1.0, "capability", "peak capability (at d = k)", low=0.0,
-                       low_open=True)
-    A: float = setting(0.3, "1/m", "decay of the far tail", low=0.0, low_open=True)
-    k: float = setting(1.0, "m", "distance of peak capability", low=0.0, low_open=True)
-    M: float = setting(2.0, "-", "exponent of the near branch (scenario-wide)", low=1.0)
-
-
-@dataclass(frozen=True)
-class ShadowSettings(SettingsGroup):
-    """``[shadows]``: the line-of-sight escape field, eq. 8."""
-
-    SECTION: ClassVar[str] = "shadows"
-    enabled: bool = setting(True, "", "line-of-sight (shadow) escape on")
-    widening: float = setting(0.1, "rad", "added to each shadow edge (paper: 'slightly')",
-                              low=0.0, high=HALF_PI, high_open=True)
-    offset: float = setting(0.05, "rad", "alpha_o from the shadow centre (paper: "
-                            "'slightly to one side')", low=-HALF_PI, low_open=True,
-                            high=HALF_PI, high_open=True)
-
-
-@dataclass(frozen=True)
-class UnitDefaults(SettingsGroup):
-    """``[defaults]``: per-unit values that ``[[units]]`` may override."""
-
-    SECTION: ClassVar[str] = "defaults"
-    max_speed: float = setting(1.0, "m/s", "speed limit", low=0.0, low_open=True)
-    radius: float = setting(0.1, "m", "body radius (not given by the paper)", low=0.0,
-                            low_open=True)
-
-
-@dataclass(frozen=True)
-class SafetySettings(SettingsGroup):
-    """``[safety]``: distance constraints of the qp backend (first-order barriers).
-
-    Rows: n . qdot >= -gamma (d - d_safe) for every pair closer than ``detection``.
-    """
-
-    SECTION: ClassVar[str] = "safety"
-    d_safe: float = setting(0.05, "m", "smallest surface gap between bodies", low=0.0)
-    gamma: float = setting(5.0, "1/s", "barrier rate: n . qdot >= -gamma (d - d_safe)",
-                           low=0.0, low_open=True)
-    detection: float = setting(1.0, "m", "rows for pairs with a smaller surface gap; "
-                               "> d_safe", low=0.0, low_open=True)
-    objective_radius: float = setting(0.1, "m", "keep-out sphere around each objective",
-                                      low=0.0)
-
-    def cross_check(self, prefix: str = "") -> None:
-        if self.detection <= self.d_safe:
-            raise SettingError(prefix + "detection", f"must be > d_safe ({self.d_safe}), "
-                                                     f"got {self.detection}")
-
-
-def _formulation_names() -> tuple[str, ...]:
-    from .backends.qp.formulations import FORMULATIONS
-
-    return tuple(FORMULATIONS)
-
-
-@dataclass(frozen=True)
-class QPOptions(SettingsGroup):
-    """Run options of the qp backend (``formulations/qp.md``); not in scenario files."""
-
-    formulation: str = setting(Formulation.STRICT.value, "", "strict (lexicographic) or "
-                               "weighted", choices=_formulation_names, in_file=False)
-    solver: str = setting("clarabel", "", "first solver of the chain (see 'capswarm "
-                          "solvers')", in_file=False)
-    distance_constraints: bool = setting(True, "", "add the distance rows", in_file=False)
-    facets: int = setting(32, "-", "facets of the inscribed speed polytope (QP-only "
-                          "solvers)", low=6, in_file=False)
-    weight: float = setting(1e6, "-", "w of the weighted formulation", low=0.0,
-                            low_open=True, in_file=False)
-    slack_penalty: float = setting(1e4, "s/m", "linear cost of each unit of row slack",
-                                   low=0.0, low_open=True, in_file=False)
-    regularization: float = setting(1e-9, "-", "eps of stage 1 and of the slacks", low=0.0,
-                                    in_file=False)
-    tolerance: float = setting(1e-10, "-", "solver tolerance (gap and feasibility)",
-                               low=0.0, low_open=True, high=1.0, high_open=True,
-                               in_file=False)
-    check_tolerance: float = setting(1e-6, "-", "accepted residual of our own checks, "
-                                     "relative to the data", low=0.0, low_open=True,
-                                     high=1.0, high_open=True, in_file=False)
-    time_limit: float | None = setting(None, "s", "per-solve time limit", low=0.0,
-                                       low_open=True, none_means="none", in_file=False)
-    fallback: tuple[str, ...] = setting(("clarabel",), "", "solvers tried, in order, after "
-                                        "the first fails; then the pinv law", in_file=False)
-    closed_form_shortcut: bool = setting(True, "", "return the closed form when it meets "
-                                         "every constraint (provably optimal)",
-                                         in_file=False)
-
-
-#: The groups a scenario file holds, in the order of the schema.
-FILE_GROUPS: tuple[type[SettingsGroup], ...] = (
-    SimSettings, ControllerSettings, CapabilitySettings, ShadowSettings, UnitDefaults,
-    SafetySettings)
-
-
 def _default_text(spec: Spec, default: Any) -> str:
     if default is None:
         return spec.none_means
@@ -377,7 +223,7 @@ def _default_text(spec: Spec, default: Any) -> str:
     return _num(default)
 
 
-def markdown_table(groups: tuple[type[SettingsGroup], ...] = FILE_GROUPS) -> str:
+def markdown_table(groups: tuple[type[SettingsGroup], ...]) -> str:
     """The settings as a Markdown table (key, default, unit, allowed values, meaning)."""
     lines = ["| key | default | unit | allowed | meaning |", "|---|---|---|---|---|"]
     for group in groups:

@@ -1,0 +1,157 @@
+"""The settings of a scenario file: one frozen dataclass per table, each setting declared
+once with its default, unit, bounds and help (``scenarios/README.md`` shows the table)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+from .spec import SettingError, SettingsGroup, setting
+
+HALF_PI = 0.5 * math.pi
+
+
+@dataclass(frozen=True)
+class SimSettings(SettingsGroup):
+    """``[sim]``: time step and length of a run."""
+
+    SECTION: ClassVar[str] = "sim"
+    dt: float = setting(0.01, "s", "time step of the closed loop (forward Euler)",
+                        low=0.0, low_open=True)
+    duration: float = setting(60.0, "s", "length of a run", low=0.0, low_open=True)
+
+
+@dataclass(frozen=True)
+class ControllerSettings(SettingsGroup):
+    """``[controller]``: gains and options of the paper's law (``formulations/pinv.md``)."""
+
+    SECTION: ClassVar[str] = "controller"
+    K: float = setting(0.2, "1/s", "task gain (paper 0.2)", low=0.0, low_open=True)
+    K_N: float = setting(1000.0, "m^3/s", "null-space gain, multiplies fields in 1/m^2 "
+                         "(paper 1000)", low=0.0)
+    rho: float = setting(0.5, "m", "range of unit-unit repulsion (paper 0.5)", low=0.0,
+                         low_open=True)
+    obstacle_rho: float = setting(None, "m", "range of obstacle repulsion, from the "
+                                         "surface", low=0.0, low_open=True,
+                                         none_means="same as rho")
+    objective_rho: float = setting(None, "m", "range of objective repulsion",
+                                          low=0.0, low_open=True, none_means="same as rho")
+    max_iterations: int = setting(500, "-", "cap of the speed-correction loop", low=0)
+    speed_tolerance: float = setting(1e-6, "-", "relative speed excess accepted as "
+                                     "converged", low=0.0, high=1.0, high_open=True)
+    promote: bool = setting(True, "", "avoidance may be promoted to the primary task")
+    promote_distance: float = setting(0.3, "m", "critical clearance for promotion", low=0.0)
+    promote_ratio: float = setting(0.05, "-", "null-space ratio that counts as vanished",
+                                   low=0.0, high=1.0, high_open=True)
+    rcond: float = setting(1e-12, "-", "eigenvalue cut-off of J J^T (truncated inverse)",
+                           low=0.0, low_open=True)
+    feed_forward: bool = setting(True, "", "include dVd/dt in the task (eq. 6, 9)")
+    fields: str = setting("stable", "", "secondary fields: 'paper' (eq. 7-9 as printed) or "
+                          "'stable' (repulsion gain within the forward-Euler bound, shadow "
+                          "push clipped at the speed limit, blended shadow split)",
+                          choices=("stable", "paper"))
+    K_R: float | None = setting(None, "m^3/s", "gain of the repulsion fields v_r, v_c, v_o",
+                                low=0.0, none_means="paper: K_N; stable: min(K_N, "
+                                "rho^4 / (4 dt^2 vmax))")
+
+    def __post_init__(self) -> None:
+        # None (the declared default) means "same as rho": resolved once, so the record
+        # always holds numbers
+        for name in ("obstacle_rho", "objective_rho"):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, self.rho)
+
+
+@dataclass(frozen=True)
+class CapabilitySettings(SettingsGroup):
+    """``[capability]``: defaults of eq. 1 for every unit (``M`` is scenario-wide)."""
+
+    SECTION: ClassVar[str] = "capability"
+    G: float = setting(1.0, "capability", "peak capability (at d = k)", low=0.0,
+                       low_open=True)
+    A: float = setting(0.3, "1/m", "decay of the far tail", low=0.0, low_open=True)
+    k: float = setting(1.0, "m", "distance of peak capability", low=0.0, low_open=True)
+    M: float = setting(2.0, "-", "exponent of the near branch (scenario-wide)", low=1.0)
+
+
+@dataclass(frozen=True)
+class ShadowSettings(SettingsGroup):
+    """``[shadows]``: the line-of-sight escape field, eq. 8."""
+
+    SECTION: ClassVar[str] = "shadows"
+    enabled: bool = setting(True, "", "line-of-sight (shadow) escape on")
+    widening: float = setting(0.1, "rad", "added to each shadow edge (paper: 'slightly')",
+                              low=0.0, high=HALF_PI, high_open=True)
+    offset: float = setting(0.05, "rad", "alpha_o from the shadow centre (paper: "
+                            "'slightly to one side')", low=-HALF_PI, low_open=True,
+                            high=HALF_PI, high_open=True)
+    blend: float | None = setting(None, "rad", "half-width of the band around alpha_o in "
+                                  "which the two escape pushes are blended", low=0.0,
+                                  high=HALF_PI, high_open=True,
+                                  none_means="paper: 0; stable: 0.05")
+
+
+#: The stable fields' blend of the two shadow pushes around alpha_o [rad].
+STABLE_BLEND = 0.05
+
+
+def shadow_blend(shadows: ShadowSettings, controller: ControllerSettings) -> float:
+    """The blend half-width in force [rad] (``formulations/smooth_commands.md``)."""
+    if shadows.blend is not None:
+        return float(shadows.blend)
+    return STABLE_BLEND if controller.fields == "stable" else 0.0
+
+
+def repulsion_gain(controller: ControllerSettings, dt: float, max_speed: float) -> float:
+    """The gain K_R of the repulsion fields in force [m^3/s].
+
+    ``stable``: the largest gain for which a unit pair pressed together at the edge of
+    the repulsion range by a push of up to ``max_speed`` [m/s] stays stable under forward
+    Euler with step ``dt`` [s], K_R <= rho^4 / (4 dt^2 v) with rho the smallest of the
+    three ranges (``formulations/smooth_commands.md``), and never above K_N.
+    """
+    if controller.K_R is not None:
+        return float(controller.K_R)
+    if controller.fields == "paper":
+        return float(controller.K_N)
+    rho = min(controller.rho, controller.obstacle_rho, controller.objective_rho)
+    return float(min(controller.K_N, rho**4 / (4.0 * dt * dt * max(max_speed, 1e-300))))
+
+
+@dataclass(frozen=True)
+class UnitDefaults(SettingsGroup):
+    """``[defaults]``: per-unit values that ``[[units]]`` may override."""
+
+    SECTION: ClassVar[str] = "defaults"
+    max_speed: float = setting(1.0, "m/s", "speed limit", low=0.0, low_open=True)
+    radius: float = setting(0.1, "m", "body radius (not given by the paper)", low=0.0,
+                            low_open=True)
+
+
+@dataclass(frozen=True)
+class SafetySettings(SettingsGroup):
+    """``[safety]``: distance constraints of the qp backend (first-order barriers).
+
+    Rows: n . qdot >= -gamma (d - d_safe) for every pair closer than ``detection``.
+    """
+
+    SECTION: ClassVar[str] = "safety"
+    d_safe: float = setting(0.05, "m", "smallest surface gap between bodies", low=0.0)
+    gamma: float = setting(5.0, "1/s", "barrier rate: n . qdot >= -gamma (d - d_safe)",
+                           low=0.0, low_open=True)
+    detection: float = setting(1.0, "m", "rows for pairs with a smaller surface gap; "
+                               "> d_safe", low=0.0, low_open=True)
+    objective_radius: float = setting(0.1, "m", "keep-out sphere around each objective",
+                                      low=0.0)
+
+    def cross_check(self, prefix: str = "") -> None:
+        if self.detection <= self.d_safe:
+            raise SettingError(prefix + "detection", f"must be > d_safe ({self.d_safe}), "
+                                                     f"got {self.detection}")
+
+
+#: The groups a scenario file holds, in the order of the schema.
+FILE_GROUPS: tuple[type[SettingsGroup], ...] = (
+    SimSettings, ControllerSettings, CapabilitySettings, ShadowSettings, UnitDefaults,
+    SafetySettings)
