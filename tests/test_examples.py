@@ -65,7 +65,9 @@ def test_example_3b_settles_later_but_converges() -> None:
     _, res_b, b = run("example_3b")
     assert np.all(np.isfinite(b.settling_time))
     assert b.settling_time.max() > a.settling_time.max()
-    assert b.iterations_max > a.iterations_max  # the tight limits make the correction work
+    # the tight limits make the correction work: more iterations and more capped steps
+    assert b.iterations_mean > 2 * a.iterations_mean
+    assert b.unconverged_steps > a.unconverged_steps
 
 
 def test_example_2_fast_unit_never_needed() -> None:
@@ -96,9 +98,15 @@ def test_ramp_feed_forward_tracks_a_moving_target(example: Callable[[str], cq.Sc
     ramp = tuple(DesiredProfile(np.array([0.0, 5.0]), np.array([v, v + 0.25])) for v in V0)
     sc_r = sc.replace(desired_profiles=ramp)
     assert sc_r.desired_rate(1.0) == pytest.approx([0.05, 0.05])
-    with_ff = cq.simulate(sc_r, duration=5.0)
-    without = cq.simulate(sc_r, duration=5.0, feed_forward=False)
+    # the feed-forward claim is the paper's law's: no rate limit (a rate-limited start from
+    # rest lags by the ramp-up, checked below)
+    with_ff = cq.simulate(sc_r, duration=5.0, rate_limit=False)
+    without = cq.simulate(sc_r, duration=5.0, feed_forward=False, rate_limit=False)
+    limited = cq.simulate(sc_r, duration=5.0)
     lag = 0.05 / sc.controller.K * (1 - np.exp(-sc.controller.K * 5.0))
     assert np.abs(with_ff.coverage - with_ff.desired).max() < 0.01 * lag
     np.testing.assert_allclose(np.abs(without.coverage[-1] - without.desired[-1]), lag,
                                rtol=0.05)
+    # with the rate limit the start ramps up at a_max: a lag of the order of
+    # rate x (ramp-up time), still far below the lag without feed-forward
+    assert np.abs(limited.coverage - limited.desired).max() < 0.05 * lag

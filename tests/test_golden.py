@@ -2,7 +2,7 @@
 backends and every exact solver reproduce the trajectories recorded by
 ``tests/data/make_golden.py`` (made at commit fc8cab5, before the package was split into
 one module per concept) to 1e-12, and the same stages. The runs use the paper's fields
-(``fields="paper"``): the stable fields, the default since, change the trajectories by
+(``law="paper"``): the stable fields, the default since, change the trajectories by
 design (``formulations/smooth_commands.md``)."""
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ def test_trajectories_are_unchanged(golden: dict[str, np.ndarray], example: str,
                                     label: str) -> None:
     backend, opts = CONFIGS[label]
     sc = cq.load_scenario(SCENARIOS / f"{example}.toml")
-    res = cq.simulate(sc, backend, duration=3.0, fields="paper", **opts)
+    res = cq.simulate(sc, backend, duration=3.0, law="paper", **opts)
     ref = golden[f"{example}/{label}/positions"]
     assert res.positions.shape == ref.shape
     assert float(np.abs(res.positions - ref).max()) <= 1e-12

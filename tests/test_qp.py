@@ -191,7 +191,7 @@ def test_dense_start_no_distance_violation() -> None:
     assert unit >= sc.safety.d_safe - 1e-9 and obs >= sc.safety.d_safe - 1e-9
     assert res.diagnostics["rows"].max() > 0
     # the same start with the paper's fields only does go below d_safe: the rows matter
-    unit_pinv, _ = surface_gaps(sc, cq.simulate(sc, backend="pinv"))
+    unit_pinv, _ = surface_gaps(sc, cq.simulate(sc, backend="pinv", law="paper"))
     assert unit_pinv < sc.safety.d_safe
     assert np.all(np.linalg.norm(res.velocities, axis=2) <= sc.max_speed * (1 + 1e-9))
 

@@ -9,7 +9,10 @@ Formulation document: ``formulations/pinv.md``.
 
 The correction loop is an alternating projection between the affine set
 {J qdot = J qdot^d} and the product of the speed balls (ERRATA item 4: the printed
-``(I - J*J)`` is the projector ``I - J^+ J``). Nothing 3n x 3n is formed.
+``(I - J*J)`` is the projector ``I - J^+ J``). Nothing 3n x 3n is formed. With rate
+limits the balls become their intersections with the rate balls (the same loop, the
+closed-form projection of :mod:`capswarm_qp.backends.balls`;
+``formulations/smooth_commands.md``).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from numpy.typing import NDArray
 from ..enums import Status
 from ..settings import ControllerSettings
 from ..step.problem import StepProblem
+from .balls import VelocitySets, project
 from .row_space import RowSpace
 from .solution import StepSolution
 
@@ -58,6 +62,26 @@ def promoted_units(
     return cand[ratio < settings.promote_ratio]
 
 
+def _outside(q3: NDArray[np.float64], sets: VelocitySets, tolerance: float
+             ) -> NDArray[np.bool_]:
+    """Units beyond their speed or rate ball by more than ``tolerance`` (relative)."""
+    over = np.sqrt(np.einsum("na,na->n", q3, q3)) > sets.radius * (1.0 + tolerance)
+    if sets.center is not None and sets.rate is not None:
+        w = q3 - sets.center
+        over |= np.sqrt(np.einsum("na,na->n", w, w)) > sets.rate * (1.0 + tolerance)
+    return over
+
+
+def clip_sets(q3: NDArray[np.float64], sets: VelocitySets
+               ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """The projection onto the sets (the radial clip without rate limits) and the units
+    it moved."""
+    if not sets.rate_limited:
+        return clip_speeds(q3, sets.radius)
+    x = project(q3, sets).x
+    return x, np.any(x != q3, axis=1)
+
+
 def solve_pinv(problem: StepProblem, settings: ControllerSettings) -> StepSolution:
     """Solve one step with the paper's law (eq. 9 + speed correction).
 
@@ -71,6 +95,7 @@ def solve_pinv(problem: StepProblem, settings: ControllerSettings) -> StepSoluti
     n, m = problem.n, problem.m
     J, task = problem.J, problem.task
     vmax = problem.max_speed
+    sets = problem.sets
     u = problem.u.reshape(-1).copy()
     row_space = RowSpace(J, settings.rcond)
 
@@ -85,7 +110,9 @@ def solve_pinv(problem: StepProblem, settings: ControllerSettings) -> StepSoluti
             # Task-priority swap: the promoted units follow their avoidance vector (within
             # their limits); the coverage task is met by the others, in the null space of
             # the promoted units' motion.
-            x_p, _ = clip_speeds(problem.u_avoid[promoted], vmax[promoted])
+            x_p, _ = clip_sets(problem.u_avoid[promoted], VelocitySets(
+                vmax[promoted], None if sets.center is None else sets.center[promoted],
+                None if sets.rate is None else sets.rate[promoted]))
             J3 = J.reshape(m, n, 3).copy()
             task_eff = task - np.einsum("mpa,pa->m", J3[:, promoted, :], x_p)
             J3[:, promoted, :] = 0.0
@@ -101,19 +128,27 @@ def solve_pinv(problem: StepProblem, settings: ControllerSettings) -> StepSoluti
     iterations = 0
     converged = False
     while True:
-        speed = np.sqrt(np.einsum("na,na->n", q3, q3))
-        if not (speed > limit).any():
-            converged = True
-            break
-        if iterations >= settings.max_iterations:
-            break
-        # v_corr = clip(qdot) - qdot, unit by unit; then qdot += N v_corr
-        shrink = vmax / np.maximum(speed, vmax) - 1.0
-        qdot = qdot + row_space_eff.project((q3 * shrink[:, None]).reshape(-1))
+        if sets.rate_limited:
+            if not _outside(q3, sets, settings.speed_tolerance).any():
+                converged = True
+                break
+            if iterations >= settings.max_iterations:
+                break
+            correction = project(q3, sets).x - q3
+        else:
+            speed = np.sqrt(np.einsum("na,na->n", q3, q3))
+            if not (speed > limit).any():
+                converged = True
+                break
+            if iterations >= settings.max_iterations:
+                break
+            # v_corr = clip(qdot) - qdot, unit by unit; then qdot += N v_corr
+            correction = q3 * (vmax / np.maximum(speed, vmax) - 1.0)[:, None]
+        qdot = qdot + row_space_eff.project(correction.reshape(-1))
         q3 = qdot.reshape(n, 3)
         iterations += 1
 
-    q3, over = clip_speeds(q3, vmax)
+    q3, over = clip_sets(q3, sets)
     residual = float(np.linalg.norm(J @ q3.reshape(-1) - task)) if m else 0.0
     status = Status.OK
     if not np.all(np.isfinite(q3)):

@@ -42,7 +42,8 @@ _SWARM_KEYS = {"positions", "max_speed"}
 _GENERATE_KEYS = {"n_units", "n_objectives", "n_obstacles", "seed"}
 #: Per-unit keys and the settings group that declares each (its default and bounds).
 _UNIT_VALUES: dict[str, type[SettingsGroup]] = {
-    "max_speed": UnitDefaults, "radius": UnitDefaults, "G": CapabilitySettings,
+    "max_speed": UnitDefaults, "radius": UnitDefaults, "max_acceleration": UnitDefaults,
+    "G": CapabilitySettings,
     "A": CapabilitySettings, "k": CapabilitySettings}
 _UNIT_KEYS = {"position"} | set(_UNIT_VALUES)
 _OBJECTIVE_KEYS = {"position", "desired"}
@@ -103,8 +104,9 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
     if not units:
         raise r.fail("units", "at least one [[units]] entry is required")
     per_unit = _unit_values(r, units, {"max_speed": defaults.max_speed,
-                                       "radius": defaults.radius, "G": cap.G, "A": cap.A,
-                                       "k": cap.k})
+                                       "radius": defaults.radius,
+                                       "max_acceleration": defaults.max_acceleration,
+                                       "G": cap.G, "A": cap.A, "k": cap.k})
 
     objectives = r.array_of_tables(doc, "objectives")
     if not objectives:
@@ -121,6 +123,7 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
         name=name, description=description, dt=sim.dt, duration=sim.duration,
         controller=ctrl, shadows=shadows, M=cap.M, G=per_unit["G"], A=per_unit["A"],
         k=per_unit["k"], max_speed=per_unit["max_speed"], radius=per_unit["radius"],
+        max_acceleration=per_unit["max_acceleration"],
         initial_positions=per_unit["position"], objective_positions=np.array(opos),
         desired_profiles=tuple(profiles), obstacles=obstacles, safety=safety, source=source,
     )

@@ -21,7 +21,7 @@ from .profile import DesiredProfile
 
 #: Per-unit array fields and their key in ``[[units]]``.
 UNIT_FIELDS = {"initial_positions": "position", "max_speed": "max_speed", "G": "G", "A": "A",
-               "k": "k", "radius": "radius"}
+               "k": "k", "radius": "radius", "max_acceleration": "max_acceleration"}
 #: Per-objective fields and their key in ``[[objectives]]``.
 OBJECTIVE_FIELDS = {"objective_positions": "position", "desired_profiles": "desired"}
 
@@ -46,6 +46,7 @@ class Scenario:
     k: NDArray[np.float64]
     max_speed: NDArray[np.float64]
     radius: NDArray[np.float64]
+    max_acceleration: NDArray[np.float64]
     initial_positions: NDArray[np.float64]
     objective_positions: NDArray[np.float64]
     desired_profiles: tuple[DesiredProfile, ...]
@@ -73,9 +74,11 @@ class Scenario:
         """The scenario as a document of the loader's schema (JSON-serialisable; stored
         with results): every per-unit value is written out."""
         units = [{"position": [float(v) for v in p], "max_speed": float(s), "G": float(g),
-                  "A": float(a), "k": float(kk), "radius": float(r)}
-                 for p, s, g, a, kk, r in zip(self.initial_positions, self.max_speed, self.G,
-                                              self.A, self.k, self.radius, strict=True)]
+                  "A": float(a), "k": float(kk), "radius": float(r),
+                  "max_acceleration": float(acc)}
+                 for p, s, g, a, kk, r, acc in zip(self.initial_positions, self.max_speed,
+                                                   self.G, self.A, self.k, self.radius,
+                                                   self.max_acceleration, strict=True)]
         objectives = [{"position": [float(v) for v in o], "desired": prof.to_document()}
                       for o, prof in zip(self.objective_positions, self.desired_profiles,
                                          strict=True)]
@@ -103,8 +106,9 @@ class Scenario:
         """A copy with some fields changed, validated exactly like a file's values.
 
         Per-unit fields (``max_speed``, ``radius``, ``G``, ``A``, ``k``,
-        ``initial_positions``) take a scalar or one value per unit; errors name the key
-        of the equivalent file (``units[2].max_speed: must be > 0, got -1``).
+        ``max_acceleration``, ``initial_positions``) take a scalar or one value per unit;
+        errors name the key of the equivalent file (``units[2].max_speed: must be > 0,
+        got -1``).
 
         Raises:
             ScenarioError: an unknown field or an invalid value.

@@ -47,20 +47,28 @@ class ControllerSettings(SettingsGroup):
     rcond: float = setting(1e-12, "-", "eigenvalue cut-off of J J^T (truncated inverse)",
                            low=0.0, low_open=True)
     feed_forward: bool = setting(True, "", "include dVd/dt in the task (eq. 6, 9)")
-    fields: str = setting("stable", "", "secondary fields: 'paper' (eq. 7-9 as printed) or "
-                          "'stable' (repulsion gain within the forward-Euler bound, shadow "
-                          "push clipped at the speed limit, blended shadow split)",
-                          choices=("stable", "paper"))
+    law: str = setting("smooth", "", "'paper': eq. 7-9 as printed; 'smooth': repulsion gain "
+                       "within the forward-Euler bound, shadow push clipped at the speed "
+                       "limit, blended shadow split, rate-limited commands",
+                       choices=("smooth", "paper"))
     K_R: float | None = setting(None, "m^3/s", "gain of the repulsion fields v_r, v_c, v_o",
-                                low=0.0, none_means="paper: K_N; stable: min(K_N, "
+                                low=0.0, none_means="paper: K_N; smooth: min(K_N, "
                                 "rho^4 / (4 dt^2 vmax))")
+    rate_limit: bool | None = setting(None, "", "limit each command's change to "
+                                      "max_acceleration * dt",
+                                      none_means="paper: false; smooth: true")
 
     def __post_init__(self) -> None:
         # None (the declared default) means "same as rho": resolved once, so the record
-        # always holds numbers
+        # always holds numbers (K_R and rate_limit stay None: "as the law says")
         for name in ("obstacle_rho", "objective_rho"):
             if getattr(self, name) is None:
                 object.__setattr__(self, name, self.rho)
+
+    @property
+    def rate_limited(self) -> bool:
+        """Whether commands are rate limited (``rate_limit``, or the law's choice)."""
+        return self.law == "smooth" if self.rate_limit is None else bool(self.rate_limit)
 
 
 @dataclass(frozen=True)
@@ -89,10 +97,10 @@ class ShadowSettings(SettingsGroup):
     blend: float | None = setting(None, "rad", "half-width of the band around alpha_o in "
                                   "which the two escape pushes are blended", low=0.0,
                                   high=HALF_PI, high_open=True,
-                                  none_means="paper: 0; stable: 0.05")
+                                  none_means="paper: 0; smooth: 0.05")
 
 
-#: The stable fields' blend of the two shadow pushes around alpha_o [rad].
+#: The smooth law's blend of the two shadow pushes around alpha_o [rad].
 STABLE_BLEND = 0.05
 
 
@@ -100,23 +108,20 @@ def shadow_blend(shadows: ShadowSettings, controller: ControllerSettings) -> flo
     """The blend half-width in force [rad] (``formulations/smooth_commands.md``)."""
     if shadows.blend is not None:
         return float(shadows.blend)
-    return STABLE_BLEND if controller.fields == "stable" else 0.0
+    return STABLE_BLEND if controller.law == "smooth" else 0.0
 
 
 def repulsion_gain(controller: ControllerSettings, dt: float, max_speed: float) -> float:
     """The gain K_R of the repulsion fields in force [m^3/s].
 
-    ``stable``: the largest gain for which a unit pair pressed together at the edge of
+    ``smooth``: the largest gain for which a unit pair pressed together at the edge of
     the repulsion range by a push of up to ``max_speed`` [m/s] stays stable under forward
     Euler with step ``dt`` [s], K_R <= rho^4 / (4 dt^2 v) with rho the smallest of the
     three ranges (``formulations/smooth_commands.md``), and never above K_N.
     """
     if controller.K_R is not None:
         return float(controller.K_R)
-    if controller.fields == "paper":
-        return float(controller.K_N)
-    rho = min(controller.rho, controller.obstacle_rho, controller.objective_rho)
-    return float(min(controller.K_N, rho**4 / (4.0 * dt * dt * max(max_speed, 1e-300))))
+    return float(controller.K_N)
 
 
 @dataclass(frozen=True)
@@ -127,6 +132,9 @@ class UnitDefaults(SettingsGroup):
     max_speed: float = setting(1.0, "m/s", "speed limit", low=0.0, low_open=True)
     radius: float = setting(0.1, "m", "body radius (not given by the paper)", low=0.0,
                             low_open=True)
+    max_acceleration: float = setting(2.0, "m/s^2", "acceleration limit: the rate limit of "
+                                      "the commands and of the acceleration-limited plants",
+                                      low=0.0, low_open=True)
 
 
 @dataclass(frozen=True)

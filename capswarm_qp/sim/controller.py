@@ -50,7 +50,7 @@ class Controller:
     Args:
         scenario: A validated :class:`~capswarm_qp.scenario.Scenario`.
         backend: ``"pinv"`` (the paper's law) or ``"qp"`` (the optimisation problem).
-        dt: The closed loop's time step [s] (the stable fields' repulsion gain follows
+        dt: The closed loop's time step [s] (the smooth law's repulsion gain follows
             it); default: the scenario's ``sim.dt``.
         **options: Overrides of the scenario's ``[controller]`` settings, e.g.
             ``promote=False`` or ``max_iterations=1000``; for ``backend="qp"`` also the
@@ -73,6 +73,8 @@ class Controller:
                                                           self.backend_options)
         distance_rows = bool(getattr(self.backend_options, "distance_constraints", False))
         self.dt = float(dt if dt is not None else scenario.dt)
+        #: The previous command, centre of the next step's rate ball (None: no limit).
+        self.reference: NDArray[np.float64] | None = None
         self.builder = StepBuilder(scenario, self.settings, distance_rows=distance_rows,
                                    dt=self.dt)
 
@@ -81,9 +83,15 @@ class Controller:
         """The qp backend's options (None for other backends)."""
         return self.backend_options
 
+    def reset(self, velocity: NDArray[np.float64] | None = None) -> None:
+        """Forget the previous command; ``velocity`` ``(n, 3)`` [m/s] becomes the reference
+        of the next step's rate limit (None: no rate limit at the next step)."""
+        self.reference = None if velocity is None else np.array(velocity, dtype=float)
+
     def build(self, positions: NDArray[np.float64], time: float) -> StepProblem:
-        """The step problem at ``positions`` ``(n, 3)`` [m] and time ``time`` [s]."""
-        return self.builder.build(positions, time)
+        """The step problem at ``positions`` ``(n, 3)`` [m] and time ``time`` [s] (with the
+        rate limit around the previous command of :meth:`run_step`, when there is one)."""
+        return self.builder.build(positions, time, self.reference)
 
     def solve(self, problem: StepProblem) -> StepSolution:
         """Solve a step problem with this controller's backend."""
@@ -98,6 +106,8 @@ class Controller:
         sol = self.solve(problem)
         t2 = _clock()
         sol.build_time, sol.solve_time = t1 - t0, t2 - t1
+        if self.settings.rate_limited:
+            self.reference = sol.qdot
         return problem, sol
 
     def step_full(self, positions: NDArray[np.float64], time: float) -> StepSolution:

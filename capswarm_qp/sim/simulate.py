@@ -90,6 +90,7 @@ def simulate(
     diag: dict[str, np.ndarray] = {k: np.zeros(steps, dtype=kind)
                                    for k, kind in DIAGNOSTIC_FIELDS.items()}
     q = scenario.initial_positions.astype(float).copy()
+    ctrl.reset(np.zeros((n, 3)))  # the units start at rest: the rate limit ramps up
     done = 0
     report_every = max(1, steps // 100)
     try:

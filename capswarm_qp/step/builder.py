@@ -9,8 +9,8 @@ parts (shadow geometry, python-fcl objects, constant desired values) are built o
 scenario.
 
     task = K (Vd - V) + dVd/dt                          [1/s]
-    u    = K_N (v_r + v_c + v_o + v_LOS)                [m/s]   (fields = "paper")
-    u    = K_R (v_r + v_c + v_o) + clip_i(K_N v_LOS)    [m/s]   (fields = "stable")
+    u    = K_N (v_r + v_c + v_o + v_LOS)                [m/s]   (law = "paper")
+    u    = K_R (v_r + v_c + v_o) + clip_i(K_N v_LOS)    [m/s]   (law = "smooth")
 
 with clip_i the radial clip of each unit's shadow push to its speed limit and K_R the
 repulsion gain (``formulations/smooth_commands.md``).
@@ -42,7 +42,7 @@ class StepBuilder:
         scenario: The scenario.
         settings: Controller settings (gains, ranges); default: the scenario's own.
         distance_rows: Whether the distance rows are computed (qp backend).
-        dt: The closed loop's time step [s] (the stable repulsion gain follows it);
+        dt: The closed loop's time step [s] (the smooth law's repulsion gain follows it);
             default: the scenario's.
     """
 
@@ -52,12 +52,13 @@ class StepBuilder:
         self.settings = settings if settings is not None else scenario.controller
         self.dt = float(dt if dt is not None else scenario.dt)
         #: The paper's sum K_N (v_avoid + v_LOS), bit for bit, when nothing overrides it.
-        self.paper_sum = self.settings.fields == "paper" and self.settings.K_R is None
-        self.clip_shadow = self.settings.fields == "stable"
+        self.paper_sum = self.settings.law == "paper" and self.settings.K_R is None
+        self.clip_shadow = self.settings.law == "smooth"
         self.K_R = repulsion_gain(self.settings, self.dt, float(scenario.max_speed.max()))
         made_fields = [f.create(scenario, self.settings) for f in FIELDS]
         self.fields: list[SecondaryField] = [f for f in made_fields if f is not None]
-        made_limits = [lim.create(scenario, distance_rows) for lim in LIMITS.values()]
+        made_limits = [lim.create(scenario, self.settings, distance_rows)
+                       for lim in LIMITS.values()]
         self.limits: list[Limit] = [lim for lim in made_limits if lim is not None]
         constant = all(p.constant for p in scenario.desired_profiles)
         self._desired = scenario.desired(0.0) if constant else None
@@ -84,9 +85,11 @@ class StepBuilder:
             task = task + sc.desired_rate(time)
         return desired, task
 
-    def build(self, positions: NDArray[np.float64], time: float) -> StepProblem:
+    def build(self, positions: NDArray[np.float64], time: float,
+              reference: NDArray[np.float64] | None = None) -> StepProblem:
         """Evaluate coverage, Jacobian, secondary fields and limits at ``positions``
-        ``(n, 3)`` [m] and time ``time`` [s]."""
+        ``(n, 3)`` [m] and time ``time`` [s]; ``reference`` is the previous command
+        ``(n, 3)`` [m/s] (the rate limit acts only with one)."""
         sc, settings = self.scenario, self.settings
         positions = np.asarray(positions, dtype=float)
         n = sc.n_units
@@ -96,7 +99,8 @@ class StepBuilder:
             raise OptionError("positions must be finite (got NaN or infinite coordinates)")
         cov = evaluate_coverage(positions, sc.objective_positions, sc.G, sc.A, sc.k, sc.M)
         desired, task = self.task(cov.V, time)
-        ctx = StepContext(positions, time, sc, settings, cov)
+        ctx = StepContext(positions, time, sc, settings, cov, reference, self.dt, self.K_R,
+                          one_step=settings.law == "smooth")
 
         v_avoid: NDArray[np.float64] | None = None
         v_other: NDArray[np.float64] | None = None
@@ -125,7 +129,7 @@ class StepBuilder:
 
     def _shadow_push(self, v_other: NDArray[np.float64]) -> NDArray[np.float64]:
         """K_N times the non-avoidance fields, each unit's push radially clipped to its
-        speed limit under the stable fields (no unit can fly it faster anyway)."""
+        speed limit under the smooth law (no unit can fly it faster anyway)."""
         push = self.settings.K_N * v_other
         if not self.clip_shadow:
             return push

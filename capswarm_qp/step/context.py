@@ -20,6 +20,10 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from ..settings import ControllerSettings
 
 
+#: Fraction of the one-step restoring velocity (rho - d) / (c dt) a repulsion field may
+#: reach (``formulations/smooth_commands.md``: 1/2 keeps the loop gain of a pair <= 1).
+ONE_STEP_ETA = 0.5
+
 _NO_DIFF = np.zeros((0, 3))
 _NO_DIST = np.zeros(0)
 
@@ -33,13 +37,23 @@ class StepContext:
         scenario: The scenario.
         settings: The controller settings in force.
         coverage: V, J and the unit-objective geometry at ``positions``.
+        reference: The previous command ``(n, 3)`` [m/s] (None at a start without one).
+        dt: The loop's time step [s].
+        gain: The repulsion gain K_R [m^3/s]; ``one_step``: whether the repulsion fields
+            are capped so that they cannot overshoot in one step (the smooth law).
         outputs: Auxiliary arrays that terms record for the step problem (e.g. the
             line-of-sight field's ``in_shadow`` mask), by name.
     """
 
     def __init__(self, positions: NDArray[np.float64], time: float, scenario: Scenario,
-                 settings: ControllerSettings, coverage: CoverageEval) -> None:
+                 settings: ControllerSettings, coverage: CoverageEval,
+                 reference: NDArray[np.float64] | None = None, dt: float = 0.01,
+                 gain: float = 0.0, one_step: bool = False) -> None:
         self.positions = positions
+        self.reference = reference
+        self.dt = dt
+        self.gain = gain
+        self.one_step = one_step
         self.time = time
         self.scenario = scenario
         self.settings = settings
@@ -48,6 +62,14 @@ class StepContext:
         self._obstacle_geometry: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._pairs: dict[float, tuple[NDArray[np.intp], NDArray[np.float64],
                                        NDArray[np.float64]]] = {}
+
+    def repulsion_slope(self, movers: float) -> float | None:
+        """The one-step cap of a repulsion field [1/m^3]: eta / (c dt K_R) with c =
+        ``movers`` (2 for a unit pair, 1 against a fixed body) and eta = ``ONE_STEP_ETA``;
+        None under the paper's law."""
+        if not self.one_step or self.gain <= 0.0:
+            return None
+        return ONE_STEP_ETA / (movers * self.dt * self.gain)
 
     @property
     def obstacle_geometry(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from ..backends.balls import VelocitySets
 from ..geometry.distance import DistanceRows
 
 
@@ -39,6 +40,8 @@ class StepProblem:
         f: Per-unit capability at each objective ``(m, n)``.
         in_shadow: ``(n, m, c)`` mask of units in each widened shadow.
         rows: Distance rows (qp backend with distance constraints), else None.
+        rate: The rate balls ``(center (n, 3) [m/s], radius (n,) [m/s])``: each command
+            within ``max_acceleration * dt`` of the previous one; None without rate limits.
     """
 
     time: float
@@ -54,6 +57,14 @@ class StepProblem:
     f: NDArray[np.float64]
     in_shadow: NDArray[np.bool_] = field(repr=False)
     rows: DistanceRows | None = None
+    rate: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+
+    @property
+    def sets(self) -> VelocitySets:
+        """Each unit's velocity set: the speed ball, intersected with the rate ball."""
+        if self.rate is None:
+            return VelocitySets(self.max_speed)
+        return VelocitySets(self.max_speed, self.rate[0], self.rate[1])
 
     @property
     def n(self) -> int:

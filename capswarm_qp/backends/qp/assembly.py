@@ -41,9 +41,11 @@ def assemble(problem: StepProblem, rows: DistanceRows, kind: ProgramKind, opts: 
                    relax=relax, ne=ne, x_hessian=float(x_cost[0]), track_u=bool(x_cost[1]),
                    e_hessian=float(e_cost), slack_hessian=2.0 * opts.regularization,
                    slack_cost=opts.slack_penalty, vmax=problem.max_speed, weight=weight)
+    if problem.rate is not None:
+        prog.rate_center, prog.rate_radius = problem.rate
     if residual is not None:
         prog.R, prog.r0, prog.r_max = problem.J, problem.task, float(residual)
-    prog.key = (kind.value, residual is not None, n, m, ns, rows.count,
+    prog.key = (kind.value, residual is not None, problem.rate is not None, n, m, ns, rows.count,
                 rows.i.tobytes(), rows.j.tobytes(), relax.tobytes())
     return prog
 

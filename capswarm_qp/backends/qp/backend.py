@@ -27,7 +27,7 @@ from ...errors import OptionError, SolveFailure
 from ...geometry.distance import DistanceRows
 from ...settings import ControllerSettings, QPOptions
 from ...step.problem import StepProblem
-from ..pinv import clip_speeds, solve_pinv
+from ..pinv import clip_sets, solve_pinv
 from ..row_space import RowSpace
 from ..solution import StepSolution
 from .closed_form import meets_constraints
@@ -117,7 +117,7 @@ class QPBackend:
         if cf.note:
             sol.events.append(cf.note)
         if (opts.closed_form_shortcut and cf.exact_task
-                and meets_constraints(cf.qdot, problem.max_speed, rows)):
+                and meets_constraints(cf.qdot, problem.sets, rows)):
             sol.qdot, sol.stage, sol.solver = cf.qdot, Stage.CLOSED_FORM, "closed_form"
             sol.task_residual = float(np.linalg.norm(problem.J @ cf.qdot.reshape(-1)
                                                      - problem.task))
@@ -134,7 +134,7 @@ class QPBackend:
         sol.task_residual = answer.residuals.task
         if not self._inside_balls:
             # remove the solver's tolerance-level cone excess (<= check_tolerance)
-            x3, over = clip_speeds(x3, problem.max_speed)
+            x3, over = clip_sets(x3, problem.sets)
             if over.any():
                 sol.task_residual = float(np.linalg.norm(problem.J @ x3.reshape(-1)
                                                          - problem.task))

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ...geometry.distance import DistanceRows
+from ..balls import VelocitySets
 
 
 @dataclass
@@ -32,13 +33,17 @@ class ClosedForm:
     note: str = ""
 
 
-def meets_constraints(qdot: NDArray[np.float64], max_speed: NDArray[np.float64],
+def meets_constraints(qdot: NDArray[np.float64], sets: VelocitySets,
                       rows: DistanceRows) -> bool:
-    """Whether ``qdot`` ``(n, 3)`` is finite, inside every speed ball and meets every
-    distance row (to a relative 1e-12)."""
+    """Whether ``qdot`` ``(n, 3)`` is finite, inside every velocity set (speed balls,
+    rate balls) and meets every distance row (to a relative 1e-12)."""
     if not np.isfinite(qdot).all():
         return False
-    if not (np.sqrt(np.einsum("na,na->n", qdot, qdot)) <= max_speed).all():
+    if not (np.sqrt(np.einsum("na,na->n", qdot, qdot)) <= sets.radius).all():
         return False
+    if sets.center is not None and sets.rate is not None:
+        w = qdot - sets.center
+        if not (np.sqrt(np.einsum("na,na->n", w, w)) <= sets.rate).all():
+            return False
     return rows.count == 0 or bool(
         np.all(rows.values(qdot) >= rows.bound - 1e-12 * (1 + np.abs(rows.bound))))

@@ -7,7 +7,8 @@ A :class:`Program` is one optimisation problem over z = [x, e, s] (x = qdot, uni
 start inside d_safe):
 
     min 1/2 z' diag(p) z + q' z   s.t.  eq z = eq.rhs,  ineq z <= ineq.rhs,
-                                        |x_i| <= vmax_i,  optionally |R x - r0| <= r_max.
+                                        |x_i| <= vmax_i,  optionally |x_i - c_i| <= s_i
+                                        (rate limits) and |R x - r0| <= r_max.
 
 It keeps the structure it was built from (J, task, u, the distance rows), so that a
 structure-exploiting solver (dual-newton) never pays for the sparse blocks, which are
@@ -26,6 +27,7 @@ from numpy.typing import NDArray
 
 from ...enums import ProgramKind
 from ...geometry.distance import DistanceRows
+from ..balls import VelocitySets
 
 
 @dataclass
@@ -111,6 +113,7 @@ class Program:
         p, q: Diagonal of the Hessian and linear cost over z (built from the above on
             first use).
         vmax: Speed-ball radii ``(n,)`` [m/s].
+        rate_center, rate_radius: The rate balls |x_i - c_i| <= s_i (None: no rate limit).
         weight: w of the weighted formulation (None otherwise).
         R, r0, r_max: The stage-2 residual bound |R x - r0| <= r_max (None: absent).
         after_stage1: Strict stage 2 run on the best-residual set found by stage 1.
@@ -130,12 +133,19 @@ class Program:
     slack_hessian: float
     slack_cost: float
     vmax: NDArray[np.float64]
+    rate_center: NDArray[np.float64] | None = None
+    rate_radius: NDArray[np.float64] | None = None
     weight: float | None = None
     R: NDArray[np.float64] | None = None
     r0: NDArray[np.float64] | None = None
     r_max: float = 0.0
     after_stage1: bool = False
     key: tuple[Any, ...] = field(default=())
+
+    @property
+    def sets(self) -> VelocitySets:
+        """The per-unit velocity sets (speed balls, with the rate balls when present)."""
+        return VelocitySets(self.vmax, self.rate_center, self.rate_radius)
 
     @property
     def n(self) -> int:

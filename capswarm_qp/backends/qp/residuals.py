@@ -27,7 +27,8 @@ class Residuals:
         equality: max |eq z - eq.rhs| [1/s] (0 without equalities).
         task: |J x - task| (2-norm) [1/s].
         rows: Largest violation of ``ineq z <= ineq.rhs`` [m/s] (0 when none).
-        cone: Largest relative speed excess max_i |x_i| / vmax_i - 1 [-] (<= 0 inside).
+        cone: Largest relative excess over the velocity sets, max_i |x_i| / vmax_i - 1
+            (and |x_i - c_i| / s_i - 1 with rate limits) [-] (<= 0 inside).
         residual_bound: |R x - r0| - r_max [1/s] (0 without the bound).
     """
 
@@ -83,6 +84,8 @@ def measure(prog: Program, z: NDArray[np.float64]) -> Residuals:
     x3 = x.reshape(-1, 3)
     if x3.shape[0]:
         res.cone = float((np.sqrt(np.einsum("na,na->n", x3, x3)) / prog.vmax).max()) - 1.0
+        if prog.rate_center is not None:
+            res.cone = max(res.cone, prog.sets.excess(x3))
     if prog.R is not None and prog.r0 is not None:
         if prog.R is prog.J and prog.r0 is prog.task:  # as assembled: reuse J x - task
             res.residual_bound = res.task - prog.r_max

@@ -20,9 +20,11 @@ the paper prescribes, to break the symmetry at the centre line.
     v_LOS   = alpha_E^3 [cos alpha_d, sin alpha_d, 0]
 
 summed over every (unit, objective, cylinder) triple, vectorised as ``(n, m, c)`` arrays.
-With ``blend`` b > 0 the two pushes are mixed by the smoothstep w of
-(alpha_R - alpha_o + b) / (2 b) within b of alpha_o, so that the field is continuous
-across the split (``formulations/smooth_commands.md``); b = 0 is the paper's switch.
+With ``blend`` b > 0 (the smooth law) the field is made continuous where the paper's
+switches: the two pushes are mixed by the smoothstep of (alpha_R - alpha_o + b) / (2 b)
+within b of alpha_o, and the push ramps in (smoothstep of the depth behind the entry
+into the widened disk, over half its chord) instead of starting at full strength on the
+shadow's front (``formulations/smooth_commands.md``); b = 0 is the paper's field.
 """
 
 from __future__ import annotations
@@ -227,10 +229,19 @@ class CylinderShadow:
         # behind the widened disk: beyond the ray's entry point
         # t = D cos - sqrt(r_w^2 - D^2 sin^2)
         cos_d, sin_d = a / r, b / r
-        t_enter = D * cos_d - np.sqrt(np.maximum(r_w**2 - (D * sin_d) ** 2, 0.0))
+        half_chord = np.sqrt(np.maximum(r_w**2 - (D * sin_d) ** 2, 0.0))
+        t_enter = D * cos_d - half_chord
         behind = (r > t_enter) & (r > 0.0)
         in_shadow[i[~behind], j[~behind], k[~behind]] = False
         i, j, k, a, b = i[behind], j[behind], k[behind], a[behind], b[behind]
+        if self.blend > 0.0:
+            # smooth law: the push ramps in from the shadow's front (the entry into the
+            # widened disk) to the chord's midpoint, so it is continuous there too
+            depth = (r - t_enter)[behind] / np.maximum(half_chord[behind], 1e-300)
+            ramp = np.clip(depth, 0.0, 1.0)
+            ramp = ramp * ramp * (3.0 - 2.0 * ramp)
+        else:
+            ramp = None
         delta = np.arctan2(b, a)
         beta = self.beta[j, k]
         if self.blend > 0.0:
@@ -242,6 +253,8 @@ class CylinderShadow:
             low = delta <= self.offset
             mag = np.where(low, delta + beta, beta - delta) ** 3
             push = mag[:, None] * np.where(low[:, None], self.dir_lo[j, k], self.dir_hi[j, k])
+        if ramp is not None:
+            push = push * ramp[:, None]
         for axis in range(2):
             v[:, axis] = np.bincount(i, weights=push[:, axis], minlength=n)
         return v, in_shadow

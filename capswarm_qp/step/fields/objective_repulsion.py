@@ -34,4 +34,5 @@ class ObjectiveRepulsion(SecondaryField):
         return cls(settings.objective_rho)
 
     def value(self, ctx: StepContext) -> NDArray[np.float64]:
-        return point_repulsion(ctx.coverage.diff, ctx.coverage.dist, self.rho)
+        return point_repulsion(ctx.coverage.diff, ctx.coverage.dist, self.rho,
+                               ctx.repulsion_slope(1.0))

@@ -36,4 +36,4 @@ class ObstacleRepulsion(SecondaryField):
     def value(self, ctx: StepContext) -> NDArray[np.float64]:
         geometry = ctx.obstacle_geometry
         assert geometry is not None  # created only with obstacles
-        return surface_repulsion(geometry[0], geometry[1], self.rho)
+        return surface_repulsion(geometry[0], geometry[1], self.rho, ctx.repulsion_slope(1.0))

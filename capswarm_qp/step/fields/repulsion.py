@@ -8,6 +8,11 @@ Distances are floored at ``D_FLOOR`` so that coincident points give a large fini
 (in a fixed direction when the direction itself is undefined) instead of inf or NaN.
 The three fields are :mod:`.unit_repulsion`, :mod:`.obstacle_repulsion` and
 :mod:`.objective_repulsion`; the functions here are their vectorised kernels.
+
+The smooth law caps each magnitude at ``slope (rho - d)`` (a field that cannot overshoot in
+one step: with slope = eta / (c dt K_R) the velocity K_R F never exceeds eta (rho - d) /
+(c dt), c = 2 for a unit pair whose members both move, 1 against a fixed body;
+``formulations/smooth_commands.md``). ``slope = None`` is the paper's field.
 """
 
 from __future__ import annotations
@@ -23,14 +28,21 @@ D_FLOOR = 1e-6
 FALLBACK_DIRECTION = np.array([1.0, 0.5, 0.25]) / np.linalg.norm([1.0, 0.5, 0.25])
 
 
-def repulsion_magnitude(d: NDArray[np.float64], rho: float) -> NDArray[np.float64]:
-    """(1/d - 1/rho)^2 where d < rho, else 0 (d floored at ``D_FLOOR``) [1/m^2]."""
+def repulsion_magnitude(d: NDArray[np.float64], rho: float,
+                        slope: NDArray[np.float64] | float | None = None
+                        ) -> NDArray[np.float64]:
+    """(1/d - 1/rho)^2 where d < rho, else 0 (d floored at ``D_FLOOR``) [1/m^2]; with
+    ``slope`` [1/m^3] at most slope (rho - d)."""
     de = np.maximum(d, D_FLOOR)
-    return np.where(d < rho, (1.0 / de - 1.0 / rho) ** 2, 0.0)
+    mag = np.where(d < rho, (1.0 / de - 1.0 / rho) ** 2, 0.0)
+    if slope is not None:
+        mag = np.minimum(mag, slope * np.maximum(rho - d, 0.0))
+    return mag
 
 
 def pair_repulsion(n: int, pairs: NDArray[np.intp], diff: NDArray[np.float64],
-                   d: NDArray[np.float64], rho: float) -> NDArray[np.float64]:
+                   d: NDArray[np.float64], rho: float,
+                   slope: NDArray[np.float64] | float | None = None) -> NDArray[np.float64]:
     """v_r ``(n, 3)`` [1/m^2] from neighbour pairs ``(p, 2)``, their ``p_i - p_j``
     ``(p, 3)`` [m] and distances ``(p,)`` [m]: each pair pushes both units apart."""
     v = np.zeros((n, 3))
@@ -38,7 +50,7 @@ def pair_repulsion(n: int, pairs: NDArray[np.intp], diff: NDArray[np.float64],
         return v
     with np.errstate(divide="ignore", invalid="ignore"):
         direction = np.where((d > 0.0)[:, None], diff / d[:, None], FALLBACK_DIRECTION)
-    push = repulsion_magnitude(d, rho)[:, None] * direction
+    push = repulsion_magnitude(d, rho, slope)[:, None] * direction
     for axis in range(3):
         v[:, axis] += np.bincount(pairs[:, 0], weights=push[:, axis], minlength=n)
         v[:, axis] -= np.bincount(pairs[:, 1], weights=push[:, axis], minlength=n)
@@ -64,18 +76,20 @@ def unit_repulsion(
     return pair_repulsion(positions.shape[0], pairs, diff, d, rho), pairs, d
 
 
-def surface_repulsion(d: NDArray[np.float64], normal: NDArray[np.float64], rho: float
+def surface_repulsion(d: NDArray[np.float64], normal: NDArray[np.float64], rho: float,
+                      slope: NDArray[np.float64] | float | None = None
                       ) -> NDArray[np.float64]:
     """v_c ``(n, 3)`` [1/m^2] from signed surface distances ``(n, c)`` [m] and outward
     normals ``(n, c, 3)``."""
-    return np.einsum("nc,nca->na", repulsion_magnitude(d, rho), normal)
+    return np.einsum("nc,nca->na", repulsion_magnitude(d, rho, slope), normal)
 
 
-def point_repulsion(diff: NDArray[np.float64], dist: NDArray[np.float64], rho: float
+def point_repulsion(diff: NDArray[np.float64], dist: NDArray[np.float64], rho: float,
+                    slope: NDArray[np.float64] | float | None = None
                     ) -> NDArray[np.float64]:
     """v_o ``(n, 3)`` [1/m^2] from ``p_i - o_j`` ``(m, n, 3)`` [m] and distances
     ``(m, n)`` [m]."""
-    mag = repulsion_magnitude(dist, rho)
+    mag = repulsion_magnitude(dist, rho, slope)
     with np.errstate(divide="ignore", invalid="ignore"):
         direction = np.where((dist > 0.0)[:, :, None], diff / dist[:, :, None],
                              FALLBACK_DIRECTION)

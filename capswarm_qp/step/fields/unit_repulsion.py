@@ -33,4 +33,5 @@ class UnitRepulsion(SecondaryField):
 
     def value(self, ctx: StepContext) -> NDArray[np.float64]:
         pairs, diff, d = ctx.unit_pairs(self.rho)
-        return pair_repulsion(ctx.positions.shape[0], pairs, diff, d, self.rho)
+        return pair_repulsion(ctx.positions.shape[0], pairs, diff, d, self.rho,
+                              ctx.repulsion_slope(2.0))

@@ -2,6 +2,7 @@
 
 from .base import LIMITS, Limit, register_limit
 from .distance import DistanceLimit
+from .rate import RateLimit
 from .speed import SpeedLimit
 
-__all__ = ["LIMITS", "DistanceLimit", "Limit", "SpeedLimit", "register_limit"]
+__all__ = ["LIMITS", "DistanceLimit", "Limit", "RateLimit", "SpeedLimit", "register_limit"]

@@ -10,6 +10,7 @@ from .base import Limit, register_limit
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ...scenario.record import Scenario
+    from ...settings import ControllerSettings
     from ..context import StepContext
 
 
@@ -25,7 +26,8 @@ class DistanceLimit(Limit):
         self.model = model
 
     @classmethod
-    def create(cls, scenario: Scenario, distance_rows: bool) -> DistanceLimit | None:
+    def create(cls, scenario: Scenario, settings: ControllerSettings,
+               distance_rows: bool) -> DistanceLimit | None:
         if not distance_rows:
             return None
         return cls(DistanceModel(scenario.radius, scenario.max_speed, scenario.obstacles,

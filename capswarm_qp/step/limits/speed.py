@@ -11,6 +11,7 @@ from .base import Limit, register_limit
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ...scenario.record import Scenario
+    from ...settings import ControllerSettings
     from ..context import StepContext
 
 
@@ -25,7 +26,8 @@ class SpeedLimit(Limit):
         self.max_speed = max_speed
 
     @classmethod
-    def create(cls, scenario: Scenario, distance_rows: bool) -> SpeedLimit:
+    def create(cls, scenario: Scenario, settings: ControllerSettings,
+               distance_rows: bool) -> SpeedLimit:
         return cls(scenario.max_speed)
 
     def compute(self, ctx: StepContext) -> NDArray[np.float64]:

@@ -27,9 +27,12 @@ is ~1e-9). A small relative ridge keeps J D J^T invertible when many units are c
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from ...balls import CIRCLE, INSIDE, VelocitySets, project
 
 
 @dataclass
@@ -61,6 +64,23 @@ def _primal(J: NDArray[np.float64], u3: NDArray[np.float64], r: NDArray[np.float
     return y * c[:, None], y, ny
 
 
+def _hessian_sets(J: NDArray[np.float64], J3: NDArray[np.float64], proj: Any
+                  ) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """J D J^T for D = k (I - a a^T - b b^T) per unit (balls.py): J diag(k) J^T minus the
+    rank-one terms of the units on a sphere or on the circle; and the non-inside units."""
+    k = proj.k
+    M = (J * np.repeat(k, 3)[None, :]) @ J.T
+    active = np.flatnonzero(proj.case != INSIDE)
+    if active.size:
+        Wa = np.einsum("mka,ka->mk", J3[:, active, :], proj.a[active])
+        M -= (Wa * k[active]) @ Wa.T
+        circle = np.flatnonzero(proj.case == CIRCLE)
+        if circle.size:
+            Wb = np.einsum("mka,ka->mk", J3[:, circle, :], proj.b[circle])
+            M -= (Wb * k[circle]) @ Wb.T
+    return M, active
+
+
 def solve_dual_newton(
     J: NDArray[np.float64],
     task: NDArray[np.float64],
@@ -72,6 +92,7 @@ def solve_dual_newton(
     max_iter: int = 60,
     ridge: float = 1e-12,
     weighted_rows: int | None = None,
+    sets: VelocitySets | None = None,
 ) -> DualNewtonResult:
     """Semismooth Newton on the dual of the strict (``weight=None``) or weighted step.
 
@@ -87,6 +108,9 @@ def solve_dual_newton(
         ridge: Relative ridge added to J D J^T (times its trace / m) when units are clipped.
         weighted_rows: With ``weight``, only the first this many rows carry the weight (the
             task rows); the others are hard equalities (active distance rows). Default: all.
+        sets: The velocity sets when they are more than the speed balls of ``r`` (rate
+            limits: the intersection with the rate balls, projected in closed form by
+            :func:`capswarm_qp.backends.balls.project`).
     """
     m = J.shape[0]
     u3 = np.asarray(u, dtype=float).reshape(-1, 3)
@@ -96,14 +120,22 @@ def solve_dual_newton(
     if weight is not None:
         reg[: m if weighted_rows is None else weighted_rows] = 1.0 / (2.0 * weight)
     J3 = J.reshape(m, -1, 3)
+    rate = sets is not None and sets.rate_limited
 
-    def grad_at(l: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    def grad_at(l: NDArray[np.float64]) -> tuple[NDArray, NDArray, Any]:
+        aux: Any
         with np.errstate(over="ignore", invalid="ignore"):
-            x, y, ny = _primal(J, u3, r, l)
+            if rate:
+                assert sets is not None
+                proj = project(u3 - 0.5 * (J.T @ l).reshape(-1, 3), sets, jacobian=True)
+                x, aux = proj.x, proj
+            else:
+                x, y, ny = _primal(J, u3, r, l)
+                aux = (y, ny)
             g = J @ x.reshape(-1) - task - reg * l
-        return g, x, y, ny
+        return g, x, aux
 
-    g, x, y, ny = grad_at(lam)
+    g, x, aux = grad_at(lam)
     history: list[tuple[float, float]] = []
     infeasible = False
     it = 0
@@ -112,13 +144,17 @@ def solve_dual_newton(
         if gnorm <= scale:
             break
         # generalised Hessian (negated): (1/2) J D J^T + reg I
-        c = r / np.maximum(ny, r)
-        M = (J * np.repeat(c, 3)[None, :]) @ J.T
-        clipped = np.flatnonzero(ny > r)
-        if clipped.size:
-            yhat = y[clipped] / ny[clipped, None]
-            W = np.einsum("mka,ka->mk", J3[:, clipped, :], yhat)
-            M -= (W * c[clipped]) @ W.T
+        if rate:
+            M, clipped = _hessian_sets(J, J3, aux)
+        else:
+            y, ny = aux
+            c = r / np.maximum(ny, r)
+            M = (J * np.repeat(c, 3)[None, :]) @ J.T
+            clipped = np.flatnonzero(ny > r)
+            if clipped.size:
+                yhat = y[clipped] / ny[clipped, None]
+                W = np.einsum("mka,ka->mk", J3[:, clipped, :], yhat)
+                M -= (W * c[clipped]) @ W.T
         H = 0.5 * M
         # the ridge only where J D J^T can turn singular (clipped units); with none clipped
         # the step is exactly eq. 9's
@@ -129,7 +165,7 @@ def solve_dual_newton(
         except np.linalg.LinAlgError:
             d = np.linalg.lstsq(H, g, rcond=None)[0]
         # line search on phi'(s) = grad(lam + s d) . d  (decreasing in s, phi'(0) > 0)
-        g1, x1, y1, ny1 = grad_at(lam + d)
+        g1, x1, aux1 = grad_at(lam + d)
         s = 1.0
         slope0 = float(g @ d)
         if float(g1 @ d) < -1e-9 * abs(slope0):  # the full step overshoots (not round-off)
@@ -138,7 +174,7 @@ def solve_dual_newton(
                 s = hi - dhi * (hi - lo) / (dhi - dlo) if dhi != dlo else 0.5 * (lo + hi)
                 if not (lo < s < hi):
                     s = 0.5 * (lo + hi)
-                gs, xs, ys, nys = grad_at(lam + s * d)
+                gs, xs, auxs = grad_at(lam + s * d)
                 ds = float(gs @ d)
                 if abs(ds) <= 1e-3 * abs(slope0):
                     break
@@ -146,7 +182,7 @@ def solve_dual_newton(
                     lo, dlo = s, ds
                 else:
                     hi, dhi = s, ds
-            g1, x1, y1, ny1 = gs, xs, ys, nys
+            g1, x1, aux1 = gs, xs, auxs
         lam_new = lam + s * d
         it += 1
         if not (np.all(np.isfinite(lam_new)) and np.all(np.isfinite(g1))
@@ -156,7 +192,7 @@ def solve_dual_newton(
             infeasible = weight is None
             break
         lam = lam_new
-        g, x, y, ny = g1, x1, y1, ny1
+        g, x, aux = g1, x1, aux1
         if weight is None or weighted_rows is not None:
             # an unattainable task: the multipliers grow without the residual falling
             history.append((float(np.linalg.norm(lam)), float(np.linalg.norm(g))))

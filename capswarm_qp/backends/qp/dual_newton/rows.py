@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ....geometry.distance import DistanceRows
+from ...balls import VelocitySets
 from .newton import DualNewtonResult, solve_dual_newton
 
 
@@ -46,6 +47,7 @@ def solve_dual_newton_rows(
     weight: float | None = None,
     max_outer: int = 25,
     tol: float = 1e-10,
+    sets: VelocitySets | None = None,
 ) -> RowsResult:
     """The same projection with hard distance rows ``normal . (x_i - x_j) >= bound``.
 
@@ -72,7 +74,7 @@ def solve_dual_newton_rows(
             prev = last.lam
             warm = np.concatenate([prev[:m], np.zeros(active.size)])
         res = solve_dual_newton(JA, tA, u, r, lam0=warm, weight=weight,
-                                weighted_rows=m if weight is not None else None)
+                                weighted_rows=m if weight is not None else None, sets=sets)
         last = res
         if not res.converged or res.infeasible:
             return RowsResult(res, active, outer, False)

@@ -65,6 +65,14 @@ class ClarabelAdapter(SolverAdapter):
         if prog.ineq.nrows:
             cones.append(cl.NonnegativeConeT(prog.ineq.nrows))
         cones += [cl.SecondOrderConeT(4)] * n
+        if prog.rate_center is not None and prog.rate_radius is not None:
+            # rate SOC rows: s = (s_i, x_i - c_i)
+            rate = Block(soc.rows.copy(), soc.cols.copy(), soc.vals.copy(), 4 * n,
+                         np.zeros(4 * n))
+            rate.rhs[0::4] = prog.rate_radius
+            rate.rhs.reshape(n, 4)[:, 1:] = -prog.rate_center
+            blocks.append(rate)
+            cones += [cl.SecondOrderConeT(4)] * n
         if prog.R is not None and prog.r0 is not None:
             m = prog.R.shape[0]
             res = dense_block(prog.R, sign=-1.0)

@@ -51,6 +51,10 @@ class CvxpyAdapter(SolverAdapter):
         x = z[: prog.nx]
         X = cp.reshape(x, (prog.n, 3), order="C")
         cons = [cp.SOC(par["vmax"], X, axis=1)]
+        if prog.rate_center is not None:
+            par["rate_c"] = cp.Parameter((prog.n, 3))
+            par["rate_s"] = cp.Parameter(prog.n, nonneg=True)
+            cons.append(cp.SOC(par["rate_s"], X - par["rate_c"], axis=1))
         if prog.eq.nrows:
             cons.append(par["Aeq"] @ z == par["beq"])
         if prog.ineq.nrows:
@@ -67,7 +71,7 @@ class CvxpyAdapter(SolverAdapter):
 
     def solve(self, prog: Program, x0: NDArray[np.float64] | None) -> QPSolution:
         cp = self.cp
-        shape_key = prog.key[:6]
+        shape_key = prog.key[:7]
         if shape_key not in self._cache:
             self._cache[shape_key] = self._compile(prog)
         problem, par, z = self._cache[shape_key]
@@ -77,6 +81,9 @@ class CvxpyAdapter(SolverAdapter):
             par["Aeq"].value = prog.eq.csc(prog.nz).toarray()
             par["beq"].value = prog.eq.rhs
         par["vmax"].value = prog.vmax
+        if "rate_c" in par:
+            par["rate_c"].value = prog.rate_center
+            par["rate_s"].value = prog.rate_radius
         if "G" in par:
             par["G"].value = prog.ineq.csc(prog.nz).toarray()
             par["h"].value = prog.ineq.rhs

@@ -63,12 +63,13 @@ class DualNewtonAdapter(SolverAdapter):
 
     def solve(self, prog: Program, x0: NDArray[np.float64] | None) -> QPSolution:
         weight = prog.weight
+        sets = prog.sets if prog.rate_center is not None else None
         events: list[str] = []
         try:
             res: DualNewtonResult
             if prog.rows.count:
                 rr = solve_dual_newton_rows(prog.J, prog.task, prog.u, prog.vmax, prog.rows,
-                                            lam0=self._lam, weight=weight)
+                                            lam0=self._lam, weight=weight, sets=sets)
                 res = rr.result
                 if not rr.converged:
                     self._lam = None
@@ -79,7 +80,7 @@ class DualNewtonAdapter(SolverAdapter):
                 res.lam = res.lam[: prog.J.shape[0]]
             else:
                 res = solve_dual_newton(prog.J, prog.task, prog.u, prog.vmax,
-                                        lam0=self._lam, weight=weight)
+                                        lam0=self._lam, weight=weight, sets=sets)
         except SolveFailure:
             raise
         except Exception as exc:  # never let a numerical failure escape the step
