@@ -47,13 +47,11 @@ class ControllerSettings(SettingsGroup):
     rcond: float = setting(1e-12, "-", "eigenvalue cut-off of J J^T (truncated inverse)",
                            low=0.0, low_open=True)
     feed_forward: bool = setting(True, "", "include dVd/dt in the task (eq. 6, 9)")
-    law: str = setting("smooth", "", "'paper': eq. 7-9 as printed; 'smooth': repulsion gain "
-                       "within the forward-Euler bound, shadow push clipped at the speed "
-                       "limit, blended shadow split, rate-limited commands",
-                       choices=("smooth", "paper"))
+    law: str = setting("smooth", "", "'paper': eq. 7-9 as printed; 'smooth': repulsion that "
+                       "cannot overshoot in one step, shadow push clipped at the speed limit "
+                       "and continuous, rate-limited commands", choices=("smooth", "paper"))
     K_R: float | None = setting(None, "m^3/s", "gain of the repulsion fields v_r, v_c, v_o",
-                                low=0.0, none_means="paper: K_N; smooth: min(K_N, "
-                                "rho^4 / (4 dt^2 vmax))")
+                                low=0.0, none_means="K_N")
     rate_limit: bool | None = setting(None, "", "limit each command's change to "
                                       "max_acceleration * dt",
                                       none_means="paper: false; smooth: true")
@@ -111,17 +109,11 @@ def shadow_blend(shadows: ShadowSettings, controller: ControllerSettings) -> flo
     return STABLE_BLEND if controller.law == "smooth" else 0.0
 
 
-def repulsion_gain(controller: ControllerSettings, dt: float, max_speed: float) -> float:
-    """The gain K_R of the repulsion fields in force [m^3/s].
-
-    ``smooth``: the largest gain for which a unit pair pressed together at the edge of
-    the repulsion range by a push of up to ``max_speed`` [m/s] stays stable under forward
-    Euler with step ``dt`` [s], K_R <= rho^4 / (4 dt^2 v) with rho the smallest of the
-    three ranges (``formulations/smooth_commands.md``), and never above K_N.
-    """
-    if controller.K_R is not None:
-        return float(controller.K_R)
-    return float(controller.K_N)
+def repulsion_gain(controller: ControllerSettings) -> float:
+    """The gain K_R of the repulsion fields in force [m^3/s]: ``K_R``, else K_N (the
+    smooth law keeps the paper's gain and caps each field so that it cannot overshoot in
+    one step instead; ``formulations/smooth_commands.md``)."""
+    return float(controller.K_N if controller.K_R is None else controller.K_R)
 
 
 @dataclass(frozen=True)

@@ -54,7 +54,7 @@ class StepBuilder:
         #: The paper's sum K_N (v_avoid + v_LOS), bit for bit, when nothing overrides it.
         self.paper_sum = self.settings.law == "paper" and self.settings.K_R is None
         self.clip_shadow = self.settings.law == "smooth"
-        self.K_R = repulsion_gain(self.settings, self.dt, float(scenario.max_speed.max()))
+        self.K_R = repulsion_gain(self.settings)
         made_fields = [f.create(scenario, self.settings) for f in FIELDS]
         self.fields: list[SecondaryField] = [f for f in made_fields if f is not None]
         made_limits = [lim.create(scenario, self.settings, distance_rows)
