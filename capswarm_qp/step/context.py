@@ -21,8 +21,10 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
 
 
 #: Fraction of the one-step restoring velocity (rho - d) / (c dt) a repulsion field may
-#: reach (``formulations/smooth_commands.md``: 1/2 keeps the loop gain of a pair <= 1).
-ONE_STEP_ETA = 0.5
+#: reach. The paper's field meets the linear cap with a slope of at most 2 (1 + delta/d)
+#: times the cap's (``formulations/smooth_commands.md``), so 0.45 keeps the loop gain of a
+#: pressed pair, 2 eta (1 + delta/d), below 1 for delta/d < 0.11: no sign alternation.
+ONE_STEP_ETA = 0.45
 
 _NO_DIFF = np.zeros((0, 3))
 _NO_DIST = np.zeros(0)
