@@ -83,8 +83,11 @@ def free_problems(count: int, seed: int = 7) -> Family:
     distance; a random secondary vector exercises the null space."""
     def make(rng: np.random.Generator, P: NDArray[np.float64], O: NDArray[np.float64]
              ) -> tuple[Scenario, StepProblem]:
+        # limits far above the demand (|qdot| ~ 4 m/s at most), low enough for the
+        # distance rows' one-step check (2 x 40 m/s x 0.01 s < detection - d_safe)
         doc = make_doc(P, O, [float(v) for v in rng.uniform(0.2, 1.5, len(O))],
-                       defaults={"max_speed": 1e6})
+                       defaults={"max_speed": 40.0}, controller={"rate_limit": False},
+                       safety={"detection": 1.0})
         sc = scenario_from_dict(doc)
         prob = StepBuilder(sc, distance_rows=True).build(P, 0.0)
         assert prob.rows is not None and prob.rows.count == 0

@@ -177,7 +177,9 @@ def test_property_strict_qp_equals_pinv_when_nothing_active(seed: int, n: int, m
     assume(min_pair_distance(P) >= 1.4)  # no pair within the detection distance
     assume(np.linalg.norm(P[:, None] - O[None], axis=2).min() >= 1.4)
     sc = cq.scenario_from_dict(make_doc(P, O, [float(v) for v in rng.uniform(0.1, 1, m)],
-                                        defaults={"max_speed": 1e6}))
+                                        defaults={"max_speed": 40.0},
+                                        controller={"rate_limit": False},
+                                        safety={"detection": 1.0}))
     prob = StepBuilder(sc, distance_rows=True).build(P, 0.0)
     prob.u = rng.normal(size=(n, 3))
     ref = solve_pinv(prob, sc.controller)

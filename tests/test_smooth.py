@@ -4,6 +4,8 @@ smoothness of closed-loop commands (formulations/smooth_commands.md)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -81,12 +83,12 @@ def test_two_ball_jacobian_equals_finite_differences(rng: np.random.Generator) -
 def test_dual_newton_with_rate_balls_equals_clarabel(binding_family: Family,
                                                       rng: np.random.Generator) -> None:
     worst = 0.0
-    for sc, prob in binding_family[:40]:
-        prob.rate = (paper_command(prob).reshape(-1, 3) * 0.3,
-                     prob.max_speed * rng.uniform(0.3, 1.0, prob.n))
-        c = prob.rate[0]
-        c *= np.minimum(1.0, 0.9 * prob.max_speed / np.maximum(
+    for sc, shared in binding_family[:40]:
+        c = paper_command(shared).reshape(-1, 3) * 0.3
+        c *= np.minimum(1.0, 0.9 * shared.max_speed / np.maximum(
             np.linalg.norm(c, axis=1), 1e-300))[:, None]  # previous command inside B
+        prob = dataclasses.replace(shared, rate=(c, shared.max_speed
+                                                 * rng.uniform(0.3, 1.0, shared.n)))
         opts = {"closed_form_shortcut": False, "distance_constraints": False}
         dn = cq.Controller(sc, "qp", solver="dual-newton", **opts).solve(prob)
         cl = cq.Controller(sc, "qp", solver="clarabel", tolerance=1e-11, **opts).solve(prob)
@@ -104,8 +106,9 @@ def test_dual_newton_with_rate_balls_equals_clarabel(binding_family: Family,
 
 def test_pinv_commands_stay_in_both_balls(binding_family: Family,
                                           rng: np.random.Generator) -> None:
-    for sc, prob in binding_family[:60]:
-        prob.rate = (np.zeros((prob.n, 3)), prob.max_speed * rng.uniform(0.05, 1.0, prob.n))
+    for sc, shared in binding_family[:60]:
+        prob = dataclasses.replace(shared, rate=(
+            np.zeros((shared.n, 3)), shared.max_speed * rng.uniform(0.05, 1.0, shared.n)))
         sol = solve_pinv(prob, sc.controller)
         assert prob.sets.excess(sol.qdot) <= 1e-12
 

@@ -24,6 +24,7 @@ FCL reports -1 on penetration; the gap and normal then come from the closed form
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import fcl
@@ -36,6 +37,10 @@ from .obstacles import Obstacles
 
 KIND_UNIT, KIND_OBSTACLE, KIND_OBJECTIVE = 0, 1, 2
 
+#: A rule for the rows' bounds: ``bound(i, j, normal, d - d_safe) -> (k,)`` [m/s].
+BoundRule = Callable[[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64],
+                      NDArray[np.float64]], NDArray[np.float64]]
+
 
 @dataclass
 class DistanceRows:
@@ -44,7 +49,10 @@ class DistanceRows:
     Attributes (all of length k): ``i``, ``j`` unit indices; ``kind`` (0 unit, 1 obstacle,
     2 objective) and ``other`` (index of the other unit, obstacle or objective);
     ``normal`` ``(k, 3)``; ``gap`` the surface gap d [m]; ``bound`` -gamma (d - d_safe)
-    [m/s]. A row with ``bound > 0`` starts inside d_safe.
+    [m/s] (or the plant's braking barrier); ``floor`` what the row can always be held to
+    [m/s]: 0 (standing still), or n . (c_i - c_j) for the centres c of the rate balls
+    (keeping the previous command). A row with ``bound > floor`` cannot be met for sure:
+    it gets a slack that may relax it down to its floor, never below.
     """
 
     i: NDArray[np.intp]
@@ -54,10 +62,20 @@ class DistanceRows:
     normal: NDArray[np.float64]
     gap: NDArray[np.float64]
     bound: NDArray[np.float64]
+    floor: NDArray[np.float64] | None = None
 
     @property
     def count(self) -> int:
         return int(self.i.shape[0])
+
+    @property
+    def floors(self) -> NDArray[np.float64]:
+        """``floor``, zeros when not set (the ideal plant: standing still)."""
+        return self.floor if self.floor is not None else np.zeros(self.count)
+
+    def relaxable(self) -> NDArray[np.intp]:
+        """Indices of the rows with ``bound > floor`` (each gets a bounded slack)."""
+        return np.flatnonzero(self.bound > self.floors)
 
     @staticmethod
     def empty() -> DistanceRows:
@@ -85,11 +103,16 @@ class DistanceModel:
         max_speed: Speed limits ``(n,)`` [m/s] (rows that cannot bind are left out).
         obstacles: The obstacles.
         safety: d_safe, gamma, detection range and objective keep-out radius.
+        detection: The detection range in force [m] (default ``safety.detection``, or 1 m
+            when that is left to the plant: see ``StepBuilder``).
     """
 
     def __init__(self, radius: NDArray[np.float64], max_speed: NDArray[np.float64],
-                 obstacles: Obstacles, safety: SafetySettings) -> None:
-        self.gamma, self.d_safe, self.detection = safety.gamma, safety.d_safe, safety.detection
+                 obstacles: Obstacles, safety: SafetySettings, detection: float | None = None
+                 ) -> None:
+        self.gamma, self.d_safe = safety.gamma, safety.d_safe
+        resolved = detection if detection is not None else safety.detection
+        self.detection = float(resolved if resolved is not None else 1.0)
         self.objective_radius = safety.objective_radius
         self.radius = radius
         self.vmax = max_speed
@@ -104,11 +127,13 @@ class DistanceModel:
 
     def rows(self, positions: NDArray[np.float64], obj_dist: NDArray[np.float64],
              obj_diff: NDArray[np.float64],
-             obstacle_geometry: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
-             ) -> DistanceRows:
+             obstacle_geometry: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+             bound: BoundRule | None = None) -> DistanceRows:
         """Rows at ``positions`` ``(n, 3)``, given the unit-objective distances ``(m, n)``
         and differences ``p_i - o_j`` ``(m, n, 3)`` already computed for the coverage, and
-        optionally the closed-form obstacle distances and normals (``surface_distance``)."""
+        optionally the closed-form obstacle distances and normals (``surface_distance``).
+        ``bound(i, j, normal, d - d_safe)`` replaces the rows' bound -gamma (d - d_safe)
+        (the braking barrier of a plant, ``formulations/plants.md``)."""
         found = [self._unit_rows(positions), self._objective_rows(obj_dist, obj_diff),
                  self._obstacle_rows(positions, obstacle_geometry)]
         parts = [p for p in found if p is not None]
@@ -116,17 +141,20 @@ class DistanceModel:
             return DistanceRows.empty()
         cat = [np.concatenate([p[f] for p in parts]) for f in range(6)]
         i, j, kind, other, normal, gap = cat
-        bound = -self.gamma * (gap - self.d_safe)
+        if bound is None:
+            bounds = -self.gamma * (gap - self.d_safe)
+        else:
+            bounds = bound(i.astype(np.intp), j.astype(np.intp), normal, gap - self.d_safe)
         # a row can bind only if the speed cones allow that much approach speed:
         # |n . (x_i - x_j)| <= vmax_i + vmax_j, so rows with -bound >= that are provably
         # inactive and are left out (the answer is unchanged)
         reach = self.vmax[i] + np.where(j >= 0, self.vmax[np.maximum(j, 0)], 0.0)
-        keep = (-bound < reach) if self.prune else np.ones(bound.shape, dtype=bool)
+        keep = (-bounds < reach) if self.prune else np.ones(bounds.shape, dtype=bool)
         if not keep.all():
-            i, j, kind, other, normal, gap, bound = (a[keep] for a in
-                                                     (i, j, kind, other, normal, gap, bound))
+            i, j, kind, other, normal, gap, bounds = (
+                a[keep] for a in (i, j, kind, other, normal, gap, bounds))
         return DistanceRows(i.astype(np.intp), j.astype(np.intp), kind.astype(np.int8),
-                            other.astype(np.intp), normal.reshape(-1, 3), gap, bound)
+                            other.astype(np.intp), normal.reshape(-1, 3), gap, bounds)
 
     def _unit_rows(self, P: NDArray[np.float64]) -> tuple[NDArray, ...] | None:
         reach = 2.0 * float(self.radius.max()) + self.detection

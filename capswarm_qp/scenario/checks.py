@@ -52,6 +52,25 @@ def check_geometry(r: DocumentReader, sc: Scenario) -> None:
         raise r.fail(f"units[{i}].position", f"unit starts on objectives[{j}]")
 
 
+def warn_barrier(sc: Scenario) -> None:
+    """Warn when the distance rows of the qp backend could not hold with the file's own
+    dt, plant and law (the qp backend refuses such a run; ``formulations/plants.md``)."""
+    from ..step.plant_model import PlantModel
+
+    model = sc.dynamics.model
+    kind = "double_integrator" if model == "crazyflow" else model
+    plant = PlantModel(kind, sc.dt, sc.max_acceleration, sc.max_speed,
+                       sc.tau if kind == "first_order" else None)
+    rate_limited = sc.controller.rate_limited
+    safety = sc.safety
+    detection = (safety.detection if safety.detection is not None
+                 else plant.detection_range(safety.d_safe, rate_limited))
+    for key, message in plant.barrier_problems(safety.gamma, safety.d_safe, detection,
+                                               rate_limited):
+        warnings.warn(f"{sc.source}: {key}: {message} (the qp backend with distance "
+                      f"constraints refuses to run)", CapswarmWarning, stacklevel=5)
+
+
 def warn_degenerate(sc: Scenario) -> None:
     """Warn (:class:`~capswarm_qp.errors.CapswarmWarning`) about valid but degenerate
     set-ups: unreachable desired values, more task rows than coordinates, coincident
@@ -68,6 +87,7 @@ def warn_degenerate(sc: Scenario) -> None:
         warnings.warn(f"{src}: {sc.n_objectives} objectives for {3 * sc.n_units} coordinates: "
                       f"J has more rows than columns; the task is met in the least-squares "
                       f"sense (truncated pseudoinverse)", CapswarmWarning, stacklevel=4)
+    warn_barrier(sc)
     O = sc.objective_positions
     if sc.n_objectives > 1:
         dup = neighbour_pairs(O, 1e-9)

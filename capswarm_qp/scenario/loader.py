@@ -23,6 +23,7 @@ from ..settings import (
     FILE_GROUPS,
     CapabilitySettings,
     ControllerSettings,
+    DynamicsSettings,
     SafetySettings,
     SettingError,
     SettingsGroup,
@@ -43,7 +44,7 @@ _GENERATE_KEYS = {"n_units", "n_objectives", "n_obstacles", "seed"}
 #: Per-unit keys and the settings group that declares each (its default and bounds).
 _UNIT_VALUES: dict[str, type[SettingsGroup]] = {
     "max_speed": UnitDefaults, "radius": UnitDefaults, "max_acceleration": UnitDefaults,
-    "G": CapabilitySettings,
+    "tau": DynamicsSettings, "G": CapabilitySettings,
     "A": CapabilitySettings, "k": CapabilitySettings}
 _UNIT_KEYS = {"position"} | set(_UNIT_VALUES)
 _OBJECTIVE_KEYS = {"position", "desired"}
@@ -94,6 +95,7 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
     shadows = r.group(doc, ShadowSettings)
     safety = r.group(doc, SafetySettings)
     defaults = r.group(doc, UnitDefaults)
+    dynamics = r.group(doc, DynamicsSettings)
 
     if "swarm" in doc:
         if "units" in doc:
@@ -106,7 +108,8 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
     per_unit = _unit_values(r, units, {"max_speed": defaults.max_speed,
                                        "radius": defaults.radius,
                                        "max_acceleration": defaults.max_acceleration,
-                                       "G": cap.G, "A": cap.A, "k": cap.k})
+                                       "tau": dynamics.tau, "G": cap.G, "A": cap.A,
+                                       "k": cap.k})
 
     objectives = r.array_of_tables(doc, "objectives")
     if not objectives:
@@ -123,9 +126,10 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
         name=name, description=description, dt=sim.dt, duration=sim.duration,
         controller=ctrl, shadows=shadows, M=cap.M, G=per_unit["G"], A=per_unit["A"],
         k=per_unit["k"], max_speed=per_unit["max_speed"], radius=per_unit["radius"],
-        max_acceleration=per_unit["max_acceleration"],
+        max_acceleration=per_unit["max_acceleration"], tau=per_unit["tau"],
         initial_positions=per_unit["position"], objective_positions=np.array(opos),
-        desired_profiles=tuple(profiles), obstacles=obstacles, safety=safety, source=source,
+        desired_profiles=tuple(profiles), obstacles=obstacles, safety=safety,
+        dynamics=dynamics, source=source,
     )
     check_geometry(r, sc)
     warn_degenerate(sc)

@@ -16,12 +16,19 @@ from numpy.typing import NDArray
 
 from ..errors import ScenarioError
 from ..geometry.obstacles import Obstacles
-from ..settings import ControllerSettings, SafetySettings, SettingsGroup, ShadowSettings
+from ..settings import (
+    ControllerSettings,
+    DynamicsSettings,
+    SafetySettings,
+    SettingsGroup,
+    ShadowSettings,
+)
 from .profile import DesiredProfile
 
 #: Per-unit array fields and their key in ``[[units]]``.
 UNIT_FIELDS = {"initial_positions": "position", "max_speed": "max_speed", "G": "G", "A": "A",
-               "k": "k", "radius": "radius", "max_acceleration": "max_acceleration"}
+               "k": "k", "radius": "radius", "max_acceleration": "max_acceleration",
+               "tau": "tau"}
 #: Per-objective fields and their key in ``[[objectives]]``.
 OBJECTIVE_FIELDS = {"objective_positions": "position", "desired_profiles": "desired"}
 
@@ -47,11 +54,13 @@ class Scenario:
     max_speed: NDArray[np.float64]
     radius: NDArray[np.float64]
     max_acceleration: NDArray[np.float64]
+    tau: NDArray[np.float64]
     initial_positions: NDArray[np.float64]
     objective_positions: NDArray[np.float64]
     desired_profiles: tuple[DesiredProfile, ...]
     obstacles: Obstacles = field(default_factory=Obstacles.empty)
     safety: SafetySettings = field(default_factory=SafetySettings)
+    dynamics: DynamicsSettings = field(default_factory=DynamicsSettings)
     source: str = "<memory>"
 
     @property
@@ -75,10 +84,10 @@ class Scenario:
         with results): every per-unit value is written out."""
         units = [{"position": [float(v) for v in p], "max_speed": float(s), "G": float(g),
                   "A": float(a), "k": float(kk), "radius": float(r),
-                  "max_acceleration": float(acc)}
-                 for p, s, g, a, kk, r, acc in zip(self.initial_positions, self.max_speed,
-                                                   self.G, self.A, self.k, self.radius,
-                                                   self.max_acceleration, strict=True)]
+                  "max_acceleration": float(acc), "tau": float(tau)}
+                 for p, s, g, a, kk, r, acc, tau in zip(
+                     self.initial_positions, self.max_speed, self.G, self.A, self.k,
+                     self.radius, self.max_acceleration, self.tau, strict=True)]
         objectives = [{"position": [float(v) for v in o], "desired": prof.to_document()}
                       for o, prof in zip(self.objective_positions, self.desired_profiles,
                                          strict=True)]
@@ -90,6 +99,7 @@ class Scenario:
             "capability": {"M": float(self.M)},
             "shadows": self.shadows.as_dict(),
             "safety": self.safety.as_dict(),
+            "dynamics": self.dynamics.as_dict(),
             "units": units,
             "objectives": objectives,
             "obstacles": self.obstacles.to_tables(),
@@ -106,7 +116,8 @@ class Scenario:
         """A copy with some fields changed, validated exactly like a file's values.
 
         Per-unit fields (``max_speed``, ``radius``, ``G``, ``A``, ``k``,
-        ``max_acceleration``, ``initial_positions``) take a scalar or one value per unit;
+        ``max_acceleration``, ``tau``, ``initial_positions``) take a scalar or one value
+        per unit;
         errors name the key of the equivalent file (``units[2].max_speed: must be > 0,
         got -1``).
 
@@ -134,7 +145,7 @@ def _apply(doc: dict[str, Any], name: str, value: Any, sc: Scenario) -> None:
         doc["sim"][name] = _listed(value)
     elif name == "M":
         doc["capability"]["M"] = _listed(value)
-    elif name in ("controller", "shadows", "safety"):
+    elif name in ("controller", "shadows", "safety", "dynamics"):
         if not isinstance(value, SettingsGroup):
             raise ScenarioError(src, name, f"expected a {type(getattr(sc, name)).__name__}, "
                                            f"got {type(value).__name__}")

@@ -16,6 +16,7 @@ from .groups import (
                      STABLE_BLEND,
                      CapabilitySettings,
                      ControllerSettings,
+    DynamicsSettings,
                      SafetySettings,
                      ShadowSettings,
                      SimSettings,
@@ -27,6 +28,7 @@ from .qp import QPOptions
 from .spec import SettingError, SettingsGroup, Spec, check_value, kind_name, markdown_table, setting
 
 __all__ = ["FILE_GROUPS", "STABLE_BLEND", "CapabilitySettings", "ControllerSettings",
+           "DynamicsSettings",
            "QPOptions", "SafetySettings", "SettingError", "SettingsGroup", "ShadowSettings",
            "SimSettings", "Spec", "UnitDefaults", "check_value", "kind_name", "markdown_table",
            "repulsion_gain", "setting", "shadow_blend"]

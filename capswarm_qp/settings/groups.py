@@ -140,18 +140,35 @@ class SafetySettings(SettingsGroup):
     d_safe: float = setting(0.05, "m", "smallest surface gap between bodies", low=0.0)
     gamma: float = setting(5.0, "1/s", "barrier rate: n . qdot >= -gamma (d - d_safe)",
                            low=0.0, low_open=True)
-    detection: float = setting(1.0, "m", "rows for pairs with a smaller surface gap; "
-                               "> d_safe", low=0.0, low_open=True)
+    detection: float | None = setting(None, "m", "rows for pairs with a smaller surface "
+                                      "gap; > d_safe plus the braking distance of the two "
+                                      "fastest units closing at full speed", low=0.0,
+                                      low_open=True, none_means="max(1, d_safe + 1.2 x "
+                                      "that braking distance)")
     objective_radius: float = setting(0.1, "m", "keep-out sphere around each objective",
                                       low=0.0)
 
     def cross_check(self, prefix: str = "") -> None:
-        if self.detection <= self.d_safe:
+        if self.detection is not None and self.detection <= self.d_safe:
             raise SettingError(prefix + "detection", f"must be > d_safe ({self.d_safe}), "
                                                      f"got {self.detection}")
+
+
+@dataclass(frozen=True)
+class DynamicsSettings(SettingsGroup):
+    """``[dynamics]``: the units' plant in the closed loop (``formulations/plants.md``)."""
+
+    SECTION: ClassVar[str] = "dynamics"
+    model: str = setting("single_integrator", "", "plant: the paper's ideal single "
+                         "integrator, a first-order velocity lag, an acceleration-limited "
+                         "double integrator, or the crazyflow quadrotor simulator",
+                         choices=("single_integrator", "first_order", "double_integrator",
+                                  "crazyflow"))
+    tau: float = setting(0.2, "s", "velocity time constant of the first-order plant "
+                         "([[units]] may override)", low=0.0, low_open=True)
 
 
 #: The groups a scenario file holds, in the order of the schema.
 FILE_GROUPS: tuple[type[SettingsGroup], ...] = (
     SimSettings, ControllerSettings, CapabilitySettings, ShadowSettings, UnitDefaults,
-    SafetySettings)
+    SafetySettings, DynamicsSettings)

@@ -13,6 +13,7 @@ from ..errors import OptionError
 from ..scenario.record import Scenario
 from ..settings import ControllerSettings, SettingError, SettingsGroup
 from ..step.builder import StepBuilder
+from ..step.plant_model import PlantModel
 from ..step.problem import StepProblem
 
 
@@ -50,8 +51,9 @@ class Controller:
     Args:
         scenario: A validated :class:`~capswarm_qp.scenario.Scenario`.
         backend: ``"pinv"`` (the paper's law) or ``"qp"`` (the optimisation problem).
-        dt: The closed loop's time step [s] (the smooth law's repulsion gain follows
-            it); default: the scenario's ``sim.dt``.
+        dt: The closed loop's time step [s]; default: the scenario's ``sim.dt``.
+        plant: The controller's model of the units' dynamics (rate balls and distance
+            rows hold on it); default: the ideal single integrator.
         **options: Overrides of the scenario's ``[controller]`` settings, e.g.
             ``promote=False`` or ``max_iterations=1000``; for ``backend="qp"`` also the
             fields of :class:`~capswarm_qp.settings.QPOptions` (``formulation``,
@@ -63,7 +65,7 @@ class Controller:
     """
 
     def __init__(self, scenario: Scenario, backend: str = "pinv", dt: float | None = None,
-                 **options: Any) -> None:
+                 plant: PlantModel | None = None, **options: Any) -> None:
         self.settings, self.backend_options = split_options(backend, options,
                                                             scenario.controller)
         self.scenario = scenario
@@ -73,10 +75,12 @@ class Controller:
                                                           self.backend_options)
         distance_rows = bool(getattr(self.backend_options, "distance_constraints", False))
         self.dt = float(dt if dt is not None else scenario.dt)
+        self.plant = plant if plant is not None else PlantModel(
+            "single_integrator", self.dt, scenario.max_acceleration, scenario.max_speed)
         #: The previous command, centre of the next step's rate ball (None: no limit).
         self.reference: NDArray[np.float64] | None = None
         self.builder = StepBuilder(scenario, self.settings, distance_rows=distance_rows,
-                                   dt=self.dt)
+                                   dt=self.dt, plant=self.plant)
 
     @property
     def qp_options(self) -> Any:
@@ -88,20 +92,23 @@ class Controller:
         of the next step's rate limit (None: no rate limit at the next step)."""
         self.reference = None if velocity is None else np.array(velocity, dtype=float)
 
-    def build(self, positions: NDArray[np.float64], time: float) -> StepProblem:
+    def build(self, positions: NDArray[np.float64], time: float,
+              velocity: NDArray[np.float64] | None = None) -> StepProblem:
         """The step problem at ``positions`` ``(n, 3)`` [m] and time ``time`` [s] (with the
-        rate limit around the previous command of :meth:`run_step`, when there is one)."""
-        return self.builder.build(positions, time, self.reference)
+        rate limit around the previous command of :meth:`run_step`, when there is one);
+        ``velocity`` is the plant's ``(n, 3)`` [m/s] (default: the previous command)."""
+        return self.builder.build(positions, time, self.reference, velocity)
 
     def solve(self, problem: StepProblem) -> StepSolution:
         """Solve a step problem with this controller's backend."""
         return self.solver.solve(problem)
 
-    def run_step(self, positions: NDArray[np.float64], time: float
+    def run_step(self, positions: NDArray[np.float64], time: float,
+                 velocity: NDArray[np.float64] | None = None
                  ) -> tuple[StepProblem, StepSolution]:
-        """Build and solve one step, timing both parts."""
+        """Build and solve one step, timing both parts (``velocity``: the plant's)."""
         t0 = _clock()
-        problem = self.build(positions, time)
+        problem = self.build(positions, time, velocity)
         t1 = _clock()
         sol = self.solve(problem)
         t2 = _clock()

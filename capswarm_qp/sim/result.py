@@ -35,6 +35,8 @@ class Result:
         diagnostics: Per-step arrays ``(T,)`` keyed as
             :data:`capswarm_qp.backends.solution.DIAGNOSTIC_FIELDS`.
         meta: Scenario, backend, options, package versions, completion status.
+        plant_velocities: The plant's velocities ``(T+1, n, 3)`` [m/s] (None in results
+            of versions without plants: there they equal the commands).
     """
 
     t: NDArray[np.float64]
@@ -44,6 +46,7 @@ class Result:
     desired: NDArray[np.float64]
     diagnostics: dict[str, NDArray[Any]] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)
+    plant_velocities: NDArray[np.float64] | None = None
 
     @property
     def n_steps(self) -> int:
@@ -57,6 +60,8 @@ class Result:
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
         arrays = {name: getattr(self, name) for name in _ARRAYS}
+        if self.plant_velocities is not None:
+            arrays["plant_velocities"] = self.plant_velocities
         arrays.update({f"diag_{k}": v for k, v in self.diagnostics.items()})
         buf = io.BytesIO()
         np.savez_compressed(buf, **arrays)
@@ -98,7 +103,8 @@ class Result:
         diags = {k[5:]: v for k, v in arrays.items() if k.startswith("diag_")}
         return cls(t=arrays["t"], positions=arrays["positions"],
                    velocities=arrays["velocities"], coverage=arrays["coverage"],
-                   desired=arrays["desired"], diagnostics=diags, meta=meta)
+                   desired=arrays["desired"], diagnostics=diags, meta=meta,
+                   plant_velocities=arrays.get("plant_velocities"))
 
     # ------------------------------------------------------------------ summaries
     def settling_time(self, tolerance: float = 0.02) -> NDArray[np.float64]:

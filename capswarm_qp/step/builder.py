@@ -29,6 +29,7 @@ from ..settings import ControllerSettings, repulsion_gain
 from .context import StepContext
 from .fields import FIELDS, SecondaryField
 from .limits import LIMITS, Limit
+from .plant_model import PlantModel
 from .problem import StepProblem
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
@@ -42,22 +43,26 @@ class StepBuilder:
         scenario: The scenario.
         settings: Controller settings (gains, ranges); default: the scenario's own.
         distance_rows: Whether the distance rows are computed (qp backend).
-        dt: The closed loop's time step [s] (the smooth law's repulsion gain follows it);
-            default: the scenario's.
+        dt: The closed loop's time step [s]; default: the scenario's.
+        plant: The controller's model of the units' dynamics; default: the ideal single
+            integrator.
     """
 
     def __init__(self, scenario: Scenario, settings: ControllerSettings | None = None,
-                 distance_rows: bool = False, dt: float | None = None) -> None:
+                 distance_rows: bool = False, dt: float | None = None,
+                 plant: PlantModel | None = None) -> None:
         self.scenario = scenario
         self.settings = settings if settings is not None else scenario.controller
         self.dt = float(dt if dt is not None else scenario.dt)
+        self.plant = plant if plant is not None else PlantModel(
+            "single_integrator", self.dt, scenario.max_acceleration, scenario.max_speed)
         #: The paper's sum K_N (v_avoid + v_LOS), bit for bit, when nothing overrides it.
         self.paper_sum = self.settings.law == "paper" and self.settings.K_R is None
         self.clip_shadow = self.settings.law == "smooth"
         self.K_R = repulsion_gain(self.settings)
         made_fields = [f.create(scenario, self.settings) for f in FIELDS]
         self.fields: list[SecondaryField] = [f for f in made_fields if f is not None]
-        made_limits = [lim.create(scenario, self.settings, distance_rows)
+        made_limits = [lim.create(scenario, self.settings, distance_rows, self.plant)
                        for lim in LIMITS.values()]
         self.limits: list[Limit] = [lim for lim in made_limits if lim is not None]
         constant = all(p.constant for p in scenario.desired_profiles)
@@ -86,10 +91,12 @@ class StepBuilder:
         return desired, task
 
     def build(self, positions: NDArray[np.float64], time: float,
-              reference: NDArray[np.float64] | None = None) -> StepProblem:
+              reference: NDArray[np.float64] | None = None,
+              velocity: NDArray[np.float64] | None = None) -> StepProblem:
         """Evaluate coverage, Jacobian, secondary fields and limits at ``positions``
         ``(n, 3)`` [m] and time ``time`` [s]; ``reference`` is the previous command
-        ``(n, 3)`` [m/s] (the rate limit acts only with one)."""
+        ``(n, 3)`` [m/s] (the rate limit acts only with one), ``velocity`` the plant's
+        velocities ``(n, 3)`` [m/s] (default: the reference, as on the ideal plant)."""
         sc, settings = self.scenario, self.settings
         positions = np.asarray(positions, dtype=float)
         n = sc.n_units
@@ -99,8 +106,11 @@ class StepBuilder:
             raise OptionError("positions must be finite (got NaN or infinite coordinates)")
         cov = evaluate_coverage(positions, sc.objective_positions, sc.G, sc.A, sc.k, sc.M)
         desired, task = self.task(cov.V, time)
+        if velocity is None:
+            velocity = reference
         ctx = StepContext(positions, time, sc, settings, cov, reference, self.dt, self.K_R,
-                          one_step=settings.law == "smooth")
+                          one_step=settings.law == "smooth", velocity=velocity,
+                          plant=self.plant)
 
         v_avoid: NDArray[np.float64] | None = None
         v_other: NDArray[np.float64] | None = None

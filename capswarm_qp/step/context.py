@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from ..geometry.neighbours import neighbour_pairs
 from ..model.coverage import CoverageEval
+from .plant_model import PlantModel
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ..scenario.record import Scenario
@@ -43,6 +44,8 @@ class StepContext:
         dt: The loop's time step [s].
         gain: The repulsion gain K_R [m^3/s]; ``one_step``: whether the repulsion fields
             are capped so that they cannot overshoot in one step (the smooth law).
+        velocity: The plant's velocities ``(n, 3)`` [m/s] (None: unknown, the ideal plant).
+        plant: The controller's model of the units' dynamics.
         outputs: Auxiliary arrays that terms record for the step problem (e.g. the
             line-of-sight field's ``in_shadow`` mask), by name.
     """
@@ -50,12 +53,16 @@ class StepContext:
     def __init__(self, positions: NDArray[np.float64], time: float, scenario: Scenario,
                  settings: ControllerSettings, coverage: CoverageEval,
                  reference: NDArray[np.float64] | None = None, dt: float = 0.01,
-                 gain: float = 0.0, one_step: bool = False) -> None:
+                 gain: float = 0.0, one_step: bool = False,
+                 velocity: NDArray[np.float64] | None = None,
+                 plant: PlantModel | None = None) -> None:
         self.positions = positions
         self.reference = reference
         self.dt = dt
         self.gain = gain
         self.one_step = one_step
+        self.velocity = velocity
+        self.plant = plant
         self.time = time
         self.scenario = scenario
         self.settings = settings

@@ -35,7 +35,7 @@ def assemble(problem: StepProblem, rows: DistanceRows, kind: ProgramKind, opts: 
     structure-exploiting solvers."""
     n, m = problem.n, problem.m
     ne = 0 if kind == ProgramKind.STAGE2 else m
-    relax = np.flatnonzero(rows.bound > 0.0)
+    relax = rows.relaxable()
     ns = relax.size
     prog = Program(kind=kind, J=problem.J, task=task, u=problem.u.reshape(-1), rows=rows,
                    relax=relax, ne=ne, x_hessian=float(x_cost[0]), track_u=bool(x_cost[1]),

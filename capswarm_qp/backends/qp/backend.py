@@ -139,7 +139,7 @@ class QPBackend:
                 sol.task_residual = float(np.linalg.norm(problem.J @ x3.reshape(-1)
                                                          - problem.task))
         sol.qdot = x3
-        relax = np.flatnonzero(rows.bound > 0.0)
+        relax = rows.relaxable()
         if relax.size:
             slack = np.maximum(rows.bound[relax] - rows.values(x3)[relax], 0.0)
             sol.relaxed = int((slack > 1e-9).sum())

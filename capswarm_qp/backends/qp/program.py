@@ -105,7 +105,8 @@ class Program:
         J: Task Jacobian ``(m, 3n)`` [1/m]; task: right-hand side of J x (- e) = task
             ``(m,)`` [1/s]; u: secondary velocity, flat ``(3n,)`` [m/s].
         rows: The distance rows n . (x_i - x_j) >= bound - s.
-        relax: Indices of the rows that start inside d_safe (they get a slack each).
+        relax: Indices of the rows that cannot be met for sure (bound > floor: they get
+            a slack each, at most bound - floor).
         x_hessian, track_u: The cost of x is x_hessian/2 |x|^2, minus 2 u . x when
             ``track_u`` (i.e. |x - u|^2 for x_hessian = 2).
         e_hessian: The cost of e is e_hessian/2 |e|^2.
@@ -199,8 +200,9 @@ class Program:
 
     @cached_property
     def ineq(self) -> Block:
-        """Distance rows -n . (x_i - x_j) - s <= -bound and 0 <= s <= bound (relaxed
-        rows only: the slack never lets a unit go deeper than it is)."""
+        """Distance rows -n . (x_i - x_j) - s <= -bound and 0 <= s <= bound - floor
+        (relaxed rows only: the slack never relaxes a row below its floor, what standing
+        still or keeping the previous command achieves)."""
         rows, relax, nx, ne, ns = self.rows, self.relax, self.nx, self.ne, self.ns
         parts: list[Block] = []
         k = rows.count
@@ -218,5 +220,6 @@ class Program:
         if ns:
             cs = nx + ne + np.arange(ns)
             parts.append(Block(np.arange(ns), cs, -np.ones(ns), ns, np.zeros(ns)))
-            parts.append(Block(np.arange(ns), cs, np.ones(ns), ns, rows.bound[relax].copy()))
+            parts.append(Block(np.arange(ns), cs, np.ones(ns), ns,
+                               rows.bound[relax] - rows.floors[relax]))
         return stack_blocks(parts) if parts else Block.empty()

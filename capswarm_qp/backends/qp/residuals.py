@@ -80,7 +80,8 @@ def measure(prog: Program, z: NDArray[np.float64]) -> Residuals:
         slack[prog.relax] = s
         res.rows = float(max(np.max(rows.bound - slack - rows.values(x3), initial=0.0),
                              np.max(-s, initial=0.0),
-                             np.max(s - rows.bound[prog.relax], initial=0.0)))
+                             np.max(s - rows.bound[prog.relax] + rows.floors[prog.relax],
+                                    initial=0.0)))
     x3 = x.reshape(-1, 3)
     if x3.shape[0]:
         res.cone = float((np.sqrt(np.einsum("na,na->n", x3, x3)) / prog.vmax).max()) - 1.0

@@ -24,6 +24,7 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from ...scenario.record import Scenario
     from ...settings import ControllerSettings
     from ..context import StepContext
+    from ..plant_model import PlantModel
 
 
 class Limit(ABC):
@@ -36,11 +37,11 @@ class Limit(ABC):
 
     @classmethod
     @abstractmethod
-    def create(cls, scenario: Scenario, settings: ControllerSettings, distance_rows: bool
-               ) -> Limit | None:
-        """The limit for a scenario under the controller settings in force (static parts
-        built once); None when it does not apply (``distance_rows`` says whether the
-        backend asked for distance rows)."""
+    def create(cls, scenario: Scenario, settings: ControllerSettings, distance_rows: bool,
+               plant: PlantModel) -> Limit | None:
+        """The limit for a scenario under the controller settings and plant in force
+        (static parts built once); None when it does not apply (``distance_rows`` says
+        whether the backend asked for distance rows)."""
 
     @abstractmethod
     def compute(self, ctx: StepContext) -> Any:

@@ -20,6 +20,7 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from ...scenario.record import Scenario
     from ...settings import ControllerSettings
     from ..context import StepContext
+    from ..plant_model import PlantModel
 
 
 @register_limit
@@ -34,11 +35,13 @@ class RateLimit(Limit):
 
     @classmethod
     def create(cls, scenario: Scenario, settings: ControllerSettings,
-               distance_rows: bool) -> RateLimit | None:
-        return cls(scenario.max_acceleration) if settings.rate_limited else None
+               distance_rows: bool, plant: PlantModel) -> RateLimit:
+        return cls(scenario.max_acceleration)
 
     def compute(self, ctx: StepContext
                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
-        if ctx.reference is None:
-            return None
-        return ctx.reference, self.max_acceleration * ctx.dt
+        """The rate ball of the step: around the previous command with the rate limit;
+        for an acceleration-limited plant always around its velocity (its reach)."""
+        assert ctx.plant is not None
+        return ctx.plant.velocity_ball(ctx.reference, ctx.velocity,
+                                       ctx.settings.rate_limited)

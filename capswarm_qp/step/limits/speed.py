@@ -13,6 +13,7 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from ...scenario.record import Scenario
     from ...settings import ControllerSettings
     from ..context import StepContext
+    from ..plant_model import PlantModel
 
 
 @register_limit
@@ -27,7 +28,7 @@ class SpeedLimit(Limit):
 
     @classmethod
     def create(cls, scenario: Scenario, settings: ControllerSettings,
-               distance_rows: bool) -> SpeedLimit:
+               distance_rows: bool, plant: PlantModel) -> SpeedLimit:
         return cls(scenario.max_speed)
 
     def compute(self, ctx: StepContext) -> NDArray[np.float64]:

@@ -1,0 +1,40 @@
+"""Unit dynamics for the closed loop: one module per plant, registered by name."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from ...errors import OptionError
+from .base import PLANTS, Plant, register_plant
+from .double_integrator import DoubleIntegrator
+from .first_order import FirstOrder
+from .single_integrator import SingleIntegrator
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from ...scenario.record import Scenario
+
+
+def make_plant(plant: str | Plant | None, scenario: Scenario, dt: float) -> Plant:
+    """A plant by name (default: the scenario's ``[dynamics] model``) or as given.
+
+    Raises:
+        OptionError: an unknown name, or a plant built for another time step.
+    """
+    if isinstance(plant, Plant):
+        if abs(plant.dt - dt) > 1e-12 * dt:
+            raise OptionError(f"plant {plant.name!r} was built for dt = {plant.dt} s, the run "
+                              f"uses dt = {dt} s")
+        return plant
+    name = scenario.dynamics.model if plant is None else plant
+    if name == "crazyflow":
+        from .crazyflow_ import CrazyflowPlant
+
+        return CrazyflowPlant(scenario, dt)
+    if name not in PLANTS:
+        raise OptionError(f"unknown plant {name!r} (expected one of: "
+                          f"{', '.join([*PLANTS, 'crazyflow'])})")
+    return PLANTS[name](scenario, dt)
+
+
+__all__ = ["PLANTS", "DoubleIntegrator", "FirstOrder", "Plant", "SingleIntegrator",
+           "make_plant", "register_plant"]

@@ -1,0 +1,76 @@
+"""The plant protocol: what the simulator integrates, and the registry of plants.
+
+Formulation document: ``formulations/plants.md``. A plant holds the units' state
+(positions and velocities), advances it by one control step under a command (a velocity
+setpoint per unit), and tells the controller its :class:`~capswarm_qp.step.plant_model.
+PlantModel` (so that rate balls and distance rows hold on the plant, not only on the
+command). Adding a plant is one module with a subclass and a :func:`register_plant`
+call.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import TYPE_CHECKING, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ...errors import CapswarmError
+from ...step.plant_model import PlantModel
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from ...scenario.record import Scenario
+
+
+class Plant(ABC):
+    """The units' dynamics in closed loop.
+
+    Args:
+        scenario: The scenario (per-unit limits and parameters).
+        dt: Control step [s].
+    """
+
+    #: Registry name (``--plant`` on the command line, ``[dynamics] model`` in files).
+    name: ClassVar[str]
+    #: The controller's model kind (``capswarm_qp.step.plant_model.MODELS``).
+    model_kind: ClassVar[str]
+
+    def __init__(self, scenario: Scenario, dt: float) -> None:
+        self.scenario = scenario
+        self.dt = float(dt)
+        n = scenario.n_units
+        self.positions: NDArray[np.float64] = scenario.initial_positions.astype(float).copy()
+        self.velocities: NDArray[np.float64] = np.zeros((n, 3))
+
+    def reset(self, positions: NDArray[np.float64],
+              velocities: NDArray[np.float64] | None = None) -> None:
+        """Start from ``positions`` ``(n, 3)`` [m] and ``velocities`` [m/s] (default rest)."""
+        self.positions = np.array(positions, dtype=float)
+        self.velocities = (np.zeros_like(self.positions) if velocities is None
+                           else np.array(velocities, dtype=float))
+
+    @abstractmethod
+    def step(self, command: NDArray[np.float64]) -> None:
+        """Advance by one control step under ``command`` ``(n, 3)`` [m/s]."""
+
+    def model(self) -> PlantModel:
+        """The controller's view of this plant."""
+        sc = self.scenario
+        return PlantModel(self.model_kind, self.dt, sc.max_acceleration, sc.max_speed,
+                          sc.tau if self.model_kind == "first_order" else None)
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release resources (simulator processes); a no-op by default."""
+
+
+#: Plant types by name.
+PLANTS: dict[str, type[Plant]] = {}
+
+
+def register_plant(cls: type[Plant]) -> type[Plant]:
+    """Class decorator: make a plant selectable by its name."""
+    if cls.name in PLANTS and PLANTS[cls.name] is not cls:
+        raise CapswarmError(f"plant {cls.name!r} registered twice")
+    PLANTS[cls.name] = cls
+    return cls
