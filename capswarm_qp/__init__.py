@@ -19,7 +19,6 @@ from .backends.qp.formulations import FORMULATIONS as _FORMULATIONS
 from .backends.qp.solvers import available_solvers
 from .enums import Backend, Formulation, Stage, Status
 from .errors import CapswarmError, CapswarmWarning, OptionError, ResultError, ScenarioError
-from .model.coverage import evaluate_coverage
 from .scenario import Scenario, load_scenario, random_scenario, scenario_from_dict
 from .settings import QPOptions
 from .sim import Controller, Result, SimulationInterrupted, simulate
@@ -34,13 +33,13 @@ FORMULATIONS = tuple(_FORMULATIONS)
 def coverage(
     scenario: Scenario, positions: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Coverage V ``(m,)`` and Jacobian J ``(m, n, 3)`` (``J[j, i, a] = dV_j / dp_i[a]``)
-    of the scenario's objectives at unit positions ``(n, 3)`` [m]."""
+    """Coverage V ``(P,)`` and Jacobian J ``(P, n, 3)`` (``J[p, i, a] = dV_p / dp_i[a]``)
+    of the scenario's task rows (:attr:`Scenario.task_pairs`: the objectives, or the asked
+    (objective, modality) pairs) at unit positions ``(n, 3)`` [m]."""
     p = np.asarray(positions, dtype=float)
     if p.shape != (scenario.n_units, 3):
         raise OptionError(f"positions must have shape ({scenario.n_units}, 3), got {p.shape}")
-    ev = evaluate_coverage(p, scenario.objective_positions, scenario.G, scenario.A,
-                           scenario.k, scenario.M)
+    ev = scenario.capability_model.evaluate(p, scenario.objective_positions)
     return ev.V, ev.J
 
 

@@ -21,12 +21,16 @@ from .capability import capability
 class CoverageEval:
     """Coverage and its Jacobian at one configuration, plus reusable intermediates.
 
+    ``V``, ``J`` and ``f`` are per task row: per objective here, per asked (objective,
+    modality) pair from :meth:`capswarm_qp.model.modalities.ModalityModel.evaluate`
+    (P rows); ``diff`` and ``dist`` are always per objective.
+
     Attributes:
-        V: Coverage per objective, shape ``(m,)``.
+        V: Coverage per task row, shape ``(m,)``.
         J: Jacobian, shape ``(m, n, 3)``; ``J[j, i, a] = dV_j / dp_i[a]`` [1/m].
-        f: Per-unit capability at each objective, shape ``(m, n)``.
-        diff: ``p_i - o_j``, shape ``(m, n, 3)`` [m].
-        dist: ``|p_i - o_j|``, shape ``(m, n)`` [m].
+        f: Per-unit capability at each task row, shape ``(m, n)``.
+        diff: ``p_i - o_j``, shape ``(m_o, n, 3)`` [m] (per objective).
+        dist: ``|p_i - o_j|``, shape ``(m_o, n)`` [m] (per objective).
     """
 
     V: NDArray[np.float64]

@@ -54,18 +54,29 @@ def check_geometry(r: DocumentReader, sc: Scenario) -> None:
 
 def warn_degenerate(sc: Scenario) -> None:
     """Warn (:class:`~capswarm_qp.errors.CapswarmWarning`) about valid but degenerate
-    set-ups: unreachable desired values, more task rows than coordinates, coincident
-    objectives."""
+    set-ups: unreachable desired values (per task row: a modality no unit carries is
+    unreachable), more task rows than coordinates, coincident objectives."""
     src = sc.source
-    total = float(sc.G.sum())
-    for j, prof in enumerate(sc.desired_profiles):
+    total = sc.capability_model.total_capability()
+    single = sc.modalities is None
+    for p, prof in enumerate(sc.desired_profiles):
         peak = float(prof.values.max())
-        if peak > total:
-            warnings.warn(f"{src}: objectives[{j}].desired: {peak:g} exceeds the swarm's total "
-                          f"capability sum(G) = {total:g}: it cannot be reached (V saturates "
-                          f"below it)", CapswarmWarning, stacklevel=4)
-    if sc.n_objectives > 3 * sc.n_units:
-        warnings.warn(f"{src}: {sc.n_objectives} objectives for {3 * sc.n_units} coordinates: "
+        if peak <= total[p]:
+            continue
+        name = sc.task_pairs[p][1]
+        if single:
+            why = (f"{peak:g} exceeds the swarm's total capability sum(G) = {total[p]:g}: it "
+                   f"cannot be reached (V saturates below it)")
+        elif total[p] == 0.0:
+            why = f"no unit carries {name!r}: unreachable (V stays 0 below {peak:g})"
+        else:
+            why = (f"{peak:g} exceeds the total capability of the units carrying {name!r}, "
+                   f"sum(G) = {total[p]:g}: it cannot be reached (V saturates below it)")
+        warnings.warn(f"{src}: {sc.pair_key(p)}: {why}", CapswarmWarning, stacklevel=4)
+    rows = sc.n_task
+    if rows > 3 * sc.n_units:
+        what = "objectives" if single else "task rows ((objective, modality) pairs)"
+        warnings.warn(f"{src}: {rows} {what} for {3 * sc.n_units} coordinates: "
                       f"J has more rows than columns; the task is met in the least-squares "
                       f"sense (truncated pseudoinverse)", CapswarmWarning, stacklevel=4)
     O = sc.objective_positions

@@ -33,11 +33,11 @@ from ..settings import (
 )
 from .checks import check_geometry, warn_degenerate
 from .layout import random_document
-from .profile import DesiredProfile
+from .modalities import ModalityReader
 from .record import Scenario
 
 _TOP_KEYS = {"name", "description", "units", "swarm", "generate", "objectives",
-             "obstacles"} | {g.SECTION for g in FILE_GROUPS}
+             "obstacles", "modalities"} | {g.SECTION for g in FILE_GROUPS}
 _SWARM_KEYS = {"positions", "max_speed"}
 _GENERATE_KEYS = {"n_units", "n_objectives", "n_obstacles", "seed"}
 #: Per-unit keys and the settings group that declares each (its default and bounds).
@@ -45,7 +45,7 @@ _UNIT_VALUES: dict[str, type[SettingsGroup]] = {
     "max_speed": UnitDefaults, "radius": UnitDefaults, "max_acceleration": UnitDefaults,
     "G": CapabilitySettings,
     "A": CapabilitySettings, "k": CapabilitySettings}
-_UNIT_KEYS = {"position"} | set(_UNIT_VALUES)
+_UNIT_KEYS = {"position", "capabilities"} | set(_UNIT_VALUES)
 _OBJECTIVE_KEYS = {"position", "desired"}
 
 
@@ -94,6 +94,7 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
     shadows = r.group(doc, ShadowSettings)
     safety = r.group(doc, SafetySettings)
     defaults = r.group(doc, UnitDefaults)
+    modal = ModalityReader(r, doc, cap)
 
     if "swarm" in doc:
         if "units" in doc:
@@ -107,6 +108,7 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
                                        "radius": defaults.radius,
                                        "max_acceleration": defaults.max_acceleration,
                                        "G": cap.G, "A": cap.A, "k": cap.k})
+    modal.read_units(units)
 
     objectives = r.array_of_tables(doc, "objectives")
     if not objectives:
@@ -116,7 +118,11 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
         p = f"objectives[{j}]"
         r.keys(o, _OBJECTIVE_KEYS, p)
         opos.append(r.vector(o, "position", p, 3))
-        profiles.append(_desired(r, o, p))
+        profiles += modal.read_desired(o, p, j)
+    modalities = modal.record()
+    if modalities is not None:  # the per-unit values are per modality
+        for key in ("G", "A", "k"):
+            per_unit[key] = np.full(len(units), np.nan)
 
     obstacles = Obstacles.parse(r, r.array_of_tables(doc, "obstacles"))
     sc = Scenario(
@@ -125,7 +131,8 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
         k=per_unit["k"], max_speed=per_unit["max_speed"], radius=per_unit["radius"],
         max_acceleration=per_unit["max_acceleration"],
         initial_positions=per_unit["position"], objective_positions=np.array(opos),
-        desired_profiles=tuple(profiles), obstacles=obstacles, safety=safety, source=source,
+        desired_profiles=tuple(profiles), obstacles=obstacles, safety=safety,
+        modalities=modalities, source=source,
     )
     check_geometry(r, sc)
     warn_degenerate(sc)
@@ -155,7 +162,7 @@ def _unit_values(r: DocumentReader, units: list[dict[str, Any]], defaults: dict[
 
 def _generated(r: DocumentReader, doc: dict[str, Any]) -> dict[str, Any]:
     """Expand a ``[generate]`` table into units, objectives and obstacles."""
-    for key in ("units", "swarm", "objectives", "obstacles"):
+    for key in ("units", "swarm", "objectives", "obstacles", "modalities"):
         if key in doc:
             raise r.fail(key, "not allowed together with [generate] (it makes them)")
     gen = r.table(doc, "generate", "generate", _GENERATE_KEYS)
@@ -215,22 +222,3 @@ def _npy(r: DocumentReader, value: Any, key: str) -> NDArray[np.float64]:
         raise r.fail(key, f"{path} holds NaN or infinite values")
     return arr
 
-
-def _desired(r: DocumentReader, o: dict[str, Any], path: str) -> DesiredProfile:
-    full = f"{path}.desired"
-    if "desired" not in o:
-        raise r.fail(full, "missing required key")
-    value = o["desired"]
-    if isinstance(value, list):
-        if not value:
-            raise r.fail(full, "expected a number or an array of [time, value] pairs, got []")
-        times, values = [], []
-        for b, pair in enumerate(value):
-            if not isinstance(pair, list) or len(pair) != 2:
-                raise r.fail(f"{full}[{b}]", f"expected a [time, value] pair, got {pair!r}")
-            times.append(r.check_number(pair[0], f"{full}[{b}][0]", minimum=0.0))
-            values.append(r.check_number(pair[1], f"{full}[{b}][1]", minimum=0.0))
-        if np.any(np.diff(times) <= 0):
-            raise r.fail(full, "times must be strictly increasing")
-        return DesiredProfile(np.array(times), np.array(values))
-    return DesiredProfile.constant_value(r.check_number(value, full, minimum=0.0))

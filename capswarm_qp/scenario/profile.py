@@ -1,4 +1,5 @@
-"""Desired coverage of one objective: :class:`DesiredProfile` (piecewise linear in time)."""
+"""Desired coverage of one task row: :class:`DesiredProfile` (piecewise linear in time)
+and :func:`read_profile` (its document form: a number or ``[time, value]`` pairs)."""
 
 from __future__ import annotations
 
@@ -8,10 +9,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..document import DocumentReader
+
 
 @dataclass(frozen=True, eq=False)
 class DesiredProfile:
-    """Desired coverage of one objective: piecewise linear in time, held at both ends.
+    """Desired coverage of one task row (an objective, or an (objective, modality)
+    pair): piecewise linear in time, held at both ends.
 
     Attributes:
         times: Strictly increasing breakpoints [s], shape ``(b,)`` (``b >= 1``).
@@ -56,3 +60,25 @@ class DesiredProfile:
                     and np.array_equal(self.values, other.values))
 
     __hash__ = None  # type: ignore[assignment]
+
+
+def read_profile(r: DocumentReader, value: Any, full: str) -> DesiredProfile:
+    """A desired value of the schema at key path ``full``: a number >= 0 or an array of
+    ``[time, value]`` pairs with strictly increasing times.
+
+    Raises:
+        ScenarioError: naming ``full`` (or the offending pair).
+    """
+    if isinstance(value, list):
+        if not value:
+            raise r.fail(full, "expected a number or an array of [time, value] pairs, got []")
+        times, values = [], []
+        for b, pair in enumerate(value):
+            if not isinstance(pair, list) or len(pair) != 2:
+                raise r.fail(f"{full}[{b}]", f"expected a [time, value] pair, got {pair!r}")
+            times.append(r.check_number(pair[0], f"{full}[{b}][0]", minimum=0.0))
+            values.append(r.check_number(pair[1], f"{full}[{b}][1]", minimum=0.0))
+        if np.any(np.diff(times) <= 0):
+            raise r.fail(full, "times must be strictly increasing")
+        return DesiredProfile(np.array(times), np.array(values))
+    return DesiredProfile.constant_value(r.check_number(value, full, minimum=0.0))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -16,7 +17,9 @@ from numpy.typing import NDArray
 
 from ..errors import ScenarioError
 from ..geometry.obstacles import Obstacles
+from ..model.modalities import ModalityModel
 from ..settings import ControllerSettings, SafetySettings, SettingsGroup, ShadowSettings
+from .modalities import Modalities
 from .profile import DesiredProfile
 
 #: Per-unit array fields and their key in ``[[units]]``.
@@ -32,6 +35,11 @@ class Scenario:
 
     Per-unit arrays have length n; positions are ``(n, 3)`` [m]. Two scenarios are equal
     when their documents (:meth:`to_dict`) are; ``source`` does not count.
+
+    ``G``, ``A``, ``k`` ``(n,)`` and ``M`` are the single modality's parameters; with
+    ``[[modalities]]`` (``modalities`` not None) ``G``, ``A``, ``k`` are NaN and the
+    per-(modality, unit) values are in ``modalities.model``. ``desired_profiles`` holds
+    one profile per task row (:attr:`task_pairs`): per objective without modalities.
     """
 
     name: str
@@ -52,6 +60,7 @@ class Scenario:
     desired_profiles: tuple[DesiredProfile, ...]
     obstacles: Obstacles = field(default_factory=Obstacles.empty)
     safety: SafetySettings = field(default_factory=SafetySettings)
+    modalities: Modalities | None = None
     source: str = "<memory>"
 
     @property
@@ -62,27 +71,67 @@ class Scenario:
     def n_objectives(self) -> int:
         return int(self.objective_positions.shape[0])
 
+    @cached_property
+    def capability_model(self) -> ModalityModel:
+        """The coverage model: the declared modalities, or the implicit single one."""
+        if self.modalities is not None:
+            return self.modalities.model
+        return ModalityModel.single_modality(self.G, self.A, self.k, self.M,
+                                             self.n_objectives)
+
+    @property
+    def n_task(self) -> int:
+        """P, the number of task rows: asked (objective, modality) pairs (= m without
+        modalities)."""
+        return len(self.desired_profiles)
+
+    @property
+    def task_pairs(self) -> tuple[tuple[int, str], ...]:
+        """(objective index, modality name) of each task row, in task order; the name is
+        ``""`` for the implicit single modality."""
+        mdl = self.capability_model
+        names = self.modalities.names if self.modalities is not None else ("",)
+        return tuple((int(j), names[int(mu)])
+                     for j, mu in zip(mdl.pair_objective, mdl.pair_modality, strict=True))
+
+    def pair_key(self, p: int) -> str:
+        """Key path of task row ``p``'s desired value (``objectives[2].desired.camera``)."""
+        j, name = self.task_pairs[p]
+        return f"objectives[{j}].desired" + (f".{name}" if name else "")
+
     def desired(self, time: float) -> NDArray[np.float64]:
-        """Desired coverage Vd(t), shape ``(m,)``."""
+        """Desired coverage Vd(t) of every task row, shape ``(P,)``."""
         return np.array([p.value(time) for p in self.desired_profiles])
 
     def desired_rate(self, time: float) -> NDArray[np.float64]:
-        """dVd/dt at ``time``, shape ``(m,)`` [1/s]."""
+        """dVd/dt at ``time``, shape ``(P,)`` [1/s]."""
         return np.array([p.rate(time) for p in self.desired_profiles])
 
     def to_dict(self) -> dict[str, Any]:
         """The scenario as a document of the loader's schema (JSON-serialisable; stored
         with results): every per-unit value is written out."""
-        units = [{"position": [float(v) for v in p], "max_speed": float(s), "G": float(g),
-                  "A": float(a), "k": float(kk), "radius": float(r),
-                  "max_acceleration": float(acc)}
-                 for p, s, g, a, kk, r, acc in zip(self.initial_positions, self.max_speed,
-                                                   self.G, self.A, self.k, self.radius,
-                                                   self.max_acceleration, strict=True)]
-        objectives = [{"position": [float(v) for v in o], "desired": prof.to_document()}
-                      for o, prof in zip(self.objective_positions, self.desired_profiles,
-                                         strict=True)]
-        return {
+        modal = self.modalities
+        if modal is None:
+            units = [{"position": [float(v) for v in p], "max_speed": float(s),
+                      "G": float(g), "A": float(a), "k": float(kk), "radius": float(r),
+                      "max_acceleration": float(acc)}
+                     for p, s, g, a, kk, r, acc in zip(self.initial_positions, self.max_speed,
+                                                       self.G, self.A, self.k, self.radius,
+                                                       self.max_acceleration, strict=True)]
+            objectives = [{"position": [float(v) for v in o], "desired": prof.to_document()}
+                          for o, prof in zip(self.objective_positions, self.desired_profiles,
+                                             strict=True)]
+        else:
+            units = [{"position": [float(v) for v in p], "max_speed": float(s),
+                      "radius": float(r), "max_acceleration": float(acc),
+                      "capabilities": modal.unit_table(i)}
+                     for i, (p, s, r, acc) in enumerate(zip(
+                         self.initial_positions, self.max_speed, self.radius,
+                         self.max_acceleration, strict=True))]
+            objectives = [{"position": [float(v) for v in o],
+                           "desired": modal.desired_table(j, self.desired_profiles)}
+                          for j, o in enumerate(self.objective_positions)]
+        doc = {
             "name": self.name,
             "description": self.description,
             "sim": {"dt": float(self.dt), "duration": float(self.duration)},
@@ -94,6 +143,9 @@ class Scenario:
             "objectives": objectives,
             "obstacles": self.obstacles.to_tables(),
         }
+        if modal is not None:
+            doc["modalities"] = [kind.to_table() for kind in modal.kinds]
+        return doc
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Scenario):
@@ -108,7 +160,9 @@ class Scenario:
         Per-unit fields (``max_speed``, ``radius``, ``G``, ``A``, ``k``,
         ``max_acceleration``, ``initial_positions``) take a scalar or one value per unit;
         errors name the key of the equivalent file (``units[2].max_speed: must be > 0,
-        got -1``).
+        got -1``). ``desired_profiles`` takes one profile per task row
+        (:attr:`task_pairs`). The modalities are changed in the document:
+        ``scenario_from_dict(sc.to_dict() ...)``.
 
         Raises:
             ScenarioError: an unknown field or an invalid value.
@@ -146,6 +200,13 @@ def _apply(doc: dict[str, Any], name: str, value: Any, sc: Scenario) -> None:
     elif name in UNIT_FIELDS:
         _per_member(doc["units"], UNIT_FIELDS[name], value, name, src,
                     vector=name == "initial_positions")
+    elif name == "desired_profiles" and sc.modalities is not None:
+        value = list(value) if isinstance(value, (list, tuple)) else [value] * sc.n_task
+        if len(value) != sc.n_task:
+            raise ScenarioError(src, name, f"expected {sc.n_task} values (one per task row "
+                                           f"(objective, modality)), got {len(value)}")
+        for j, tbl in enumerate(doc["objectives"]):
+            tbl["desired"] = sc.modalities.desired_table(j, value)
     elif name in OBJECTIVE_FIELDS:
         key = OBJECTIVE_FIELDS[name]
         if key == "desired":
@@ -153,6 +214,9 @@ def _apply(doc: dict[str, Any], name: str, value: Any, sc: Scenario) -> None:
         _per_member(doc["objectives"], key, value, name, src, vector=key == "position")
     elif name == "source":
         pass  # kept: the copy reports errors against the same file
+    elif name == "modalities":
+        raise ScenarioError(src, name, "not changed by replace(): edit the document "
+                                       "(scenario_from_dict on a changed sc.to_dict())")
     else:
         raise ScenarioError(src, name, "not a field of Scenario")
 

@@ -24,7 +24,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import OptionError
-from ..model.coverage import evaluate_coverage
 from ..settings import ControllerSettings, repulsion_gain
 from .context import StepContext
 from .fields import FIELDS, SecondaryField
@@ -75,7 +74,8 @@ class StepBuilder:
 
     def task(self, V: NDArray[np.float64], time: float
              ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Desired coverage Vd(t) ``(m,)`` and the task K (Vd - V) + dVd/dt [1/s]."""
+        """Desired coverage Vd(t) ``(P,)`` and the task K (Vd - V) + dVd/dt [1/s] of the
+        task rows (objectives, or asked (objective, modality) pairs)."""
         sc, K = self.scenario, self.settings.K
         if self._desired is not None:
             return self._desired, K * (self._desired - V)
@@ -97,7 +97,7 @@ class StepBuilder:
             raise OptionError(f"positions must have shape ({n}, 3), got {positions.shape}")
         if not np.all(np.isfinite(positions)):
             raise OptionError("positions must be finite (got NaN or infinite coordinates)")
-        cov = evaluate_coverage(positions, sc.objective_positions, sc.G, sc.A, sc.k, sc.M)
+        cov = sc.capability_model.evaluate(positions, sc.objective_positions)
         desired, task = self.task(cov.V, time)
         ctx = StepContext(positions, time, sc, settings, cov, reference, self.dt, self.K_R,
                           one_step=settings.law == "smooth")

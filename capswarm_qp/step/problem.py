@@ -27,7 +27,8 @@ class StepProblem:
         time: Time of the step [s].
         positions: ``(n, 3)`` [m].
         J: Coverage Jacobian, flat unit-major ``(m, 3n)``: column ``3*i + a`` is unit i,
-            axis a [1/m].
+            axis a [1/m]. Its m rows are the task rows: the objectives, or the asked
+            (objective, modality) pairs (``Scenario.task_pairs``).
         V: Coverage ``(m,)``.
         desired: Vd(t) ``(m,)``.
         task: ``K (Vd - V) + dVd/dt`` ``(m,)`` [1/s].
@@ -37,8 +38,8 @@ class StepProblem:
         clearance: Per unit, the smallest of: centre distance to another unit within the
             repulsion range, to an objective, and distance to an obstacle surface
             ``(n,)`` [m].
-        f: Per-unit capability at each objective ``(m, n)``.
-        in_shadow: ``(n, m, c)`` mask of units in each widened shadow.
+        f: Per-unit capability at each task row ``(m, n)``.
+        in_shadow: ``(n, m_o, c)`` mask of units in each widened shadow of each objective.
         rows: Distance rows (qp backend with distance constraints), else None.
         rate: The rate balls ``(center (n, 3) [m/s], radius (n,) [m/s])``: each command
             within ``max_acceleration * dt`` of the previous one; None without rate limits.
@@ -73,5 +74,5 @@ class StepProblem:
 
     @property
     def m(self) -> int:
-        """Number of task rows (objectives)."""
+        """Number of task rows (objectives, or asked (objective, modality) pairs)."""
         return int(self.V.shape[0])
