@@ -65,7 +65,10 @@ def figure_3d(result: Result, scenario: Scenario) -> Figure:
 
 
 def figure_coverage(result: Result, scenario: Scenario) -> Figure:
-    """Coverage V_j(t) against Vd_j(t)."""
+    """Coverage V_j(t) against Vd_j(t); with several modalities one panel per modality
+    (the objectives that ask for it)."""
+    if result.coverage.ndim == 3:
+        return figure_coverage_modalities(result, scenario)
     fig = Figure(figsize=(7, 4))
     ax = fig.add_subplot()
     for j in range(result.coverage.shape[1]):
@@ -77,6 +80,29 @@ def figure_coverage(result: Result, scenario: Scenario) -> Figure:
     ax.set_title(f"{scenario.name}: capability coverage")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    return fig
+
+
+def figure_coverage_modalities(result: Result, scenario: Scenario) -> Figure:
+    """One panel per modality: V_(j, mu)(t) against Vd_(j, mu)(t) for every objective j
+    that asks for mu (``result.coverage`` ``(T+1, m, K)``)."""
+    names = result.modalities
+    fig = Figure(figsize=(7, 2.2 + 1.8 * len(names)))
+    axes = fig.subplots(len(names), 1, sharex=True, squeeze=False)[:, 0]
+    asked = ~np.isnan(result.desired[0])  # (m, K)
+    for mu, (ax, name) in enumerate(zip(axes, names, strict=True)):
+        for j in np.flatnonzero(asked[:, mu]):  # the few objectives asking for mu
+            line, = ax.plot(result.t, result.coverage[:, j, mu], label=f"V_{j + 1}")
+            ax.plot(result.t, result.desired[:, j, mu], "--", c=line.get_color(), lw=0.8,
+                    label=f"Vd_{j + 1}")
+        ax.set_ylabel("coverage")
+        ax.set_title(f"{name}", fontsize=9, loc="left")
+        ax.grid(alpha=0.3)
+        if asked[:, mu].any():
+            ax.legend(fontsize=7, ncol=2)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(f"{scenario.name}: capability coverage per modality")
+    fig.tight_layout()
     return fig
 
 

@@ -7,7 +7,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ..model.coverage import evaluate_coverage
 from ..scenario.record import Scenario
 from ..sim.result import Result
 
@@ -17,8 +16,9 @@ class Summary:
     """Figures of merit of one run.
 
     Attributes:
-        final_V / final_Vd: Coverage and desired coverage at the last sample ``(m,)``.
-        settling_time: Per objective, time to settle within 2 % [s] (inf: never).
+        final_V / final_Vd: Coverage and desired coverage of each task row at the last
+            sample ``(P,)`` (per objective, or per asked (objective, modality) pair).
+        settling_time: Per task row, time to settle within 2 % [s] (inf: never).
         min_unit_distance: Smallest unit-unit centre distance over the run [m].
         min_obstacle_clearance: Smallest centre distance to an obstacle surface [m]
             (inf without obstacles).
@@ -28,6 +28,8 @@ class Summary:
         iterations_mean / iterations_max: Speed-correction iterations per step.
         unconverged_steps: Steps whose correction hit its cap (then radially clipped).
         promoted_steps: Steps with avoidance promoted to the primary task.
+        labels: Per task row, ``"objective modality"`` (empty: one implicit modality,
+            rows are the objectives).
     """
 
     final_V: NDArray[np.float64]
@@ -41,37 +43,44 @@ class Summary:
     iterations_max: int
     unconverged_steps: int
     promoted_steps: int
+    labels: tuple[str, ...] = ()
 
 
 def summarize(result: Result, scenario: Scenario) -> Summary:
     """Compute the :class:`Summary` of a run of ``scenario``."""
     last = result.positions[-1]
-    ev = evaluate_coverage(last, scenario.objective_positions, scenario.G, scenario.A,
-                           scenario.k, scenario.M)
+    model = scenario.capability_model
+    ev = model.evaluate(last, scenario.objective_positions)
+    V, Vd, labels = result.task_series()
     d = result.diagnostics
     it = d.get("iterations", np.zeros(0))
     ratio = result.speed_ratio(scenario.max_speed)
     return Summary(
-        final_V=result.coverage[-1], final_Vd=result.desired[-1],
+        final_V=V[-1], final_Vd=Vd[-1],
         settling_time=result.settling_time(0.02),
         min_unit_distance=float(result.min_unit_distance().min()),
         min_obstacle_clearance=float(result.obstacle_clearance(scenario.obstacles).min()),
         max_speed_ratio=ratio.max(axis=0) if ratio.size else np.zeros(scenario.n_units),
         line_of_sight=result.final_line_of_sight(scenario.objective_positions,
-                                                 scenario.obstacles, ev.f),
+                                                 scenario.obstacles, ev.f,
+                                                 row_objective=model.pair_objective),
         iterations_mean=float(it.mean()) if it.size else 0.0,
         iterations_max=int(it.max()) if it.size else 0,
         unconverged_steps=int((~d["converged"]).sum()) if "converged" in d else 0,
         promoted_steps=int((d["promoted"] > 0).sum()) if "promoted" in d else 0,
+        labels=tuple(labels) if result.modalities else (),
     )
 
 
 def format_summary(s: Summary) -> str:
     """A plain-text table of a :class:`Summary`."""
-    lines = ["objective   final V     Vd          |V - Vd|    settles (2 %)"]
-    for j, (v, vd, ts) in enumerate(zip(s.final_V, s.final_Vd, s.settling_time, strict=True)):
+    labels = s.labels or tuple(str(j) for j in range(len(s.final_V)))
+    width = max([11] + [len(label) for label in labels])
+    head = "objective" if not s.labels else "objective modality"
+    lines = [f"{head:<{width}} final V     Vd          |V - Vd|    settles (2 %)"]
+    for label, v, vd, ts in zip(labels, s.final_V, s.final_Vd, s.settling_time, strict=True):
         settle = f"{ts:8.2f} s" if np.isfinite(ts) else "   never"
-        lines.append(f"{j:<11d} {v:<11.6f} {vd:<11.6f} {abs(v - vd):<11.2e} {settle}")
+        lines.append(f"{label:<{width}} {v:<11.6f} {vd:<11.6f} {abs(v - vd):<11.2e} {settle}")
     lines.append("")
     lines.append("unit   max speed / limit")
     for i, r in enumerate(s.max_speed_ratio):

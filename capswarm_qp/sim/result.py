@@ -30,8 +30,10 @@ class Result:
         t: Sample times ``(T+1,)`` [s].
         positions: ``(T+1, n, 3)`` [m].
         velocities: Commanded velocities after speed limits ``(T, n, 3)`` [m/s].
-        coverage: V at each sample ``(T+1, m)``.
-        desired: Vd at each sample ``(T+1, m)``.
+        coverage: V at each sample ``(T+1, m)``; with several modalities ``(T+1, m, K)``
+            (objective, modality; ``meta["modalities"]`` names the K), NaN for the pairs
+            no objective asks for.
+        desired: Vd at each sample, same shape as ``coverage``.
         diagnostics: Per-step arrays ``(T,)`` keyed as
             :data:`capswarm_qp.backends.solution.DIAGNOSTIC_FIELDS`.
         meta: Scenario, backend, options, package versions, completion status.
@@ -48,6 +50,22 @@ class Result:
     @property
     def n_steps(self) -> int:
         return int(self.velocities.shape[0])
+
+    @property
+    def modalities(self) -> tuple[str, ...]:
+        """Names of the modality axis of ``coverage`` (empty: one implicit modality)."""
+        return tuple(self.meta.get("modalities", ()))
+
+    def task_series(self) -> tuple[NDArray[np.float64], NDArray[np.float64], list[str]]:
+        """V and Vd of the task rows ``(T+1, P)`` (the asked (objective, modality) pairs,
+        objective-major) and their labels (``"2"``, or ``"2 camera"``)."""
+        if self.coverage.ndim == 2:
+            return (self.coverage, self.desired,
+                    [str(j) for j in range(self.coverage.shape[1])])
+        j, mu = np.nonzero(~np.isnan(self.desired[0]))
+        names = self.modalities
+        return (self.coverage[:, j, mu], self.desired[:, j, mu],
+                [f"{a} {names[b]}" for a, b in zip(j, mu, strict=True)])
 
     def save(self, directory: str | Path) -> Path:
         """Write ``result.npz`` and ``meta.json`` into ``directory`` (created if needed).
@@ -95,6 +113,12 @@ class Result:
         missing = [k for k in _ARRAYS if k not in arrays]
         if missing:
             raise ResultError(f"{npz_path}: missing arrays {missing}")
+        K = len(meta.get("modalities", []))
+        shape = arrays["coverage"].shape
+        if (len(shape), shape[2:]) != ((3, (K,)) if K else (2, ())):
+            expected = f"(T+1, m, {K})" if K else "(T+1, m)"
+            raise ResultError(f"{npz_path}: coverage has shape {shape}, expected {expected} "
+                              f"for the modalities of {meta_path.name}")
         diags = {k[5:]: v for k, v in arrays.items() if k.startswith("diag_")}
         return cls(t=arrays["t"], positions=arrays["positions"],
                    velocities=arrays["velocities"], coverage=arrays["coverage"],
@@ -102,10 +126,11 @@ class Result:
 
     # ------------------------------------------------------------------ summaries
     def settling_time(self, tolerance: float = 0.02) -> NDArray[np.float64]:
-        """Per objective, the first time after which |V - Vd| <= tolerance * |Vd| holds
-        for every later sample [s] (inf if it never settles)."""
-        err = np.abs(self.coverage - self.desired)
-        ok = err <= tolerance * np.maximum(np.abs(self.desired), 1e-12)
+        """Per task row (:meth:`task_series`), the first time after which |V - Vd| <=
+        tolerance * |Vd| holds for every later sample [s] (inf if it never settles)."""
+        V, Vd, _ = self.task_series()
+        err = np.abs(V - Vd)
+        ok = err <= tolerance * np.maximum(np.abs(Vd), 1e-12)
         out = np.full(ok.shape[1], np.inf)
         for j in range(ok.shape[1]):  # loop over objectives only (m is small)
             bad = np.flatnonzero(~ok[:, j])
@@ -132,10 +157,15 @@ class Result:
         return d.reshape(T1, n * obstacles.count).min(axis=1)
 
     def final_line_of_sight(self, objectives: NDArray[np.float64], obstacles: Obstacles,
-                            f_final: NDArray[np.float64], share: float = 0.1) -> bool:
-        """Whether every unit contributing at least ``share`` of an objective's final
-        coverage sees that objective past the unwidened obstacles."""
+                            f_final: NDArray[np.float64], share: float = 0.1,
+                            row_objective: NDArray[np.intp] | None = None) -> bool:
+        """Whether every unit contributing at least ``share`` of a task row's final
+        coverage sees its objective past the unwidened obstacles; ``f_final`` is per task
+        row ``(P, n)``, ``row_objective`` the objective of each row (default: row j is
+        objective j)."""
         los = line_of_sight(self.positions[-1], objectives, obstacles)  # (n, m)
+        if row_objective is not None:
+            los = los[:, row_objective]  # (n, P)
         total = f_final.sum(axis=1, keepdims=True)  # (m, 1)
         contributes = (f_final >= share * np.maximum(total, 1e-300)).T  # (n, m)
         return bool(np.all(los | ~contributes))

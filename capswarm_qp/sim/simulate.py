@@ -72,7 +72,7 @@ def simulate(
     dt = float(dt if dt is not None else scenario.dt)
     duration = float(duration if duration is not None else scenario.duration)
     ratio = duration / dt
-    n, m = scenario.n_units, scenario.n_objectives
+    n, m = scenario.n_units, scenario.n_task  # m: task rows
     # positions, velocities, coverage, desired and diagnostics are allocated up front
     need = (ratio + 1) * (8 * (6 * n + 2 * m) + 64)
     if not math.isfinite(ratio) or need > MAX_RESULT_BYTES:
@@ -126,7 +126,11 @@ def _finish(ctrl: Controller, q: np.ndarray, t: np.ndarray, pos: np.ndarray, vel
         "scenario": sc.to_dict(), "backend": backend, "options": options, "dt": dt,
         "duration": duration, "steps": done, "complete": complete, "versions": versions(),
     }
+    coverage, desired = cov[: done + 1].copy(), des[: done + 1].copy()
+    if sc.modalities is not None:  # task rows (T+1, P) -> (T+1, m, K), NaN where not asked
+        coverage, desired = (sc.modalities.model.grid(a, sc.n_objectives)
+                             for a in (coverage, desired))
+        meta["modalities"] = list(sc.modalities.names)
     return Result(t=t[: done + 1].copy(), positions=pos[: done + 1].copy(),
-                  velocities=vel[:done].copy(), coverage=cov[: done + 1].copy(),
-                  desired=des[: done + 1].copy(),
+                  velocities=vel[:done].copy(), coverage=coverage, desired=desired,
                   diagnostics={k: v[:done].copy() for k, v in diag.items()}, meta=meta)
