@@ -105,4 +105,77 @@ EXTRA = [
      .replace("[[units]]\nposition = [2.0, 5.0, 2.0]\nmax_speed = 1.0\n",
               '[swarm]\npositions = "absent.npy"\n'), "swarm.positions", "file not found"),
 ]
-ALL = CATALOGUE + EXTRA
+
+MODAL_VALID = """\
+name = "t"
+[sim]
+dt = 0.01
+duration = 1.0
+[[modalities]]
+name = "camera"
+G = 1.0
+[[modalities]]
+name = "thermal"
+k = 1.5
+[[units]]
+position = [1.0, 4.0, 1.0]
+capabilities = { camera = {} }
+[[units]]
+position = [2.0, 5.0, 2.0]
+capabilities = { camera = { G = 2.0 }, thermal = {} }
+[[objectives]]
+position = [1.0, 0.0, 0.0]
+desired = { camera = 1.0, thermal = 0.5 }
+"""
+
+
+def mrep(old: str, new: str) -> str:
+    assert old in MODAL_VALID
+    return MODAL_VALID.replace(old, new, 1)
+
+
+#: Modalities (issue 13): texts refused with the key and message.
+MODAL = [
+    ("unknown unit modality", mrep("capabilities = { camera = {} }",
+                                   "capabilities = { sonar = {} }"),
+     "units[0].capabilities.sonar", "unknown modality (declared: camera, thermal)"),
+    ("unknown desired modality", mrep("thermal = 0.5 }", "sonar = 0.5 }"),
+     "objectives[0].desired.sonar", "unknown modality"),
+    ("duplicate modality", mrep('name = "thermal"', 'name = "camera"'), "modalities[1].name",
+     "duplicate modality 'camera' (also modalities[0])"),
+    ("modality without name", mrep('name = "thermal"\n', ""), "modalities[1].name",
+     "missing"),
+    ("modality negative G", mrep("G = 1.0", "G = -1.0"), "modalities[0].G", "> 0"),
+    ("modality M below one", mrep("k = 1.5", "k = 1.5\nM = 0.5"), "modalities[1].M", ">= 1"),
+    ("modality unknown key", mrep("G = 1.0", "G = 1.0\ncolour = 1"), "modalities[0].colour",
+     "unknown key"),
+    ("empty modalities", "modalities = []\n" + VALID, "modalities", "at least one"),
+    ("override zero k", mrep("camera = { G = 2.0 }", "camera = { k = 0.0 }"),
+     "units[1].capabilities.camera.k", "> 0"),
+    ("override unknown key", mrep("camera = { G = 2.0 }", "camera = { M = 3.0 }"),
+     "units[1].capabilities.camera.M", "unknown key"),
+    ("override not a table", mrep("capabilities = { camera = {} }",
+                                  "capabilities = { camera = true }"),
+     "units[0].capabilities.camera", "expected a table"),
+    ("capabilities not a table", mrep("capabilities = { camera = {} }", "capabilities = 3"),
+     "units[0].capabilities", "expected a table"),
+    ("unit G with modalities", mrep("capabilities = { camera = {} }",
+                                    "G = 2.0\ncapabilities = { camera = {} }"),
+     "units[0].G", "per modality: units[0].capabilities.<name>.G"),
+    ("ambiguous desired", mrep("desired = { camera = 1.0, thermal = 0.5 }", "desired = 1.0"),
+     "objectives[0].desired", "ambiguous with 2 modalities"),
+    ("empty desired table", mrep("desired = { camera = 1.0, thermal = 0.5 }", "desired = {}"),
+     "objectives[0].desired", "asks for no modality"),
+    ("negative modality desired", mrep("thermal = 0.5", "thermal = -0.5"),
+     "objectives[0].desired.thermal", ">= 0"),
+    ("modality ramp not increasing", mrep("thermal = 0.5", "thermal = [[1.0, 0.5], [1.0, 0.7]]"),
+     "objectives[0].desired.thermal", "strictly increasing"),
+    ("capabilities without modalities", rep("max_speed = 1.0",
+                                            "max_speed = 1.0\ncapabilities = { camera = {} }"),
+     "units[0].capabilities", "needs a [[modalities]] table"),
+    ("desired table without modalities", rep("desired = 1.0", "desired = { camera = 1.0 }"),
+     "objectives[0].desired", "needs a [[modalities]] table"),
+    ("modalities with generate", '[generate]\nn_units = 3\nn_objectives = 1\n'
+     '[[modalities]]\nname = "camera"\n', "modalities", "together with [generate]"),
+]
+ALL = CATALOGUE + EXTRA + MODAL
