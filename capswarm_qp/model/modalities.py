@@ -94,21 +94,41 @@ class ModalityModel:
         V = np.empty(P)
         J = np.empty((P, n, 3))
         f_all = np.empty((P, n))
+        for mu, rows, objs in self._groups(objectives.shape[0]):
+            # views when modality mu is asked at every objective (rows are then a stride)
+            d = dist if objs is None else dist[objs]  # (p_mu, n)
+            g = diff if objs is None else diff[objs]
+            f, df = capability(d, self.G[mu], self.A[mu], self.k[mu], float(self.M[mu]))
+            carry = self.carries[mu]
+            if not carry.all():
+                f = np.where(carry, f, 0.0)
+                df = np.where(carry, df, 0.0)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                scale = np.where(d > 0.0, df / d, 0.0)
+            if isinstance(rows, slice):
+                np.multiply(g, scale[:, :, None], out=J[rows])
+            else:
+                J[rows] = g * scale[:, :, None]
+            f_all[rows] = f
+            V[rows] = f.sum(axis=1)
+        return CoverageEval(V=V, J=J, f=f_all, diff=diff, dist=dist)
+
+    def _groups(self, m: int) -> list[tuple[int, slice | NDArray[np.intp],
+                                            NDArray[np.intp] | None]]:
+        """Per modality with asked pairs: its task rows (a slice when they are evenly
+        spaced) and their objectives (None when they are all objectives in order)."""
+        out: list[tuple[int, slice | NDArray[np.intp], NDArray[np.intp] | None]] = []
         for mu in range(self.n_modalities):
             rows = np.flatnonzero(self.pair_modality == mu)
             if rows.size == 0:
                 continue
             objs = self.pair_objective[rows]
-            d = dist[objs]  # (p_mu, n)
-            f, df = capability(d, self.G[mu], self.A[mu], self.k[mu], float(self.M[mu]))
-            carry = self.carries[mu]
-            f = np.where(carry, f, 0.0)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                scale = np.where(carry & (d > 0.0), df / d, 0.0)
-            J[rows] = diff[objs] * scale[:, :, None]
-            f_all[rows] = f
-            V[rows] = f.sum(axis=1)
-        return CoverageEval(V=V, J=J, f=f_all, diff=diff, dist=dist)
+            all_objectives = rows.size == m and bool(np.all(objs == np.arange(m)))
+            step = int(rows[1] - rows[0]) if rows.size > 1 else 1
+            even = bool(np.all(np.diff(rows) == step))
+            out.append((mu, slice(int(rows[0]), int(rows[-1]) + 1, step) if even else rows,
+                        None if all_objectives else objs))
+        return out
 
     def total_capability(self) -> NDArray[np.float64]:
         """Per task pair, the sum of G over the units that carry its modality ``(P,)``:
