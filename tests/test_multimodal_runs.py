@@ -5,6 +5,7 @@ and the results, figure and summary with a modality axis."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -149,7 +150,7 @@ def test_more_task_rows_than_coordinates_is_least_squares() -> None:
 # ------------------------------------------------------------------ output
 def test_results_figures_and_summary(
         multimodal_runs: dict[str, tuple[cq.Scenario, cq.Result]], tmp_path: Path,
-        example: Any) -> None:
+        example: Callable[[str], cq.Scenario]) -> None:
     from capswarm_qp.interfaces.plots import figure_coverage
     from capswarm_qp.interfaces.report import format_summary, summarize
 
