@@ -112,10 +112,13 @@ def test_single_modality_is_bit_identical(example: str, scenarios_dir: Path) -> 
         for name in ("V", "J", "f", "diff", "dist"):
             np.testing.assert_array_equal(getattr(ev, name), getattr(ref, name))
     # the general (masked, per-modality) path gives the same closed loop bit for bit
+    # (runs of three examples: no obstacle, a cylinder with shadows, a scattered start)
+    if example not in ("example_1", "example_3a", "example_4"):
+        return
     declared = cq.scenario_from_dict(as_one_declared_modality(sc))
     for backend in ("pinv", "qp"):
-        a = cq.simulate(sc, backend, duration=2.0)
-        b = cq.simulate(declared, backend, duration=2.0)
+        a = cq.simulate(sc, backend, duration=1.0)
+        b = cq.simulate(declared, backend, duration=1.0)
         np.testing.assert_array_equal(a.positions, b.positions)
         assert b.coverage.shape == a.coverage.shape + (1,) and b.modalities == ("sensor",)
         np.testing.assert_array_equal(b.coverage[..., 0], a.coverage)

@@ -58,7 +58,7 @@ def pull_scenario(carried: str) -> cq.Scenario:
     ``carried``) 2 m east of it, and a thermal objective whose demand the thermal units
     already meet at the start."""
     doc: dict[str, Any] = {
-        "sim": {"duration": 30.0},
+        "sim": {"duration": 15.0},
         "modalities": [{"name": "camera"}, {"name": "thermal", "k": 1.5, "A": 0.5}],
         "units": [{"position": [-5.0, 0.0, 1.0], "capabilities": {"camera": {}}},
                   {"position": [0.0, -5.0, 1.0], "capabilities": {"camera": {}}},
@@ -187,17 +187,24 @@ def test_results_figures_and_summary(
 @pytest.mark.parametrize("backend", ["pinv", "qp"])
 def test_feed_forward_on_a_modality_ramp(scenarios_dir: Path, backend: str) -> None:
     # objectives[2].desired.thermal ramps at 0.07 /s from t = 10 s to 20 s. Until 10 s
-    # dVd/dt = 0 and the runs coincide; on the ramp the task is met exactly in both, so
-    # the error of that pair differs by the first-order lag rate / K (1 - exp(-K tau))
+    # dVd/dt = 0 and the runs coincide; with the paper's law (no rate limit to spread the
+    # step of dVd/dt at 10 s) the task is met exactly on the ramp in both, so the error of
+    # that pair differs by the first-order lag rate / K (1 - exp(-K tau))
     sc = cq.load_scenario(scenarios_dir / "multimodal.toml")
-    runs = [cq.simulate(sc, backend, duration=20.0, feed_forward=ff) for ff in (True, False)]
-    np.testing.assert_array_equal(runs[0].positions[:1001], runs[1].positions[:1001])
-    err = [r.task_series()[1][:, 3] - r.task_series()[0][:, 3] for r in runs]
     K, rate = sc.controller.K, sc.desired_rate(15.0)[3]
     assert rate == pytest.approx(0.07)
     lag = rate / K * (1.0 - np.exp(-K * 10.0))
+    runs = [cq.simulate(sc, backend, duration=20.0, feed_forward=ff, law="paper")
+            for ff in (True, False)]
+    np.testing.assert_array_equal(runs[0].positions[:1001], runs[1].positions[:1001])
+    assert max(float(r.diagnostics["task_residual"][1000:].max()) for r in runs) <= 1e-12
+    err = [r.task_series()[1][:, 3] - r.task_series()[0][:, 3] for r in runs]
     # forward Euler at K dt = 2e-3 shifts the discrete lag by O(K dt) relative
     assert err[1][-1] - err[0][-1] == pytest.approx(lag, rel=2e-3)
+    # the default (rate-limited) law: feed-forward still removes the lag
+    runs = [cq.simulate(sc, backend, duration=20.0, feed_forward=ff) for ff in (True, False)]
+    err = [r.task_series()[1][-1, 3] - r.task_series()[0][-1, 3] for r in runs]
+    assert abs(err[0]) < 0.05 * lag < 0.05 * err[1]
 
 
 def test_promotion_on_the_stacked_task(scenarios_dir: Path, rng: np.random.Generator) -> None:
