@@ -32,6 +32,7 @@ from ..scenario.generate import random_scenario
 from ..scenario.record import Scenario
 from ..sim.controller import Controller
 from ..sim.simulate import versions
+from ..sim.smoothness import smoothness
 
 DEFAULT_SIZES = ((4, 2), (20, 4), (100, 10), (500, 20), (1000, 50))
 
@@ -57,6 +58,10 @@ class BenchRun:
     success_rate: float
     fallbacks: int
     stages: dict[str, int]
+    sign_changes: float = 0.0
+    accel_p99: float = 0.0
+    accel_max: float = 0.0
+    jerk_p99: float = 0.0
     optimality_gap_mean: float | None = None
     optimality_gap_max: float | None = None
     gap_steps: int = 0
@@ -109,8 +114,10 @@ def run_config(sc: Scenario, backend: str, formulation: str, solver: str, steps:
     ref = (Controller(sc, "qp", solver="clarabel", distance_constraints=False,
                       closed_form_shortcut=False) if gap_reference else None)
     q = sc.initial_positions.copy()
+    ctrl.reset(np.zeros_like(q))  # from rest, as simulate() runs
     dt = sc.dt
     build, solve, residual, excess, margin = [], [], [], [], []
+    commands: list[np.ndarray] = []
     fallbacks, ok = 0, 0
     stages: dict[str, int] = {}
     gaps: list[float] = []
@@ -121,10 +128,12 @@ def run_config(sc: Scenario, backend: str, formulation: str, solver: str, steps:
         t1 = time.perf_counter()
         sol = ctrl.solve(problem)
         t2 = time.perf_counter()
+        ctrl.accept(sol)
         if k >= warmup:
             build.append(t1 - t0)
             solve.append(t2 - t1)
             residual.append(sol.task_residual)
+            commands.append(sol.qdot)
             excess.append(float(np.max(np.linalg.norm(sol.qdot, axis=1) / sc.max_speed - 1.0)))
             fallbacks += int(sol.fallbacks > 0)
             ok += int(sol.fallbacks == 0 and sol.status == "ok")
@@ -144,6 +153,7 @@ def run_config(sc: Scenario, backend: str, formulation: str, solver: str, steps:
             margin.append(_margins(sc, q))
     total = np.array(build) + np.array(solve)
     ms = 1e3
+    smooth = smoothness(np.array(commands), dt)
     return BenchRun(
         n=sc.n_units, m=sc.n_objectives, backend=backend,
         formulation=formulation if backend == "qp" else "-",
@@ -159,7 +169,8 @@ def run_config(sc: Scenario, backend: str, formulation: str, solver: str, steps:
         success_rate=ok / steps, fallbacks=fallbacks, stages=stages,
         optimality_gap_mean=float(np.mean(gaps)) if gaps else None,
         optimality_gap_max=float(np.max(gaps)) if gaps else None,
-        gap_steps=len(gaps),
+        gap_steps=len(gaps), sign_changes=smooth.sign_changes, accel_p99=smooth.accel_p99,
+        accel_max=smooth.accel_max, jerk_p99=smooth.jerk_p99,
     )
 
 
@@ -256,7 +267,8 @@ def markdown_table(results: dict[str, Any]) -> str:
     """The runs as a Markdown table."""
     head = ("| n | m | backend | formulation | solver | step median [ms] | step p90 [ms] | "
             "build [ms] | solve [ms] | task residual (median / max) | speed excess | "
-            "min margin [m] | success | fallbacks | pinv gap (mean / max) |")
+            "min margin [m] | success | fallbacks | pinv gap (mean / max) | sign changes | "
+            "accel p99 / max [m/s^2] |")
     ncols = head.count("|") - 1
     lines = [head, "|" + "|".join(["---"] * ncols) + "|"]
     for r in results["runs"]:
@@ -274,7 +286,8 @@ def markdown_table(results: dict[str, Any]) -> str:
             f"{_fmt(r['task_residual_median'], '.1e')} / {_fmt(r['task_residual_max'], '.1e')}"
             f" | {_fmt(r['max_speed_excess'], '.1e')} | "
             f"{_fmt(r['min_distance_margin'], '.3f')} | {r['success_rate']:.2f} | "
-            f"{r['fallbacks']} | {gap} |")
+            f"{r['fallbacks']} | {gap} | {100 * r.get('sign_changes', 0.0):.2f} % | "
+            f"{_fmt(r.get('accel_p99'), '.3g')} / {_fmt(r.get('accel_max'), '.3g')} |")
     m = results["machine"]
     lines.append("")
     lines.append(f"{results['date']}; {m['platform']}, {m['cpus']} CPUs; BLAS: {m['blas']}; "

@@ -159,12 +159,15 @@ def _save_png(fig: Figure, fh: IO[Any]) -> None:
 
 
 def save_figures(result: Result, scenario: Scenario, directory: str | Path) -> list[Path]:
-    """Write ``trajectories_3d.png``, ``coverage.png`` and ``top_down.png`` atomically."""
+    """Write ``trajectories_3d.png``, ``coverage.png``, ``top_down.png`` and
+    ``speed.png`` atomically."""
+    from .plot_speed import figure_speed
+
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     for name, make in (("trajectories_3d.png", figure_3d), ("coverage.png", figure_coverage),
-                       ("top_down.png", figure_top)):
+                       ("top_down.png", figure_top), ("speed.png", figure_speed)):
         fig = make(result, scenario)
         path = out / name
         write_atomic(path, partial(_save_png, fig))

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..scenario.record import Scenario
 from ..sim.result import Result
+from ..sim.smoothness import Smoothness, smoothness
 
 
 @dataclass
@@ -30,6 +32,12 @@ class Summary:
         promoted_steps: Steps with avoidance promoted to the primary task.
         labels: Per task row, ``"objective modality"`` (empty: one implicit modality,
             rows are the objectives).
+        commands: Smoothness of the commanded velocities (sign changes, acceleration,
+            jerk; :mod:`capswarm_qp.sim.smoothness`).
+        plant: The same for the plant's velocities; None on the ideal plant (equal to
+            the commands).
+        tracking_rms: RMS of |v_plant - command| over the run [m/s] (None: ideal).
+        plant_name: The plant that ran.
     """
 
     final_V: NDArray[np.float64]
@@ -44,6 +52,10 @@ class Summary:
     unconverged_steps: int
     promoted_steps: int
     labels: tuple[str, ...] = ()
+    commands: Smoothness | None = None
+    plant: Smoothness | None = None
+    tracking_rms: float | None = None
+    plant_name: str = "single_integrator"
 
 
 def summarize(result: Result, scenario: Scenario) -> Summary:
@@ -69,7 +81,20 @@ def summarize(result: Result, scenario: Scenario) -> Summary:
         unconverged_steps=int((~d["converged"]).sum()) if "converged" in d else 0,
         promoted_steps=int((d["promoted"] > 0).sum()) if "promoted" in d else 0,
         labels=tuple(labels) if result.modalities else (),
+        **_smoothness(result, scenario),
     )
+
+
+def _smoothness(result: Result, scenario: Scenario) -> dict[str, Any]:
+    dt = float(result.meta.get("dt", scenario.dt))
+    name = str(result.meta.get("plant", "single_integrator"))
+    out: dict[str, Any] = {"commands": smoothness(result.velocities, dt), "plant_name": name}
+    pv = result.plant_velocities
+    if pv is not None and name != "single_integrator":
+        out["plant"] = smoothness(pv, dt)
+        err = pv[1:] - result.velocities  # the velocity each command asked for, reached?
+        out["tracking_rms"] = float(np.sqrt(np.mean(np.einsum("kna,kna->kn", err, err))))
+    return out
 
 
 def format_summary(s: Summary) -> str:
@@ -96,4 +121,12 @@ def format_summary(s: Summary) -> str:
         f"capped steps {s.unconverged_steps}",
         f"steps with promoted avoid. {s.promoted_steps}",
     ]
+    for label, sm in (("commands", s.commands), ("plant velocity", s.plant)):
+        if sm is not None:
+            lines.append(f"{label + ':':<26} sign changes {100 * sm.sign_changes:.2f} %, "
+                         f"acceleration p99 {sm.accel_p99:.3g} / max {sm.accel_max:.3g} "
+                         f"m/s^2, jerk p99 {sm.jerk_p99:.3g} m/s^3")
+    if s.plant_name != "single_integrator":
+        rms = "" if s.tracking_rms is None else f", tracking error RMS {s.tracking_rms:.3g} m/s"
+        lines.append(f"plant                      {s.plant_name}{rms}")
     return "\n".join(lines)

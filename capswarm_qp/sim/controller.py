@@ -113,9 +113,14 @@ class Controller:
         sol = self.solve(problem)
         t2 = _clock()
         sol.build_time, sol.solve_time = t1 - t0, t2 - t1
+        self.accept(sol)
+        return problem, sol
+
+    def accept(self, sol: StepSolution) -> None:
+        """Record that ``sol``'s command was sent (the next step's rate-limit reference);
+        :meth:`run_step` does it, callers of :meth:`build` and :meth:`solve` must."""
         if self.settings.rate_limited:
             self.reference = sol.qdot
-        return problem, sol
 
     def step_full(self, positions: NDArray[np.float64], time: float) -> StepSolution:
         """Build and solve one step; the solution with its diagnostics."""
