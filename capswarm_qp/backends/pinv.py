@@ -27,6 +27,12 @@ from .balls import VelocitySets, project
 from .row_space import RowSpace
 from .solution import StepSolution
 
+#: With rate limits, the correction stops when an iteration changes it by less than this
+#: fraction of itself: the alternating projection has (nearly) reached its fixed point,
+#: the task cannot be met inside the sets, and the final projection makes the command
+#: feasible anyway.
+STAGNATION = 1e-6
+
 
 def clip_speeds(
     qdot: NDArray[np.float64], vmax: NDArray[np.float64]
@@ -127,6 +133,7 @@ def solve_pinv(problem: StepProblem, settings: ControllerSettings) -> StepSoluti
     limit = vmax * (1.0 + settings.speed_tolerance)
     iterations = 0
     converged = False
+    previous: NDArray[np.float64] | None = None
     while True:
         if sets.rate_limited:
             if not _outside(q3, sets, settings.speed_tolerance).any():
@@ -135,6 +142,13 @@ def solve_pinv(problem: StepProblem, settings: ControllerSettings) -> StepSoluti
             if iterations >= settings.max_iterations:
                 break
             correction = project(q3, sets).x - q3
+            # the alternating projection has reached its fixed point: the task cannot be
+            # met inside the sets (e.g. the ramp-up from rest); more iterations change
+            # nothing (within STAGNATION of the correction)
+            if previous is not None and float(np.abs(correction - previous).max()) <= (
+                    STAGNATION * max(float(np.abs(correction).max()), 1e-300)):
+                break
+            previous = correction
         else:
             speed = np.sqrt(np.einsum("na,na->n", q3, q3))
             if not (speed > limit).any():
