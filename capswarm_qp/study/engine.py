@@ -1,0 +1,221 @@
+"""Running a sweep on Dask: the cluster, chunked submission, collection as completed.
+
+Without a scheduler address an embedded ``dask.distributed.LocalCluster`` runs one
+single-threaded worker process per core (the nanny pins BLAS to one thread, and
+:func:`~capswarm_qp.study.runner.run_chunk` pins it again, for workers started by hand);
+with one, the sweep goes to an existing cluster (``dask scheduler`` + ``dask worker``).
+Chunks of runs are submitted a window at a time and collected with ``as_completed``;
+each completed chunk's rows are written at once (:class:`~capswarm_qp.study.store.SweepStore`).
+A worker that dies is replaced by Dask and its chunk recomputed elsewhere; a chunk that
+kills its workers every time becomes error rows.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import itertools
+import logging
+import os
+import sys
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..errors import CapswarmError, OptionError
+from .runner import RunOutput, RunSpec, SimulateFn, run_chunk
+from .store import SweepStore, row_schema
+from .sweepfile import Plan, Sweep, expand, load_sweep
+
+
+@dataclass
+class SweepSummary:
+    """What a call of :func:`run_sweep` did.
+
+    Attributes:
+        name / out: The sweep and its results folder.
+        total: Runs of the sweep; skipped: already stored; ran: run now (errors
+            included); errors: runs of this call that failed.
+        interrupted: Ctrl-C stopped the sweep (every completed row is stored).
+        dashboard: The Dask dashboard address, or why there is none.
+        wall_time: Seconds from the first submission to the last row [s].
+        startup_time: Seconds to start or reach the cluster [s].
+    """
+
+    name: str
+    out: Path
+    total: int
+    skipped: int
+    ran: int = 0
+    errors: int = 0
+    interrupted: bool = False
+    dashboard: str = ""
+    wall_time: float = 0.0
+    startup_time: float = 0.0
+    duplicates: int = 0
+
+
+class SweepInterrupted(CapswarmError):
+    """Ctrl-C during a sweep; ``.summary`` says how far it got (rows so far are stored)."""
+
+    def __init__(self, summary: SweepSummary) -> None:
+        self.summary = summary
+        super().__init__(f"interrupted: {summary.skipped + summary.ran} of {summary.total} "
+                         f"runs stored in {summary.out}; rerun the same command to resume")
+
+
+def _say(verbose: bool, text: str) -> None:
+    if verbose:
+        print(f"capswarm: {text}", file=sys.stderr)
+
+
+def connect(scheduler: str | None, workers: int | None, timeout: float
+            ) -> tuple[Any, Any, str]:
+    """A ``distributed.Client`` (and the LocalCluster it owns, or None) and the dashboard
+    address (or why there is none).
+
+    Raises:
+        OptionError: an unreachable or malformed scheduler address, bad worker count.
+    """
+    from distributed import Client, LocalCluster
+
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise OptionError(f"--workers must be an integer >= 1, got {workers!r}")
+    has_bokeh = importlib.util.find_spec("bokeh") is not None
+    if scheduler:
+        if workers is not None:
+            raise OptionError("--workers sizes the embedded LocalCluster; with --scheduler "
+                              "start the workers with 'dask worker'")
+        try:
+            client = Client(scheduler, timeout=timeout, set_as_default=False)
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+            reason = " ".join(str(exc).split()) or type(exc).__name__
+            raise OptionError(f"--scheduler {scheduler}: cannot connect within {timeout:g} s "
+                              f"({reason})") from None
+        try:
+            link = client.dashboard_link or "unavailable"
+        except (KeyError, AttributeError):
+            link = "unavailable (the scheduler runs no dashboard)"
+        return client, None, link
+    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                           processes=True, dashboard_address=":0" if has_bokeh else None,
+                           silence_logs=logging.ERROR)
+    client = Client(cluster, set_as_default=False)
+    link = cluster.dashboard_link if has_bokeh else "unavailable (bokeh is not installed)"
+    return client, cluster, link
+
+
+def failed_outputs(chunk: Sequence[RunSpec], exc: BaseException) -> list[RunOutput]:
+    """Error rows for a chunk whose task itself failed (e.g. it killed its workers)."""
+    message = " ".join(str(exc).split()) or "no message"
+    rows = []
+    for spec in chunk:
+        row: dict[str, Any] = {"run_key": spec.key, "index": spec.index, **spec.params,
+                               "status": "error", "finished_at": time.time(),
+                               "error": f"{type(exc).__name__}: {message}"}
+        rows.append(RunOutput(row))
+    return rows
+
+
+def run_sweep(
+    sweep: str | Path | Sweep | Plan,
+    out: str | Path,
+    *,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    chunk_size: int = 1,
+    retry_errors: bool = False,
+    simulate_fn: SimulateFn | None = None,
+    connect_timeout: float = 10.0,
+    progress: bool = True,
+    verbose: bool = True,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
+) -> SweepSummary:
+    """Run every run of a sweep not yet stored in ``out``; see :func:`capswarm_qp.sweep`."""
+    from distributed import as_completed
+    from tqdm import tqdm
+
+    plan = sweep if isinstance(sweep, Plan) else expand(
+        sweep if isinstance(sweep, Sweep) else load_sweep(sweep))
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+        raise OptionError(f"--chunk-size must be an integer >= 1, got {chunk_size!r}")
+    store = SweepStore(out)
+    old = store.manifest() if store.out.exists() else None
+    if old is not None and old.get("name") != plan.sweep.name:
+        store.prepare(plan)  # raises: another sweep's folder
+    done = store.completed_keys(include_errors=not retry_errors)
+    todo = [spec for spec in plan.runs if spec.key not in done]
+    summary = SweepSummary(plan.sweep.name, store.out, len(plan.runs),
+                           len(plan.runs) - len(todo), duplicates=plan.duplicates)
+    if not todo:
+        store.prepare(plan)
+        _say(verbose, f"sweep {plan.sweep.name}: all {summary.total} runs already in "
+                      f"{store.out}; nothing to run")
+        return summary
+    t0 = time.perf_counter()
+    client, cluster, summary.dashboard = connect(scheduler, workers, connect_timeout)
+    summary.startup_time = time.perf_counter() - t0
+    bar = None
+    try:
+        store.prepare(plan)  # after the cluster is reached: a bad address writes nothing
+        schema = row_schema(plan)
+        threads = sum(client.nthreads().values()) or 1
+        where = (f"cluster {scheduler}" if scheduler else f"LocalCluster of {threads} "
+                 f"worker{'s' * (threads > 1)}")
+        _say(verbose, f"sweep {plan.sweep.name}: {summary.total} runs, {summary.skipped} "
+                      f"already in {store.out}, {len(todo)} to run on {where}; dashboard: "
+                      f"{summary.dashboard}")
+        bar = tqdm(total=summary.total, initial=summary.skipped, unit="run",
+                   desc=plan.sweep.name, disable=not progress, dynamic_ncols=True,
+                   smoothing=0.1)
+        chunks = iter([todo[i:i + chunk_size] for i in range(0, len(todo), chunk_size)])
+        specs: dict[str, list[RunSpec]] = {}
+
+        def submit(chunk: list[RunSpec]) -> Any:
+            key = f"capswarm-run-{chunk[0].key}-{len(chunk)}-{uuid.uuid4().hex[:8]}"
+            specs[key] = chunk
+            return client.submit(run_chunk, chunk, simulate_fn, key=key)
+
+        window = max(4, 2 * threads)
+        pending = as_completed([submit(c) for c in itertools.islice(chunks, window)],
+                               loop=client.loop)
+        t_start = time.perf_counter()
+        for fut in pending:
+            chunk = specs.pop(fut.key)
+            try:
+                outputs = fut.result()
+            except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: error rows
+                outputs = failed_outputs(chunk, exc)
+            fut.release()
+            nxt = next(chunks, None)
+            if nxt is not None:
+                pending.add(submit(nxt))
+            _store(store, schema, outputs)
+            summary.ran += len(outputs)
+            summary.errors += sum(o.row["status"] != "ok" for o in outputs)
+            bar.update(len(outputs))
+            if on_row is not None:
+                for o in outputs:
+                    on_row(o.row)
+        summary.wall_time = time.perf_counter() - t_start
+        store.compact()
+    except KeyboardInterrupt:
+        summary.interrupted = True
+        raise SweepInterrupted(summary) from None
+    finally:
+        if bar is not None:
+            bar.close()
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return summary
+
+
+def _store(store: SweepStore, schema: Any, outputs: list[RunOutput]) -> None:
+    for o in outputs:
+        if o.trajectory is not None:
+            store.write_trajectory(o.row["run_key"], o.trajectory)
+    store.write_rows([o.row for o in outputs], schema)
