@@ -24,6 +24,7 @@ from .scenario import Scenario, load_scenario, random_scenario, scenario_from_di
 from .settings import QPOptions
 from .sim import Controller, Result, SimulationInterrupted, simulate
 from .step import StepProblem, build_step
+from .study import sweep
 
 __version__ = "0.2.0"
 
@@ -49,5 +50,5 @@ __all__ = [
     "Formulation", "OptionError", "QPOptions", "Result", "ResultError", "Scenario",
     "ScenarioError", "SimulationInterrupted", "Stage", "Status", "StepProblem",
     "StepSolution", "available_solvers", "build_step", "coverage", "load_scenario",
-    "random_scenario", "scenario_from_dict", "simulate",
+    "random_scenario", "scenario_from_dict", "simulate", "sweep",
 ]

@@ -175,3 +175,15 @@ def dykstra(J: NDArray[np.float64], task: NDArray[np.float64], v: NDArray[np.flo
             return xn
         x = xn
     return x
+
+
+def simulate_failing(scenario: Scenario, backend: str = "pinv", *, fail_K: float,
+                     fail_speed: float, **options: Any) -> Any:
+    """:func:`capswarm_qp.simulate`, except that it raises ``RuntimeError`` for a
+    scenario with ``controller.K == fail_K`` and unit 0 limited to ``fail_speed`` [m/s]:
+    a run that raises, for the sweep tests (importable on Dask workers)."""
+    from .sim.simulate import simulate
+
+    if scenario.controller.K == fail_K and scenario.max_speed[0] == fail_speed:
+        raise RuntimeError(f"injected failure at K = {fail_K}")
+    return simulate(scenario, backend, **options)

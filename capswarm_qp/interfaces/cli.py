@@ -59,6 +59,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--no-progress", action="store_true")
     chk = sub.add_parser("check", help="validate a scenario file and print what it holds")
     chk.add_argument("scenario", help="scenario TOML file")
+    from ..study.cli import add_parsers
+
+    add_parsers(sub)  # sweep, sweep-report
     return p
 
 
@@ -80,6 +83,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _check(args)
         if args.command == "bench":
             return _bench(args)
+        if args.command in ("sweep", "sweep-report"):
+            from ..study.cli import main as study_main
+
+            return study_main(args)
         if args.command == "settings":
             from ..settings import FILE_GROUPS, QPOptions, markdown_table
 

@@ -89,7 +89,8 @@ def targets(doc: dict[str, Any], path: str) -> list[tuple[dict[str, Any], str, s
                 step.append((node, here))
                 continue
             if seg.name not in node:
-                raise KeyPathError(f"{path}: no {here} in the base scenario")
+                raise KeyPathError(f"{path}: no {here} in the base scenario (expected one "
+                                   f"of: {', '.join(sorted(map(str, node)))})")
             child = node[seg.name]
             if seg.selector is None:
                 step.append((child, here))

@@ -200,9 +200,11 @@ class SweepStore:
 
     # ------------------------------------------------------------------ trajectories
     def write_trajectory(self, key: str, arrays: dict[str, NDArray[Any]]) -> Path:
+        """Write a decimated trajectory to ``trajectories/KEY.npz`` (atomically)."""
         self.traj_dir.mkdir(parents=True, exist_ok=True)
         buf = io.BytesIO()
-        np.savez_compressed(buf, **arrays)
+        data: dict[str, Any] = dict(arrays)
+        np.savez_compressed(buf, **data)
         path = self.traj_dir / f"{key}.npz"
         write_atomic(path, lambda fh: fh.write(buf.getvalue()))
         return path
