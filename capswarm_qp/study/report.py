@@ -39,7 +39,7 @@ def _safe(name: str) -> str:
 
 def _fmt(v: Any) -> str:
     if isinstance(v, float):
-        return f"{v:.3g}" if math.isfinite(v) else str(v)
+        return "-" if math.isnan(v) else f"{v:.3g}" if math.isfinite(v) else str(v)
     return str(v)
 
 
@@ -233,7 +233,7 @@ def _summary(manifest: dict[str, Any], rows: list[dict[str, Any]], expected: lis
         lines += _table([group, x, *head[1:]], _success_rows(rows, x, group)) + [""]
     ok = [r for r in rows if r["status"] == "ok"]
     groups = sorted({str(r[group]) for r in ok})
-    lines += ["## Metrics: median [10 %, 90 %] over the successful runs", ""]
+    lines += ["## Metrics: median [10 %, 90 %] over the finished runs (no error)", ""]
     body = []
     for m in _SUMMARY_METRICS:
         cells = []
@@ -242,9 +242,9 @@ def _summary(manifest: dict[str, Any], rows: list[dict[str, Any]], expected: lis
             cells.append(f"{_fmt(med)} [{_fmt(lo)}, {_fmt(hi)}]")
         body.append([f"`{m}`", *cells])
     lines += _table(["metric", *(f"{group} = {g}" for g in groups)], body) + [""]
-    if metric.startswith("settling_time"):
-        never = sum(1 for r in ok if not r["settled"])
-        lines += [f"{never} successful runs never settled; they count with the run's length "
+    never = sum(1 for r in ok if not r["settled"])
+    if metric.startswith("settling_time") and never:
+        lines += [f"{never} finished runs never settled; they count with the run's length "
                   f"in the `{metric}` figures.", ""]
     if figures:
         lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]

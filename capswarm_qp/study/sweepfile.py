@@ -107,7 +107,10 @@ def sweep_from_dict(doc: dict[str, Any], source: str = "<memory>",
                                         f"{', '.join(sorted(_TOP_KEYS))})")
     scen = doc.get("scenario")
     if isinstance(scen, str):
-        base = load_scenario(base_dir / scen).to_dict()
+        try:
+            base = load_scenario(base_dir / scen).to_dict()
+        except ScenarioError as exc:
+            raise SweepError(source, "scenario", str(exc)) from None
     elif isinstance(scen, dict):
         base = scen
     else:

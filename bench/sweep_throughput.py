@@ -1,0 +1,91 @@
+"""Throughput of ``capswarm sweep``: a LocalCluster against a plain loop in one process.
+
+40 runs of Example 1 (``scenarios/example_1.toml``, identical replicates) as a plain loop
+in this process (the same run function, metrics included) and as a sweep on a 2-worker
+LocalCluster; each measured ``--repeats`` times. Scheduling overhead is the share of the
+workers' time not spent in runs: ``1 - sum(run wall time) / (workers x sweep wall time)``,
+from the first submission to the last stored row (cluster start and stop reported apart).
+
+Usage: ``python bench/sweep_throughput.py [--duration S ...] [--repeats N]``; writes
+``bench/sweep_throughput.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+from capswarm_qp.study import expand, read_rows, sweep, sweepfile
+from capswarm_qp.study.runner import run_chunk
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def plan_for(duration: float, runs: int) -> sweepfile.Plan:
+    doc = {"name": f"throughput_{duration:g}", "scenario": "example_1.toml",
+           "replicates": runs, "run": {"duration": duration}}
+    return expand(sweepfile.sweep_from_dict(doc, "<throughput>", ROOT / "scenarios"))
+
+
+def measure(duration: float, runs: int, workers: int) -> dict[str, float]:
+    plan = plan_for(duration, runs)
+    t0 = time.perf_counter()
+    loop = run_chunk(plan.runs)
+    loop_wall = time.perf_counter() - t0
+    assert all(o.row["status"] == "ok" for o in loop)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        s = sweep(plan, tmp, workers=workers, progress=False, verbose=False)
+        total = time.perf_counter() - t0
+        rows = read_rows(tmp).to_pylist()
+    busy = sum(r["wall_time"] for r in rows)
+    return {"run_s": statistics.median(o.row["wall_time"] for o in loop),
+            "loop_rate": runs / loop_wall, "sweep_rate": runs / s.wall_time,
+            "overhead": 1.0 - busy / (workers * s.wall_time), "startup": s.startup_time,
+            "total": total}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration", type=float, nargs="+", default=[2.0, 100.0],
+                    help="simulated seconds per run (Example 1 steps at dt = 0.01 s)")
+    ap.add_argument("--runs", type=int, default=40)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    lines = ["# Sweep throughput", "",
+             f"{args.runs} runs of Example 1 per measurement, {args.workers}-worker "
+             f"LocalCluster against a plain loop in one process (BLAS on one thread in "
+             f"both), {args.repeats} repeats; min / median over the repeats. Machine: "
+             f"{os.cpu_count()} cores, shared with other jobs.", "",
+             "| simulated duration | run wall time | loop [runs/s] | LocalCluster [runs/s] "
+             "| speed-up | scheduling overhead | cluster start | load before / after |",
+             "|---|---|---|---|---|---|---|---|"]
+    for duration in args.duration:
+        before = subprocess.run(["uptime"], capture_output=True, text=True).stdout
+        res = [measure(duration, args.runs, args.workers) for _ in range(args.repeats)]
+        after = subprocess.run(["uptime"], capture_output=True, text=True).stdout
+
+        def mm(key: str, fmt: str, res: list[dict[str, float]] = res) -> str:
+            vals = [r[key] for r in res]
+            return f"{format(min(vals), fmt)} / {format(statistics.median(vals), fmt)}"
+
+        ups = [r["sweep_rate"] / r["loop_rate"] for r in res]
+        ovh = [100 * r["overhead"] for r in res]
+        load = (before.split("average:")[-1].split(",")[0].strip() + " / "
+                + after.split("average:")[-1].split(",")[0].strip())
+        lines.append(f"| {duration:g} s | {mm('run_s', '.3f')} s | {mm('loop_rate', '.2f')} | "
+                     f"{mm('sweep_rate', '.2f')} | {min(ups):.2f}x / "
+                     f"{statistics.median(ups):.2f}x | {min(ovh):.1f} % / "
+                     f"{statistics.median(ovh):.1f} % | {mm('startup', '.1f')} s | {load} |")
+        print(lines[-1], flush=True)
+    (ROOT / "bench" / "sweep_throughput.md").write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
