@@ -45,6 +45,9 @@ def measure(duration: float, runs: int, workers: int) -> dict[str, float]:
         rows = read_rows(tmp).to_pylist()
     busy = sum(r["wall_time"] for r in rows)
     return {"run_s": statistics.median(o.row["wall_time"] for o in loop),
+            "run_cpu": statistics.median(o.row["cpu_time"] for o in loop),
+            "worker_run_s": statistics.median(r["wall_time"] for r in rows),
+            "worker_run_cpu": statistics.median(r["cpu_time"] for r in rows),
             "loop_rate": runs / loop_wall, "sweep_rate": runs / s.wall_time,
             "overhead": 1.0 - busy / (workers * s.wall_time), "startup": s.startup_time,
             "total": total}
@@ -63,9 +66,14 @@ def main() -> None:
              f"LocalCluster against a plain loop in one process (BLAS on one thread in "
              f"both), {args.repeats} repeats; min / median over the repeats. Machine: "
              f"{os.cpu_count()} cores, shared with other jobs.", "",
-             "| simulated duration | run wall time | loop [runs/s] | LocalCluster [runs/s] "
-             "| speed-up | scheduling overhead | cluster start | load before / after |",
-             "|---|---|---|---|---|---|---|---|"]
+             "Run wall and CPU time: median per run, in the loop and on the workers; the "
+             "speed-up is at most workers x (1 - overhead) x loop run wall / worker run wall, "
+             "so a busy machine (worker runs slower than loop runs at equal CPU time) caps it.",
+             "",
+             "| simulated duration | run wall: loop / workers | run CPU: loop / workers "
+             "| loop [runs/s] | LocalCluster [runs/s] | speed-up | scheduling overhead "
+             "| cluster start | load before / after |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for duration in args.duration:
         before = subprocess.run(["uptime"], capture_output=True, text=True).stdout
         res = [measure(duration, args.runs, args.workers) for _ in range(args.repeats)]
@@ -79,7 +87,10 @@ def main() -> None:
         ovh = [100 * r["overhead"] for r in res]
         load = (before.split("average:")[-1].split(",")[0].strip() + " / "
                 + after.split("average:")[-1].split(",")[0].strip())
-        lines.append(f"| {duration:g} s | {mm('run_s', '.3f')} s | {mm('loop_rate', '.2f')} | "
+        med = {k: statistics.median(r[k] for r in res) for k in res[0]}
+        lines.append(f"| {duration:g} s | {med['run_s']:.3f} / {med['worker_run_s']:.3f} s "
+                     f"| {med['run_cpu']:.3f} / {med['worker_run_cpu']:.3f} s "
+                     f"| {mm('loop_rate', '.2f')} | "
                      f"{mm('sweep_rate', '.2f')} | {min(ups):.2f}x / "
                      f"{statistics.median(ups):.2f}x | {min(ovh):.1f} % / "
                      f"{statistics.median(ovh):.1f} % | {mm('startup', '.1f')} s | {load} |")

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import CapswarmError, OptionError
-from .runner import RunOutput, RunSpec, SimulateFn, run_chunk
+from .runner import RunOutput, RunSpec, SimulateFn, run_chunk, warm_up
 from .store import SweepStore, row_schema
 from .sweepfile import Plan, Sweep, expand, load_sweep
 
@@ -108,6 +108,17 @@ def connect(scheduler: str | None, workers: int | None, timeout: float
     return client, cluster, link
 
 
+def _warm(client: Any, spec: RunSpec, scheduler: str | None) -> None:
+    """Run one step on every worker present (imports paid before the clock starts); a
+    worker without this package fails here, with one line, before any run."""
+    try:
+        client.run(warm_up, spec)
+    except Exception as exc:  # noqa: BLE001 - whatever the workers raise
+        where = f"--scheduler {scheduler}" if scheduler else "LocalCluster"
+        raise OptionError(f"{where}: the workers cannot run capswarm-qp "
+                          f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+
+
 def failed_outputs(chunk: Sequence[RunSpec], exc: BaseException) -> list[RunOutput]:
     """Error rows for a chunk whose task itself failed (e.g. it killed its workers)."""
     message = " ".join(str(exc).split()) or "no message"
@@ -156,10 +167,11 @@ def run_sweep(
                       f"{store.out}; nothing to run")
         return summary
     t0 = time.perf_counter()
-    client, cluster, summary.dashboard = connect(scheduler, workers, connect_timeout)
-    summary.startup_time = time.perf_counter() - t0
-    bar = None
+    client = cluster = bar = None
     try:
+        client, cluster, summary.dashboard = connect(scheduler, workers, connect_timeout)
+        _warm(client, todo[0], scheduler)
+        summary.startup_time = time.perf_counter() - t0
         store.prepare(plan)  # after the cluster is reached: a bad address writes nothing
         schema = row_schema(plan)
         threads = sum(client.nthreads().values()) or 1
@@ -201,21 +213,30 @@ def run_sweep(
                 for o in outputs:
                     on_row(o.row)
         summary.wall_time = time.perf_counter() - t_start
-        store.compact()
+        _store(store, schema, [], compact=True)
     except KeyboardInterrupt:
         summary.interrupted = True
         raise SweepInterrupted(summary) from None
     finally:
         if bar is not None:
             bar.close()
-        client.close()
+        if client is not None:
+            client.close()
         if cluster is not None:
             cluster.close()
     return summary
 
 
-def _store(store: SweepStore, schema: Any, outputs: list[RunOutput]) -> None:
-    for o in outputs:
-        if o.trajectory is not None:
-            store.write_trajectory(o.row["run_key"], o.trajectory)
-    store.write_rows([o.row for o in outputs], schema)
+def _store(store: SweepStore, schema: Any, outputs: list[RunOutput], compact: bool = False
+           ) -> None:
+    """Write the rows (and trajectories) of one completed chunk, or merge the parts."""
+    try:
+        if compact:
+            store.compact()
+            return
+        for o in outputs:
+            if o.trajectory is not None:
+                store.write_trajectory(o.row["run_key"], o.trajectory)
+        store.write_rows([o.row for o in outputs], schema)
+    except OSError as exc:
+        raise OptionError(f"--out {store.out}: cannot write the rows ({exc})") from None

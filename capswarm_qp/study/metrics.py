@@ -42,6 +42,7 @@ METRICS: dict[str, str] = {
 #: Columns that depend on the machine and the moment, not on the run's inputs.
 TIMING: frozenset[str] = frozenset({
     "build_time_mean", "solve_time_mean", "solve_time_p90", "solve_time_max", "wall_time",
+    "cpu_time",
     "host", "worker", "pid", "started_at", "finished_at"})
 
 

@@ -99,7 +99,7 @@ def decimate(result: Any, every: int) -> dict[str, NDArray[Any]]:
 def run_one(spec: RunSpec, simulate_fn: SimulateFn | None = None) -> RunOutput:
     """Run one spec and measure it; any exception becomes an error row."""
     started = time.time()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     row: dict[str, Any] = {"run_key": spec.key, "index": spec.index, **spec.params,
                            "status": "ok", "error": None, "warnings": None}
     traj = None
@@ -120,10 +120,21 @@ def run_one(spec: RunSpec, simulate_fn: SimulateFn | None = None) -> RunOutput:
         message = " ".join(str(exc).split()) or "no message"
         row.update({name: None for name in METRICS})
         row.update(status="error", error=f"{type(exc).__name__}: {message}{where}")
-    row.update(wall_time=time.perf_counter() - t0, host=socket.gethostname(),
+    row.update(wall_time=time.perf_counter() - t0, cpu_time=time.process_time() - c0,
+               host=socket.gethostname(),
                worker=_worker_address(), pid=os.getpid(), version=_version(),
                started_at=started, finished_at=time.time())
     return RunOutput(row, traj)
+
+
+def warm_up(spec: RunSpec) -> str:
+    """Import what a run needs and run one step of ``spec`` (the first run of a fresh
+    worker process would otherwise pay its imports); returns the library version."""
+    with threadpool_limits(limits=1), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        simulate(scenario_from_dict(dict(spec.document)), spec.backend, duration=spec.dt,
+                 dt=spec.dt, **spec.options)
+    return _version()
 
 
 def run_chunk(specs: Sequence[RunSpec], simulate_fn: SimulateFn | None = None

@@ -42,7 +42,7 @@ _FIXED: dict[str, pa.DataType] = {
     "run_key": pa.string(), "index": pa.int64(), "replicate": pa.int64(),
     "backend": pa.string(), "duration": pa.float64(), "dt": pa.float64(),
     "status": pa.string(), "error": pa.string(), "warnings": pa.string(),
-    "wall_time": pa.float64(), "host": pa.string(), "worker": pa.string(),
+    "wall_time": pa.float64(), "cpu_time": pa.float64(), "host": pa.string(), "worker": pa.string(),
     "pid": pa.int64(), "version": pa.string(), "started_at": pa.float64(),
     "finished_at": pa.float64()}
 _TYPES = {"double": pa.float64(), "int64": pa.int64(), "bool": pa.bool_(),
