@@ -13,11 +13,13 @@ Usage: ``python bench/sweep_throughput.py [--duration S ...] [--repeats N]``; wr
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import statistics
 import subprocess
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from capswarm_qp.study import expand, read_rows, sweep, sweepfile
@@ -32,12 +34,33 @@ def plan_for(duration: float, runs: int) -> sweepfile.Plan:
     return expand(sweepfile.sweep_from_dict(doc, "<throughput>", ROOT / "scenarios"))
 
 
+def _warm_process(duration: float) -> None:
+    run_chunk(plan_for(duration, 1).runs)
+    time.sleep(0.5)  # hold this process so that the other warm-up lands on the other one
+
+
+def _run_part(duration: float, count: int) -> int:
+    return len(run_chunk(plan_for(duration, count).runs))
+
+
+def ceiling(duration: float, runs: int, workers: int) -> float:
+    """Runs per second of ``workers`` plain processes sharing the runs (no Dask): what
+    the machine allows at this moment."""
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+        list(pool.map(_warm_process, [duration] * workers))
+        t0 = time.perf_counter()
+        done = sum(pool.map(_run_part, [duration] * workers, [runs // workers] * workers))
+        return done / (time.perf_counter() - t0)
+
+
 def measure(duration: float, runs: int, workers: int) -> dict[str, float]:
     plan = plan_for(duration, runs)
     t0 = time.perf_counter()
     loop = run_chunk(plan.runs)
     loop_wall = time.perf_counter() - t0
     assert all(o.row["status"] == "ok" for o in loop)
+    procs = ceiling(duration, runs, workers)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         s = sweep(plan, tmp, workers=workers, progress=False, verbose=False)
@@ -49,6 +72,7 @@ def measure(duration: float, runs: int, workers: int) -> dict[str, float]:
             "worker_run_s": statistics.median(r["wall_time"] for r in rows),
             "worker_run_cpu": statistics.median(r["cpu_time"] for r in rows),
             "loop_rate": runs / loop_wall, "sweep_rate": runs / s.wall_time,
+            "procs_rate": procs,
             "overhead": 1.0 - busy / (workers * s.wall_time), "startup": s.startup_time,
             "total": total}
 
@@ -70,10 +94,13 @@ def main() -> None:
              "speed-up is at most workers x (1 - overhead) x loop run wall / worker run wall, "
              "so a busy machine (worker runs slower than loop runs at equal CPU time) caps it.",
              "",
+             "Two plain processes: the same runs split between processes without Dask, "
+             "what the machine gives at that moment (the ceiling of any engine).", "",
              "| simulated duration | run wall: loop / workers | run CPU: loop / workers "
-             "| loop [runs/s] | LocalCluster [runs/s] | speed-up | scheduling overhead "
+             "| loop [runs/s] | 2 plain processes [runs/s] | LocalCluster [runs/s] "
+             "| speed-up over the loop | LocalCluster / plain processes | scheduling overhead "
              "| cluster start | load before / after |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for duration in args.duration:
         before = subprocess.run(["uptime"], capture_output=True, text=True).stdout
         res = [measure(duration, args.runs, args.workers) for _ in range(args.repeats)]
@@ -84,15 +111,17 @@ def main() -> None:
             return f"{format(min(vals), fmt)} / {format(statistics.median(vals), fmt)}"
 
         ups = [r["sweep_rate"] / r["loop_rate"] for r in res]
+        eff = [r["sweep_rate"] / r["procs_rate"] for r in res]
         ovh = [100 * r["overhead"] for r in res]
         load = (before.split("average:")[-1].split(",")[0].strip() + " / "
                 + after.split("average:")[-1].split(",")[0].strip())
         med = {k: statistics.median(r[k] for r in res) for k in res[0]}
         lines.append(f"| {duration:g} s | {med['run_s']:.3f} / {med['worker_run_s']:.3f} s "
                      f"| {med['run_cpu']:.3f} / {med['worker_run_cpu']:.3f} s "
-                     f"| {mm('loop_rate', '.2f')} | "
+                     f"| {mm('loop_rate', '.2f')} | {mm('procs_rate', '.2f')} | "
                      f"{mm('sweep_rate', '.2f')} | {min(ups):.2f}x / "
-                     f"{statistics.median(ups):.2f}x | {min(ovh):.1f} % / "
+                     f"{statistics.median(ups):.2f}x | {min(eff):.2f} / "
+                     f"{statistics.median(eff):.2f} | {min(ovh):.1f} % / "
                      f"{statistics.median(ovh):.1f} % | {mm('startup', '.1f')} s | {load} |")
         print(lines[-1], flush=True)
     (ROOT / "bench" / "sweep_throughput.md").write_text("\n".join(lines) + "\n")

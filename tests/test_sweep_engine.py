@@ -57,6 +57,13 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def interruptible_group() -> None:
+    """In the child: a process group of its own (its workers join it) and the default
+    SIGINT disposition (a shell without job control starts children ignoring it)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    os.setsid()
+
+
 def comparable(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
 
@@ -194,7 +201,7 @@ def test_a_worker_killed_mid_sweep_loses_nothing(
 
     address, workers = dask_cluster
     path = tmp_path / "long.toml"
-    path.write_text(SWEEP.replace("duration = 0.2", "duration = 0.4"))
+    path.write_text("trajectories = 7\n" + SWEEP.replace("duration = 0.2", "duration = 0.4"))
     victim, survivor = list(workers)
     lost: list[str] = []
     rows_seen = []
@@ -222,6 +229,14 @@ def test_a_worker_killed_mid_sweep_loses_nothing(
     rows = {r["run_key"]: r for r in read_rows(tmp_path / "out").to_pylist()}
     assert all(rows[k]["worker"] == survivor for k in lost)  # recomputed elsewhere
     assert {r["worker"] for r in rows_seen[2:]} == {survivor}
+    spec = plan.runs[5]  # trajectories: every 7th sample of the 41, and the last
+    with np.load(tmp_path / "out" / "trajectories" / f"{spec.key}.npz") as traj:
+        res = cq.simulate(cq.scenario_from_dict(spec.document), spec.backend, duration=0.4)
+        idx = [0, 7, 14, 21, 28, 35, 40]
+        np.testing.assert_array_equal(traj["t"], res.t[idx])
+        np.testing.assert_array_equal(traj["positions"], res.positions[idx])
+        np.testing.assert_array_equal(traj["velocities"], res.velocities[idx[:-1]])
+    assert len(list((tmp_path / "out" / "trajectories").glob("*.npz"))) == 24
 
 
 def test_ctrl_c_keeps_completed_rows_and_a_rerun_completes(sweep_file: Path,
@@ -232,17 +247,30 @@ def test_ctrl_c_keeps_completed_rows_and_a_rerun_completes(sweep_file: Path,
     proc = subprocess.Popen([sys.executable, "-m", "capswarm_qp", "sweep", str(path), "--out",
                              str(out), "--workers", "2", "--no-progress"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                            preexec_fn=interruptible_group)
     deadline = time.monotonic() + 120
     while len(list((out / "rows").glob("part-*.parquet"))) < 3:
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
         time.sleep(0.05)
-    os.kill(proc.pid, signal.SIGINT)
+    os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C in a terminal: client and workers
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "rerun the same command to resume" in err, err
+    assert "Traceback" not in err, err  # the workers leave Ctrl-C to the client
     stored = read_rows(out).to_pylist()
     assert 3 <= len(stored) < 24 and all(r["status"] == "ok" for r in stored)
     summary = cq.sweep(path, out, workers=2, progress=False)
     assert summary.skipped == len(stored) and summary.ran == 24 - len(stored)
     raw = pq.read_table(out / "rows").column("run_key").to_pylist()
     assert sorted(raw) == sorted(s.key for s in expand(load_sweep(path)).runs)
+
+
+def test_retry_errors_reruns_only_the_failed_runs(
+        local: tuple[Path, Any, list[dict[str, Any]]], sweep_file: Path) -> None:
+    out, _, before = local  # now with cq.simulate, which does not raise
+    summary = cq.sweep(sweep_file, out, workers=2, retry_errors=True, progress=False)
+    after = read_rows(out).to_pylist()
+    assert (summary.skipped, summary.ran, summary.errors) == (20, 4, 0)
+    assert [r["status"] for r in after] == ["ok"] * 24
+    failed = {r["run_key"] for r in before if r["status"] == "error"}
+    assert comparable([r for r in after if r["run_key"] not in failed]) == comparable(
+        [r for r in before if r["run_key"] not in failed])

@@ -16,13 +16,18 @@ import importlib.util
 import itertools
 import logging
 import os
+import signal
 import sys
+import threading
 import time
 import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from distributed import Client, LocalCluster, as_completed
+from distributed.diagnostics.plugin import WorkerPlugin
 
 from ..errors import CapswarmError, OptionError
 from .runner import RunOutput, RunSpec, SimulateFn, run_chunk, warm_up
@@ -71,6 +76,17 @@ def _say(verbose: bool, text: str) -> None:
         print(f"capswarm: {text}", file=sys.stderr)
 
 
+class LeaveCtrlCToTheClient(WorkerPlugin):
+    """Workers of the embedded LocalCluster ignore SIGINT: Ctrl-C in a terminal reaches
+    the whole process group, and the client stops the sweep and closes its cluster."""
+
+    name = "capswarm-leave-ctrl-c-to-the-client"
+
+    def setup(self, worker: Any) -> None:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def connect(scheduler: str | None, workers: int | None, timeout: float
             ) -> tuple[Any, Any, str]:
     """A ``distributed.Client`` (and the LocalCluster it owns, or None) and the dashboard
@@ -79,8 +95,6 @@ def connect(scheduler: str | None, workers: int | None, timeout: float
     Raises:
         OptionError: an unreachable or malformed scheduler address, bad worker count.
     """
-    from distributed import Client, LocalCluster
-
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                 or workers < 1):
         raise OptionError(f"--workers must be an integer >= 1, got {workers!r}")
@@ -104,6 +118,7 @@ def connect(scheduler: str | None, workers: int | None, timeout: float
                            processes=True, dashboard_address=":0" if has_bokeh else None,
                            silence_logs=logging.ERROR)
     client = Client(cluster, set_as_default=False)
+    client.register_plugin(LeaveCtrlCToTheClient())
     link = cluster.dashboard_link if has_bokeh else "unavailable (bokeh is not installed)"
     return client, cluster, link
 
@@ -146,7 +161,6 @@ def run_sweep(
     on_row: Callable[[dict[str, Any]], None] | None = None,
 ) -> SweepSummary:
     """Run every run of a sweep not yet stored in ``out``; see :func:`capswarm_qp.sweep`."""
-    from distributed import as_completed
     from tqdm import tqdm
 
     plan = sweep if isinstance(sweep, Plan) else expand(
