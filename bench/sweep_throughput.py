@@ -54,7 +54,7 @@ def ceiling(duration: float, runs: int, workers: int) -> float:
         return done / (time.perf_counter() - t0)
 
 
-def measure(duration: float, runs: int, workers: int) -> dict[str, float]:
+def measure(duration: float, runs: int, workers: int, chunk: int = 1) -> dict[str, float]:
     plan = plan_for(duration, runs)
     t0 = time.perf_counter()
     loop = run_chunk(plan.runs)
@@ -63,7 +63,7 @@ def measure(duration: float, runs: int, workers: int) -> dict[str, float]:
     procs = ceiling(duration, runs, workers)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        s = sweep(plan, tmp, workers=workers, progress=False, verbose=False)
+        s = sweep(plan, tmp, workers=workers, progress=False, verbose=False, chunk_size=chunk)
         total = time.perf_counter() - t0
         rows = read_rows(tmp).to_pylist()
     busy = sum(r["wall_time"] for r in rows)
@@ -84,10 +84,13 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=40)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--chunk-size", type=int, default=1)
+    ap.add_argument("--out", default=str(ROOT / "bench" / "sweep_throughput.md"))
     args = ap.parse_args()
     lines = ["# Sweep throughput", "",
              f"{args.runs} runs of Example 1 per measurement, {args.workers}-worker "
-             f"LocalCluster against a plain loop in one process (BLAS on one thread in "
+             f"LocalCluster with {args.chunk_size} run(s) per task"
+             f" against a plain loop in one process (BLAS on one thread in "
              f"both), {args.repeats} repeats; min / median over the repeats. Machine: "
              f"{os.cpu_count()} cores, shared with other jobs.", "",
              "Run wall and CPU time: median per run, in the loop and on the workers; the "
@@ -103,7 +106,8 @@ def main() -> None:
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for duration in args.duration:
         before = subprocess.run(["uptime"], capture_output=True, text=True).stdout
-        res = [measure(duration, args.runs, args.workers) for _ in range(args.repeats)]
+        res = [measure(duration, args.runs, args.workers, args.chunk_size)
+               for _ in range(args.repeats)]
         after = subprocess.run(["uptime"], capture_output=True, text=True).stdout
 
         def mm(key: str, fmt: str, res: list[dict[str, float]] = res) -> str:
@@ -124,7 +128,7 @@ def main() -> None:
                      f"{statistics.median(eff):.2f} | {min(ovh):.1f} % / "
                      f"{statistics.median(ovh):.1f} % | {mm('startup', '.1f')} s | {load} |")
         print(lines[-1], flush=True)
-    (ROOT / "bench" / "sweep_throughput.md").write_text("\n".join(lines) + "\n")
+    Path(args.out).write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

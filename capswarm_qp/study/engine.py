@@ -114,8 +114,9 @@ def connect(scheduler: str | None, workers: int | None, timeout: float
         except (KeyError, AttributeError):
             link = "unavailable (the scheduler runs no dashboard)"
         return client, None, link
+    # the scheduler's HTTP server (dashboard, health) runs in any case: on a free local port
     cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                           processes=True, dashboard_address=":0" if has_bokeh else None,
+                           processes=True, dashboard_address="127.0.0.1:0",
                            silence_logs=logging.ERROR)
     client = Client(cluster, set_as_default=False)
     client.register_plugin(LeaveCtrlCToTheClient())
