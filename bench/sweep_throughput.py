@@ -1,0 +1,135 @@
+"""Throughput of ``capswarm sweep``: a LocalCluster against a plain loop in one process.
+
+40 runs of Example 1 (``scenarios/example_1.toml``, identical replicates) as a plain loop
+in this process (the same run function, metrics included) and as a sweep on a 2-worker
+LocalCluster; each measured ``--repeats`` times. Scheduling overhead is the share of the
+workers' time not spent in runs: ``1 - sum(run wall time) / (workers x sweep wall time)``,
+from the first submission to the last stored row (cluster start and stop reported apart).
+
+Usage: ``python bench/sweep_throughput.py [--duration S ...] [--repeats N]``; writes
+``bench/sweep_throughput.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import os
+import statistics
+import subprocess
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from capswarm_qp.study import expand, read_rows, sweep, sweepfile
+from capswarm_qp.study.runner import run_chunk
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def plan_for(duration: float, runs: int) -> sweepfile.Plan:
+    doc = {"name": f"throughput_{duration:g}", "scenario": "example_1.toml",
+           "replicates": runs, "run": {"duration": duration}}
+    return expand(sweepfile.sweep_from_dict(doc, "<throughput>", ROOT / "scenarios"))
+
+
+def _warm_process(duration: float) -> None:
+    run_chunk(plan_for(duration, 1).runs)
+    time.sleep(0.5)  # hold this process so that the other warm-up lands on the other one
+
+
+def _run_part(duration: float, count: int) -> int:
+    return len(run_chunk(plan_for(duration, count).runs))
+
+
+def ceiling(duration: float, runs: int, workers: int) -> float:
+    """Runs per second of ``workers`` plain processes sharing the runs (no Dask): what
+    the machine allows at this moment."""
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+        list(pool.map(_warm_process, [duration] * workers))
+        t0 = time.perf_counter()
+        done = sum(pool.map(_run_part, [duration] * workers, [runs // workers] * workers))
+        return done / (time.perf_counter() - t0)
+
+
+def measure(duration: float, runs: int, workers: int, chunk: int = 1) -> dict[str, float]:
+    plan = plan_for(duration, runs)
+    t0 = time.perf_counter()
+    loop = run_chunk(plan.runs)
+    loop_wall = time.perf_counter() - t0
+    assert all(o.row["status"] == "ok" for o in loop)
+    procs = ceiling(duration, runs, workers)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        s = sweep(plan, tmp, workers=workers, progress=False, verbose=False, chunk_size=chunk)
+        total = time.perf_counter() - t0
+        rows = read_rows(tmp).to_pylist()
+    busy = sum(r["wall_time"] for r in rows)
+    return {"run_s": statistics.median(o.row["wall_time"] for o in loop),
+            "run_cpu": statistics.median(o.row["cpu_time"] for o in loop),
+            "worker_run_s": statistics.median(r["wall_time"] for r in rows),
+            "worker_run_cpu": statistics.median(r["cpu_time"] for r in rows),
+            "loop_rate": runs / loop_wall, "sweep_rate": runs / s.wall_time,
+            "procs_rate": procs,
+            "overhead": 1.0 - busy / (workers * s.wall_time), "startup": s.startup_time,
+            "total": total}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration", type=float, nargs="+", default=[2.0, 100.0],
+                    help="simulated seconds per run (Example 1 steps at dt = 0.01 s)")
+    ap.add_argument("--runs", type=int, default=40)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--chunk-size", type=int, default=1)
+    ap.add_argument("--out", default=str(ROOT / "bench" / "sweep_throughput.md"))
+    args = ap.parse_args()
+    lines = ["# Sweep throughput", "",
+             f"{args.runs} runs of Example 1 per measurement, {args.workers}-worker "
+             f"LocalCluster with {args.chunk_size} run(s) per task"
+             f" against a plain loop in one process (BLAS on one thread in "
+             f"both), {args.repeats} repeats; min / median over the repeats. Machine: "
+             f"{os.cpu_count()} cores, shared with other jobs.", "",
+             "Run wall and CPU time: median per run, in the loop and on the workers; the "
+             "speed-up is at most workers x (1 - overhead) x loop run wall / worker run wall, "
+             "so a busy machine (worker runs slower than loop runs at equal CPU time) caps it.",
+             "",
+             "Two plain processes: the same runs split between processes without Dask, "
+             "what the machine gives at that moment (the ceiling of any engine).", "",
+             "| simulated duration | run wall: loop / workers | run CPU: loop / workers "
+             "| loop [runs/s] | 2 plain processes [runs/s] | LocalCluster [runs/s] "
+             "| speed-up over the loop | LocalCluster / plain processes | scheduling overhead "
+             "| cluster start | load before / after |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for duration in args.duration:
+        before = subprocess.run(["uptime"], capture_output=True, text=True).stdout
+        res = [measure(duration, args.runs, args.workers, args.chunk_size)
+               for _ in range(args.repeats)]
+        after = subprocess.run(["uptime"], capture_output=True, text=True).stdout
+
+        def mm(key: str, fmt: str, res: list[dict[str, float]] = res) -> str:
+            vals = [r[key] for r in res]
+            return f"{format(min(vals), fmt)} / {format(statistics.median(vals), fmt)}"
+
+        ups = [r["sweep_rate"] / r["loop_rate"] for r in res]
+        eff = [r["sweep_rate"] / r["procs_rate"] for r in res]
+        ovh = [100 * r["overhead"] for r in res]
+        load = (before.split("average:")[-1].split(",")[0].strip() + " / "
+                + after.split("average:")[-1].split(",")[0].strip())
+        med = {k: statistics.median(r[k] for r in res) for k in res[0]}
+        lines.append(f"| {duration:g} s | {med['run_s']:.3f} / {med['worker_run_s']:.3f} s "
+                     f"| {med['run_cpu']:.3f} / {med['worker_run_cpu']:.3f} s "
+                     f"| {mm('loop_rate', '.2f')} | {mm('procs_rate', '.2f')} | "
+                     f"{mm('sweep_rate', '.2f')} | {min(ups):.2f}x / "
+                     f"{statistics.median(ups):.2f}x | {min(eff):.2f} / "
+                     f"{statistics.median(eff):.2f} | {min(ovh):.1f} % / "
+                     f"{statistics.median(ovh):.1f} % | {mm('startup', '.1f')} s | {load} |")
+        print(lines[-1], flush=True)
+    Path(args.out).write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
