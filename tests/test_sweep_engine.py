@@ -242,7 +242,7 @@ def test_a_worker_killed_mid_sweep_loses_nothing(
 def test_ctrl_c_keeps_completed_rows_and_a_rerun_completes(sweep_file: Path,
                                                            tmp_path: Path) -> None:
     path = tmp_path / "slow.toml"
-    path.write_text(SWEEP.replace("duration = 0.2", "duration = 10.0"))
+    path.write_text(SWEEP.replace("duration = 0.2", "duration = 4.0"))
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "capswarm_qp", "sweep", str(path), "--out",
                              str(out), "--workers", "2", "--no-progress"],
