@@ -24,6 +24,7 @@ from .scenario import Scenario, load_scenario, random_scenario, scenario_from_di
 from .settings import QPOptions
 from .sim import Controller, Result, SimulationInterrupted, simulate
 from .step import StepProblem, build_step
+from .values import real_array
 
 __version__ = "0.2.0"
 
@@ -36,9 +37,7 @@ def coverage(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Coverage V ``(m,)`` and Jacobian J ``(m, n, 3)`` (``J[j, i, a] = dV_j / dp_i[a]``)
     of the scenario's objectives at unit positions ``(n, 3)`` [m]."""
-    p = np.asarray(positions, dtype=float)
-    if p.shape != (scenario.n_units, 3):
-        raise OptionError(f"positions must have shape ({scenario.n_units}, 3), got {p.shape}")
+    p = real_array(positions, (scenario.n_units, 3), "positions")
     ev = evaluate_coverage(p, scenario.objective_positions, scenario.G, scenario.A,
                            scenario.k, scenario.M)
     return ev.V, ev.J

@@ -1,19 +1,38 @@
-"""Atomic file writes: write a temporary file beside the target, then rename it."""
+"""Atomic file writes: write a temporary file beside the target, then rename it.
+
+The temporary file is created with mode 0666 minus the process umask (as ``open`` would
+create the target), not mkstemp's 0600, so a result or figure in a shared folder is as
+readable as any other file the user writes there. A failure (or a signal that unwinds the
+stack) before the rename leaves the previous file untouched and removes the temporary one.
+"""
 
 from __future__ import annotations
 
 import os
-import tempfile
+import secrets
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
+
+_FLAGS = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0) | getattr(
+    os, "O_CLOEXEC", 0)
+
+
+def _create_temporary(path: Path) -> tuple[int, Path]:
+    """A new, empty temporary file beside ``path``: its descriptor and name."""
+    while True:
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp"
+        try:
+            return os.open(tmp, _FLAGS, 0o666), tmp  # the kernel applies the umask
+        except FileExistsError:  # pragma: no cover - 48 random bits collided
+            continue
 
 
 def write_atomic(path: str | Path, writer: Callable[[IO[Any]], object], binary: bool = True
                  ) -> None:
     """Call ``writer(fh)`` on a temporary file in the target's folder, then rename it."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = _create_temporary(path)
     try:
         with os.fdopen(fd, "wb" if binary else "w") as fh:
             writer(fh)
@@ -26,3 +45,18 @@ def write_atomic(path: str | Path, writer: Callable[[IO[Any]], object], binary: 
         except FileNotFoundError:
             pass
         raise
+    _sync_folder(path.parent)
+
+
+def _sync_folder(folder: Path) -> None:
+    """Make the rename durable (POSIX; a no-op where folders cannot be opened)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:  # pragma: no cover - Windows
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover - file systems without folder fsync
+        pass
+    finally:
+        os.close(fd)

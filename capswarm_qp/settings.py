@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import types
 import typing
 from collections.abc import Callable, Iterator
@@ -138,9 +139,10 @@ def check_value(spec: Spec, kind: Any, value: Any, key: str) -> Any:
                 isinstance(v, str) for v in value):
             raise SettingError(key, f"expected a list of names, got {value!r}")
         return tuple(value)
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if isinstance(value, bool) or type(value).__name__ == "bool_" or not isinstance(
+            value, numbers.Real):
         raise SettingError(key, f"expected a number, got {kind_name(value)} {value!r}")
-    if (kind is int or spec.integer) and not isinstance(value, int):
+    if (kind is int or spec.integer) and not isinstance(value, numbers.Integral):
         raise SettingError(key, f"expected an integer, got {value!r}")
     try:
         number = float(value)
@@ -156,7 +158,7 @@ def check_value(spec: Spec, kind: Any, value: Any, key: str) -> Any:
     if hi is not None and (number >= hi if spec.high_open else number > hi):
         raise SettingError(key, f"must be {'<' if spec.high_open else '<='} {_num(hi)}, "
                                 f"got {_num(number)}")
-    return int(value) if kind is int else number
+    return int(typing.cast(int, value)) if kind is int else number
 
 
 class SettingsGroup:
@@ -225,6 +227,28 @@ class SimSettings(SettingsGroup):
     dt: float = setting(0.01, "s", "time step of the closed loop (forward Euler)",
                         low=0.0, low_open=True)
     duration: float = setting(60.0, "s", "length of a run", low=0.0, low_open=True)
+
+    def cross_check(self, prefix: str = "") -> None:
+        step_count(self.duration, self.dt, prefix)
+
+
+def step_count(duration: float, dt: float, prefix: str = "") -> int:
+    """Steps of a run, ``duration / dt``: a whole number >= 1 (to 1e-9 relative), so that
+    a run ends exactly at its duration.
+
+    Raises:
+        SettingError: on key ``prefix + "duration"`` otherwise.
+    """
+    ratio = duration / dt
+    steps = round(ratio) if math.isfinite(ratio) else 0
+    if steps < 1:
+        raise SettingError(prefix + "duration", f"must be at least one step dt = {dt:g} s, "
+                                                f"got {duration:g} s")
+    if abs(ratio - steps) > 1e-9 * ratio:
+        raise SettingError(prefix + "duration", f"must be a whole number of steps dt = "
+                                                f"{dt:g} s, got {duration:g} s ({ratio:.6g} "
+                                                f"steps; nearest: {steps * dt:g} s)")
+    return int(steps)
 
 
 @dataclass(frozen=True)

@@ -1,13 +1,16 @@
 """Command line: ``capswarm run SCENARIO`` and ``capswarm check SCENARIO``.
 
 Bad input prints one line naming the file and the key, and exits with code 2 (no
-traceback). An interrupted run (Ctrl-C) saves the partial result and exits with 130.
+traceback). A run stopped by Ctrl-C, SIGTERM or SIGHUP saves the partial result (a second
+signal while it is written is held back) and exits with 128 + the signal number (130, 143,
+129).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import warnings
 from collections.abc import Sequence
@@ -16,7 +19,9 @@ from pathlib import Path
 from ..backends import BACKENDS
 from ..backends.qp.formulations import FORMULATIONS
 from ..errors import CapswarmError, OptionError
+from ..interrupts import deferred_signals, exit_code, signal_name, signals_as_interrupts
 from ..scenario.loader import load_scenario
+from ..sim.result import Result
 
 EXIT_INPUT = 2
 EXIT_INTERRUPTED = 130
@@ -75,6 +80,16 @@ def _show_warning(message: Warning | str, category: type[Warning], filename: str
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     warnings.showwarning = _show_warning  # one line, no source location
+    try:
+        with signals_as_interrupts():  # SIGTERM/SIGHUP unwind like Ctrl-C: no litter
+            return _dispatch(args)
+    except KeyboardInterrupt as exc:
+        signum = getattr(exc, "signum", signal.SIGINT)
+        print(f"capswarm: interrupted by {signal_name(signum)}", file=sys.stderr)
+        return exit_code(signum)
+
+
+def _dispatch(args: argparse.Namespace) -> int:
     try:
         if args.command == "check":
             return _check(args)
@@ -184,23 +199,40 @@ def _run(args: argparse.Namespace) -> int:
                           progress=progress, **options)
     except SimulationInterrupted as exc:
         bar.close()
-        exc.result.save(out)
-        print(f"capswarm: interrupted at t = {exc.result.t[-1]:.3f} s; partial result "
-              f"({exc.result.n_steps} steps) saved to {out}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        _save(exc.result, out)  # a second Ctrl-C meanwhile is held back
+        what = "result" if exc.result.meta.get("complete") else "partial result"
+        print(f"capswarm: interrupted by {signal_name(exc.signum)} at t = "
+              f"{exc.result.t[-1]:.3f} s; {what} ({exc.result.n_steps} steps) saved to {out}",
+              file=sys.stderr)
+        return exit_code(exc.signum)
     finally:
         bar.close()
+    late = _save(result, out)
+    if late is not None:
+        print(f"capswarm: interrupted by {signal_name(late)}; result saved to {out}, "
+              f"figures not written", file=sys.stderr)
+        return exit_code(late)
     try:
-        result.save(out)
         figures = [] if args.no_figures else save_figures(result, sc, out)
     except OSError as exc:
-        raise OptionError(f"--out {out}: cannot write the result ({exc.strerror})") from None
+        raise OptionError(f"--out {out}: cannot write the figures ({exc.strerror})") from None
     print(f"{sc.name}: {result.n_steps} steps of {result.meta['dt']} s with backend "
           f"{args.backend}")
     print(format_summary(summarize(result, sc)))
     print(f"\nresult written to {out}/ (result.npz, meta.json"
           + (", " + ", ".join(p.name for p in figures) if figures else "") + ")")
     return 0
+
+
+def _save(result: Result, out: Path) -> int | None:
+    """Save ``result`` with stop signals held back; the signal that arrived meanwhile."""
+    with deferred_signals() as late:
+        try:
+            result.save(out)
+        except OSError as exc:
+            raise OptionError(f"--out {out}: cannot write the result ({exc.strerror})"
+                              ) from None
+    return late.signum
 
 
 if __name__ == "__main__":  # pragma: no cover

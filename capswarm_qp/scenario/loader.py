@@ -9,6 +9,7 @@ shape registry. Every problem is reported as a
 
 from __future__ import annotations
 
+import io
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ from numpy.typing import NDArray
 
 from ..document import DocumentReader, join
 from ..errors import OptionError, ScenarioError
+from ..files import read_regular
 from ..geometry.obstacles import Obstacles
 from ..settings import (
     FILE_GROUPS,
@@ -60,15 +62,13 @@ def load_scenario(path: str | Path) -> Scenario:
     path = Path(path)
     source = str(path)
     try:
-        text = path.read_bytes().decode("utf-8")
+        text = read_regular(path).decode("utf-8")
     except FileNotFoundError:
         raise ScenarioError(source, "", "file not found") from None
-    except IsADirectoryError:
-        raise ScenarioError(source, "", "is a directory, expected a TOML file") from None
     except UnicodeDecodeError as exc:
         raise ScenarioError(source, "", f"not UTF-8 text ({exc.reason})") from None
-    except OSError as exc:
-        raise ScenarioError(source, "", f"cannot read: {exc.strerror}") from None
+    except OSError as exc:  # a folder, FIFO, device, an oversized or unreadable file
+        raise ScenarioError(source, "", _reason(exc, path, "a TOML file")) from None
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -200,9 +200,13 @@ def _npy(r: DocumentReader, value: Any, key: str) -> NDArray[np.float64]:
         raise r.fail(key, f"expected the path of a .npy file, got {type(value).__name__}")
     path = (r.base_dir / value) if r.base_dir is not None else Path(value)
     try:
-        arr = np.load(path, allow_pickle=False)
+        data = read_regular(path)
     except FileNotFoundError:
         raise r.fail(key, f"file not found: {path}") from None
+    except OSError as exc:  # a folder, FIFO, device, an oversized or unreadable file
+        raise r.fail(key, f"{path}: {_reason(exc, path, 'a .npy file')}") from None
+    try:
+        arr = np.load(io.BytesIO(data), allow_pickle=False)
     except (ValueError, OSError, EOFError) as exc:
         raise r.fail(key, f"not a readable .npy file: {path} ({exc})") from None
     if not isinstance(arr, np.ndarray) or not np.issubdtype(arr.dtype, np.number):
@@ -211,6 +215,15 @@ def _npy(r: DocumentReader, value: Any, key: str) -> NDArray[np.float64]:
     if not np.all(np.isfinite(arr)):
         raise r.fail(key, f"{path} holds NaN or infinite values")
     return arr
+
+
+def _reason(exc: OSError, path: Path, expected: str) -> str:
+    """Why ``path`` could not be read, without repeating the path."""
+    text = str(exc)
+    prefix = f"{path}: "
+    text = text[len(prefix):] if text.startswith(prefix) else (exc.strerror or text)
+    return text.replace("expected a regular file", f"expected {expected}").replace(
+        "expected a file", f"expected {expected}")
 
 
 def _desired(r: DocumentReader, o: dict[str, Any], path: str) -> DesiredProfile:

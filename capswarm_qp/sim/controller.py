@@ -14,6 +14,7 @@ from ..scenario.record import Scenario
 from ..settings import ControllerSettings, SettingError, SettingsGroup
 from ..step.builder import StepBuilder
 from ..step.problem import StepProblem
+from ..values import describe
 
 
 def split_options(backend: str, options: dict[str, Any], base: ControllerSettings
@@ -24,7 +25,7 @@ def split_options(backend: str, options: dict[str, Any], base: ControllerSetting
     Raises:
         OptionError: unknown backend or option, or an invalid value.
     """
-    if backend not in BACKENDS:
+    if not isinstance(backend, str) or backend not in BACKENDS:
         raise OptionError(f"unknown backend {backend!r} (expected one of: "
                           f"{', '.join(BACKENDS)})")
     kind = BACKENDS[backend]
@@ -44,6 +45,17 @@ def split_options(backend: str, options: dict[str, Any], base: ControllerSetting
     return settings, own
 
 
+def check_scenario(scenario: Any) -> None:
+    """Refuse anything but a :class:`~capswarm_qp.scenario.Scenario`.
+
+    Raises:
+        OptionError: naming what was passed and how to make a scenario.
+    """
+    if not isinstance(scenario, Scenario):
+        raise OptionError(f"expected a Scenario (from load_scenario, scenario_from_dict or "
+                          f"random_scenario), got {describe(scenario)}")
+
+
 class Controller:
     """Velocity controller for one scenario.
 
@@ -61,6 +73,7 @@ class Controller:
     """
 
     def __init__(self, scenario: Scenario, backend: str = "pinv", **options: Any) -> None:
+        check_scenario(scenario)
         self.settings, self.backend_options = split_options(backend, options,
                                                             scenario.controller)
         self.scenario = scenario

@@ -1,10 +1,11 @@
-"""Simulation results: arrays plus metadata, saved as ``result.npz`` + ``meta.json``."""
+"""Simulation results: arrays plus metadata, saved as ``result.npz`` (everything) +
+``meta.json`` (a readable copy of the metadata); reading is in :mod:`.result_files`."""
 
 from __future__ import annotations
 
 import io
 import json
-import zipfile
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -13,13 +14,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..atomic import write_atomic
-from ..errors import ResultError
 from ..geometry.neighbours import min_pair_distance
 from ..geometry.obstacles import Obstacles
 from ..geometry.shadows import line_of_sight
+from .result_files import ARRAYS, FORMAT, META_MEMBER, load_result
 
-FORMAT = "capswarm-qp-result/1"
-_ARRAYS = ("t", "positions", "velocities", "coverage", "desired")
+_ARRAYS = ARRAYS
 
 
 @dataclass
@@ -52,53 +52,37 @@ class Result:
     def save(self, directory: str | Path) -> Path:
         """Write ``result.npz`` and ``meta.json`` into ``directory`` (created if needed).
 
-        Each file is written atomically (temporary file, then rename).
+        ``result.npz`` is the whole result: the arrays and the metadata (as JSON), written
+        atomically (temporary file, then rename), so it is either the previous result or
+        the new one. ``meta.json`` is a readable copy written after it; both carry the
+        same ``run_id``, and :meth:`load` never pairs arrays with another save's metadata.
         """
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
+        meta = dict(self.meta, format=FORMAT, run_id=uuid.uuid4().hex)
+        text = json.dumps(meta, indent=2, sort_keys=True)
         arrays = {name: getattr(self, name) for name in _ARRAYS}
         arrays.update({f"diag_{k}": v for k, v in self.diagnostics.items()})
+        arrays[META_MEMBER] = np.array(text)
         buf = io.BytesIO()
         np.savez_compressed(buf, **arrays)
         write_atomic(out / "result.npz", lambda fh: fh.write(buf.getvalue()))
-        meta = dict(self.meta, format=FORMAT)
-        text = json.dumps(meta, indent=2, sort_keys=True)
         write_atomic(out / "meta.json", lambda fh: fh.write(text), binary=False)
         return out
 
     @classmethod
     def load(cls, directory: str | Path) -> Result:
-        """Read a result written by :meth:`save`.
+        """Read a result written by :meth:`save` (or by version 0.2's two-file format).
+
+        A ``meta.json`` from another save than ``result.npz`` (a save that stopped between
+        its two writes) is ignored with a warning: the metadata stored in ``result.npz``
+        is used.
 
         Raises:
-            ResultError: missing, truncated or foreign files.
+            ResultError: missing, truncated, foreign or inconsistent files, or paths that
+                are not regular files.
         """
-        d = Path(directory)
-        meta_path, npz_path = d / "meta.json", d / "result.npz"
-        try:
-            meta = json.loads(meta_path.read_text())
-        except FileNotFoundError:
-            raise ResultError(f"{meta_path}: file not found") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ResultError(f"{meta_path}: not a capswarm-qp result ({exc})") from None
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise ResultError(f"{meta_path}: not a capswarm-qp result (format "
-                              f"{meta.get('format') if isinstance(meta, dict) else None!r}, "
-                              f"expected {FORMAT!r})")
-        try:
-            with np.load(npz_path, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-        except FileNotFoundError:
-            raise ResultError(f"{npz_path}: file not found") from None
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-            raise ResultError(f"{npz_path}: truncated or not a result archive ({exc})") from None
-        missing = [k for k in _ARRAYS if k not in arrays]
-        if missing:
-            raise ResultError(f"{npz_path}: missing arrays {missing}")
-        diags = {k[5:]: v for k, v in arrays.items() if k.startswith("diag_")}
-        return cls(t=arrays["t"], positions=arrays["positions"],
-                   velocities=arrays["velocities"], coverage=arrays["coverage"],
-                   desired=arrays["desired"], diagnostics=diags, meta=meta)
+        return load_result(cls, Path(directory))
 
     # ------------------------------------------------------------------ summaries
     def settling_time(self, tolerance: float = 0.02) -> NDArray[np.float64]:

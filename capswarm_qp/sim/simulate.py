@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import platform
+import signal
 from collections.abc import Callable
 from importlib import metadata
 from typing import Any
@@ -12,8 +13,11 @@ import numpy as np
 
 from ..backends.solution import DIAGNOSTIC_FIELDS
 from ..errors import CapswarmError, OptionError
+from ..interrupts import deferred_signals, signal_name, stop_requests
 from ..scenario.record import Scenario
-from .controller import Controller
+from ..settings import SettingError, step_count
+from ..values import real_number
+from .controller import Controller, check_scenario
 from .result import Result
 
 #: Largest result a run may allocate [bytes].
@@ -21,12 +25,16 @@ MAX_RESULT_BYTES = 8e9
 
 
 class SimulationInterrupted(CapswarmError):
-    """Raised when a run is interrupted (Ctrl-C); ``.result`` holds the samples so far."""
+    """Raised when a stop signal (Ctrl-C, SIGTERM, SIGHUP) ended a run; ``.result`` holds
+    the samples up to the last whole step (``meta["complete"]`` is True when the signal
+    came after the last step) and ``.signum`` the signal."""
 
-    def __init__(self, result: Result) -> None:
+    def __init__(self, result: Result, signum: int = signal.SIGINT) -> None:
         self.result = result
-        super().__init__(f"interrupted after {result.n_steps} steps "
-                         f"(t = {result.t[-1]:.3f} s)")
+        self.signum = int(signum)
+        what = ("after the last step" if result.meta.get("complete")
+                else f"after {result.n_steps} steps (t = {result.t[-1]:.3f} s)")
+        super().__init__(f"interrupted by {signal_name(signum)} {what}")
 
 
 def versions() -> dict[str, str]:
@@ -63,14 +71,13 @@ def simulate(
         A :class:`Result`; deterministic for the same inputs.
 
     Raises:
-        SimulationInterrupted: on KeyboardInterrupt, carrying the partial result.
+        SimulationInterrupted: on Ctrl-C, SIGTERM or SIGHUP (stopped after the current
+            step; a second signal stops at once), carrying the partial result.
+        OptionError: invalid options, a duration that is not a whole number of steps dt,
+            a run too large to allocate.
     """
-    for name, value in (("duration", duration), ("dt", dt)):
-        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
-                                  or not math.isfinite(value) or value <= 0):
-            raise OptionError(f"{name} must be a finite number > 0, got {value!r}")
-    dt = float(dt if dt is not None else scenario.dt)
-    duration = float(duration if duration is not None else scenario.duration)
+    check_scenario(scenario)
+    dt, duration = _time_grid(scenario, duration, dt)
     ratio = duration / dt
     n, m = scenario.n_units, scenario.n_objectives
     # positions, velocities, coverage, desired and diagnostics are allocated up front
@@ -79,7 +86,10 @@ def simulate(
         raise OptionError(f"duration / dt = {ratio:.3g} steps would need "
                           f"{need / 1e9:.3g} GB of result arrays (limit "
                           f"{MAX_RESULT_BYTES / 1e9:g} GB): shorten the run or enlarge dt")
-    steps = max(1, int(round(ratio)))
+    try:
+        steps = step_count(duration, dt)
+    except SettingError as exc:
+        raise OptionError(f"duration {duration:g} s with dt {dt:g} s: {exc.message}") from None
     ctrl = Controller(scenario, backend, **options)
 
     t = dt * np.arange(steps + 1)
@@ -92,25 +102,49 @@ def simulate(
     q = scenario.initial_positions.astype(float).copy()
     done = 0
     report_every = max(1, steps // 100)
+    signum: int | None = None
     try:
-        for s in range(steps):
-            problem, sol = ctrl.run_step(q, t[s])
-            pos[s] = q
-            vel[s] = sol.qdot
-            cov[s] = problem.V
-            des[s] = problem.desired
-            for k, v in sol.record().items():
-                diag[k][s] = v
-            q = q + dt * sol.qdot
-            done = s + 1
-            if progress is not None and (done % report_every == 0 or done == steps):
-                progress(done, steps)
-    except KeyboardInterrupt:
-        partial = _finish(ctrl, q, t, pos, vel, cov, des, diag, done, dt, duration, backend,
-                          options, complete=False)
-        raise SimulationInterrupted(partial) from None
-    return _finish(ctrl, q, t, pos, vel, cov, des, diag, done, dt, duration, backend, options,
-                   complete=True)
+        with stop_requests() as stop:  # a signal stops the loop after the current step
+            for s in range(steps):
+                problem, sol = ctrl.run_step(q, t[s])
+                pos[s] = q
+                vel[s] = sol.qdot
+                cov[s] = problem.V
+                des[s] = problem.desired
+                for k, v in sol.record().items():
+                    diag[k][s] = v
+                q = q + dt * sol.qdot
+                done = s + 1
+                if progress is not None and (done % report_every == 0 or done == steps):
+                    progress(done, steps)
+                if stop.requested:
+                    break
+        signum = stop.signum
+    except KeyboardInterrupt as exc:  # a second signal mid-step, or no handler (a thread)
+        signum = getattr(exc, "signum", signal.SIGINT)
+    with deferred_signals() as late:  # the result is assembled whole
+        result = _finish(ctrl, q, t, pos, vel, cov, des, diag, done, dt, duration, backend,
+                         options, complete=done == steps)
+    signum = signum if signum is not None else late.signum
+    if signum is not None:
+        raise SimulationInterrupted(result, signum)
+    return result
+
+
+def _time_grid(scenario: Scenario, duration: Any, dt: Any) -> tuple[float, float]:
+    """The run's dt and duration [s]: the overrides (finite numbers > 0) or the
+    scenario's."""
+    values = []
+    for name, value, default in (("dt", dt, scenario.dt),
+                                 ("duration", duration, scenario.duration)):
+        if value is None:
+            values.append(float(default))
+            continue
+        number = real_number(value, name)
+        if number <= 0:
+            raise OptionError(f"{name} must be a finite number > 0, got {value!r}")
+        values.append(number)
+    return values[0], values[1]
 
 
 def _finish(ctrl: Controller, q: np.ndarray, t: np.ndarray, pos: np.ndarray, vel: np.ndarray,

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from ..errors import OptionError
 from ..model.coverage import evaluate_coverage
 from ..settings import ControllerSettings
+from ..values import real_array, real_number
 from .context import StepContext
 from .fields import FIELDS, SecondaryField
 from .limits import LIMITS, Limit
@@ -77,12 +78,9 @@ class StepBuilder:
         """Evaluate coverage, Jacobian, secondary fields and limits at ``positions``
         ``(n, 3)`` [m] and time ``time`` [s]."""
         sc, settings = self.scenario, self.settings
-        positions = np.asarray(positions, dtype=float)
         n = sc.n_units
-        if positions.shape != (n, 3):
-            raise OptionError(f"positions must have shape ({n}, 3), got {positions.shape}")
-        if not np.all(np.isfinite(positions)):
-            raise OptionError("positions must be finite (got NaN or infinite coordinates)")
+        positions = real_array(positions, (n, 3), "positions")
+        time = real_number(time, "time")
         cov = evaluate_coverage(positions, sc.objective_positions, sc.G, sc.A, sc.k, sc.M)
         desired, task = self.task(cov.V, time)
         ctx = StepContext(positions, time, sc, settings, cov)

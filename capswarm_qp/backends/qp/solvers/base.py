@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from ....enums import ProgramKind
 from ....errors import SolveFailure
+from ....interrupts import replay_interrupt
 from ....settings import QPOptions
 from ..program import Program
 from ..residuals import QPSolution
@@ -63,6 +64,9 @@ class SolverAdapter(ABC):
     residual_cone: ClassVar[bool] = False
     #: Largest swarm accepted (None: no limit).
     max_units: ClassVar[int | None] = None
+    #: Whether the solver installs its own SIGINT handler while it runs (OSQP, SCS): a
+    #: Ctrl-C it reports is delivered again by :func:`check_interrupt`.
+    catches_sigint: ClassVar[bool] = False
 
     def __init__(self, opts: QPOptions, n: int) -> None:
         self.opts = opts
@@ -92,3 +96,16 @@ class SolverAdapter(ABC):
 
     def reset(self) -> None:  # noqa: B027 - optional hook, a no-op by default
         """Forget warm-start state (after a step that did not use this adapter)."""
+
+
+def check_interrupt(status: object, solver: str) -> None:
+    """After a solve: if ``status`` says the solver caught Ctrl-C itself, deliver the
+    signal again (:func:`~capswarm_qp.interrupts.replay_interrupt`: the run's stop flag,
+    or KeyboardInterrupt) and fail this solve.
+
+    Raises:
+        SolveFailure: the solve was interrupted.
+    """
+    if "interrupt" in str(status).lower():
+        replay_interrupt()
+        raise SolveFailure(f"{solver}: interrupted by Ctrl-C")

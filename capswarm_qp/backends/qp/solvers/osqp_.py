@@ -14,7 +14,7 @@ from ....settings import QPOptions
 from ..program import CscCache, Program, stack_blocks
 from ..residuals import QPSolution
 from ..speed_sets import polyhedral_directions
-from .base import SolverAdapter
+from .base import SolverAdapter, check_interrupt
 from .polytope import polytope_block
 
 
@@ -27,6 +27,7 @@ class OsqpAdapter(SolverAdapter):
     time_limit: ClassVar[bool] = True
     warm_start: ClassVar[bool] = True
     in_place_update: ClassVar[bool] = True
+    catches_sigint: ClassVar[bool] = True
 
     def __init__(self, opts: QPOptions, n: int) -> None:
         super().__init__(opts, n)
@@ -63,6 +64,7 @@ class OsqpAdapter(SolverAdapter):
         res = self._solver.solve(raise_error=False)  # failures come back as a status
         if res.info.status_val != 1 or res.x is None:  # 1: solved
             self._solver = None
+            check_interrupt(res.info.status, self.name)
             raise SolveFailure(f"osqp status {res.info.status}")
         return QPSolution(np.asarray(res.x, dtype=float), self.name,
                           iterations=int(res.info.iter))

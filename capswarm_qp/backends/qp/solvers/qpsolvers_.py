@@ -19,7 +19,7 @@ from ....settings import QPOptions
 from ..program import CscCache, Program, stack_blocks
 from ..residuals import QPSolution
 from ..speed_sets import polyhedral_directions
-from .base import SolverAdapter
+from .base import SolverAdapter, check_interrupt
 from .polytope import polytope_block
 
 #: Settings passed to each solver for a tolerance ``tol``.
@@ -89,8 +89,23 @@ class QpsolversAdapter(SolverAdapter):
             sol = self.qpsolvers.solve_problem(problem, solver=self.sub, initvals=init,
                                                **kwargs)
         if not sol.found or sol.x is None:
+            if self.catches_sigint:
+                check_interrupt(_status(sol.extras), self.name)
             raise SolveFailure("no solution found")
         return QPSolution(np.asarray(sol.x, dtype=float), self.name)
+
+
+#: Solvers that install their own SIGINT handler while they run.
+CATCH_SIGINT = frozenset({"osqp", "scs"})
+
+
+def _status(extras: Any) -> object:
+    """The solver's own status in qpsolvers' ``Solution.extras`` (OSQP: ``info.status``,
+    SCS: ``status``)."""
+    if isinstance(extras, dict):
+        info = extras.get("info")
+        return getattr(info, "status", None) or extras.get("status")
+    return None
 
 
 def qpsolvers_adapter(sub: str) -> type[QpsolversAdapter]:
@@ -100,5 +115,6 @@ def qpsolvers_adapter(sub: str) -> type[QpsolversAdapter]:
         "time_limit": sub == "osqp",
         "settable_tolerance": sub not in FIXED_TOLERANCE,
         "warm_start": sub in WARM_STARTED,
+        "catches_sigint": sub in CATCH_SIGINT,
         "__doc__": f"qpsolvers' {sub!r} with the inscribed speed polytopes.",
     })
