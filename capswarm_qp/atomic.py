@@ -60,3 +60,18 @@ def _sync_folder(folder: Path) -> None:
         pass
     finally:
         os.close(fd)
+
+
+def probe_folder(folder: str | Path) -> None:
+    """Create ``folder`` (and its parents) and check that a file can be written in it, by
+    creating and removing a temporary file.
+
+    Raises:
+        OSError: it cannot be created or written to (a file in the way, no permission, a
+            read-only file system).
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    fd, tmp = _create_temporary(folder / "probe")
+    os.close(fd)
+    os.unlink(tmp)

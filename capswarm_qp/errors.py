@@ -4,6 +4,14 @@
 from __future__ import annotations
 
 
+def one_line(text: str) -> str:
+    """``text`` with every control character (newline, tab, escape, ...) written as its
+    escape sequence, so that a message stays one line whatever a key or value holds."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 class CapswarmError(Exception):
     """Base class of every error raised by capswarm-qp."""
 
@@ -20,7 +28,7 @@ class ScenarioError(CapswarmError, ValueError):
         self.key = key
         self.detail = message
         where = f"{source}: {key}" if key else source
-        super().__init__(f"{where}: {message}")
+        super().__init__(one_line(f"{where}: {message}"))
 
 
 class OptionError(CapswarmError, ValueError):

@@ -329,11 +329,12 @@ def test_unusable_out_folder_fails_before_the_run(scenarios_dir: Path, tmp_path:
     assert "--out" in capsys.readouterr().err
 
 
-def test_bench_size_without_room_is_a_clear_error(capsys: pytest.CaptureFixture[str],
-                                                  tmp_path: Path) -> None:
-    assert main(["bench", "--sizes", "4x400", "--steps", "1", "--out", str(tmp_path),
+def test_bench_size_beyond_the_layout_budget_is_a_clear_error(
+        capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    # 4x400 used to fail for lack of room; the layout now grows (issue 16, item 17)
+    assert main(["bench", "--sizes", "4x100000000", "--steps", "1", "--out", str(tmp_path),
                  "--no-progress"]) == 2
-    assert "size 4x400" in capsys.readouterr().err
+    assert "size 4x100000000" in capsys.readouterr().err
 
 
 def test_non_finite_positions_are_rejected_for_every_size() -> None:

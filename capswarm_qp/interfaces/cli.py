@@ -16,11 +16,13 @@ import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
+from ..atomic import probe_folder
 from ..backends import BACKENDS
 from ..backends.qp.formulations import FORMULATIONS
-from ..errors import CapswarmError, OptionError
+from ..errors import CapswarmError, OptionError, one_line
 from ..interrupts import deferred_signals, exit_code, signal_name, signals_as_interrupts
 from ..scenario.loader import load_scenario
+from ..scenario.names import default_folder
 from ..sim.result import Result
 
 EXIT_INPUT = 2
@@ -68,13 +70,27 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _error(message: str) -> int:
-    print(f"capswarm: error: {message}", file=sys.stderr)
+    print(f"capswarm: error: {one_line(message)}", file=sys.stderr)
     return EXIT_INPUT
 
 
 def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
                   file: object = None, line: str | None = None) -> None:
-    print(f"capswarm: warning: {message}", file=sys.stderr)
+    print(f"capswarm: warning: {one_line(str(message))}", file=sys.stderr)
+
+
+def _output_folder(path: Path, flag: str) -> Path:
+    """Create ``path`` and prove it writable before any work is done.
+
+    Raises:
+        OptionError: naming ``flag`` and the reason.
+    """
+    try:
+        probe_folder(path)
+    except OSError as exc:
+        raise OptionError(f"{flag} {path}: cannot write there ({exc.strerror or exc})"
+                          ) from None
+    return path
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -143,6 +159,7 @@ def _bench(args: argparse.Namespace) -> int:
 
         for s in solvers:  # fail before running anything
             make_chain(QPOptions(solver=s), 1)
+    out = _output_folder(Path(args.out), "--out")  # before the benchmark, not after it
     n_cfg = len(sizes) * (("pinv" in backends) + ("qp" in backends) * len(solvers) * len(forms))
     bar = tqdm(total=n_cfg, disable=args.no_progress, unit="run", leave=False)
 
@@ -155,7 +172,7 @@ def _bench(args: argparse.Namespace) -> int:
                             args.seed, gap=not args.no_gap, progress=progress)
     finally:
         bar.close()
-    paths = write_outputs(results, Path(args.out))
+    paths = write_outputs(results, out)
     print(markdown_table(results))
     print("written: " + ", ".join(str(p) for p in paths))
     return 0
@@ -164,7 +181,7 @@ def _bench(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from ..sim.simulate import SimulationInterrupted, simulate
+    from ..sim.simulate import SimulationInterrupted, run_length, simulate
     from .plots import save_figures
     from .report import format_summary, summarize
 
@@ -181,12 +198,8 @@ def _run(args: argparse.Namespace) -> int:
     from ..sim.controller import Controller
 
     Controller(sc, args.backend, **options)  # bad options fail before anything is written
-    out = Path(args.out) if args.out else Path("runs") / sc.name
-    try:  # fail on an unusable output folder before the run, not after it
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OptionError(f"--out {out}: cannot create the output folder ({exc.strerror})"
-                          ) from None
+    run_length(sc, args.duration, args.dt)  # and so do the run's length and size
+    out = _output_folder(Path(args.out) if args.out else default_folder(sc.name), "--out")
     bar = tqdm(total=1, disable=args.no_progress, unit="step", desc=sc.name, leave=False)
 
     def progress(done: int, total: int) -> None:

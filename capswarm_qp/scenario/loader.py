@@ -35,6 +35,7 @@ from ..settings import (
 )
 from .checks import check_geometry, warn_degenerate
 from .layout import random_document
+from .names import name_problem, safe_name
 from .profile import DesiredProfile
 from .record import Scenario
 
@@ -85,7 +86,10 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
     r.keys(doc, _TOP_KEYS, "")
     if "generate" in doc:
         doc = _generated(r, doc)
-    name = r.string(doc, "name", "", Path(source).stem)
+    name = r.string(doc, "name", "", safe_name(Path(source).stem))
+    why = name_problem(name)
+    if why is not None:
+        raise r.fail("name", why)
     description = r.string(doc, "description", "", "")
     sim = r.group(doc, SimSettings)
     ctrl = r.group(doc, ControllerSettings)

@@ -76,20 +76,8 @@ def simulate(
         OptionError: invalid options, a duration that is not a whole number of steps dt,
             a run too large to allocate.
     """
-    check_scenario(scenario)
-    dt, duration = _time_grid(scenario, duration, dt)
-    ratio = duration / dt
+    dt, duration, steps = run_length(scenario, duration, dt)
     n, m = scenario.n_units, scenario.n_objectives
-    # positions, velocities, coverage, desired and diagnostics are allocated up front
-    need = (ratio + 1) * (8 * (6 * n + 2 * m) + 64)
-    if not math.isfinite(ratio) or need > MAX_RESULT_BYTES:
-        raise OptionError(f"duration / dt = {ratio:.3g} steps would need "
-                          f"{need / 1e9:.3g} GB of result arrays (limit "
-                          f"{MAX_RESULT_BYTES / 1e9:g} GB): shorten the run or enlarge dt")
-    try:
-        steps = step_count(duration, dt)
-    except SettingError as exc:
-        raise OptionError(f"duration {duration:g} s with dt {dt:g} s: {exc.message}") from None
     ctrl = Controller(scenario, backend, **options)
 
     t = dt * np.arange(steps + 1)
@@ -129,6 +117,32 @@ def simulate(
     if signum is not None:
         raise SimulationInterrupted(result, signum)
     return result
+
+
+def run_length(scenario: Scenario, duration: Any = None, dt: Any = None
+               ) -> tuple[float, float, int]:
+    """The run's dt [s], duration [s] and number of steps, checked before anything runs:
+    the overrides (finite numbers > 0) or the scenario's values, a whole number of steps,
+    result arrays within :data:`MAX_RESULT_BYTES`.
+
+    Raises:
+        OptionError: naming the value at fault.
+    """
+    check_scenario(scenario)
+    dt, duration = _time_grid(scenario, duration, dt)
+    ratio = duration / dt
+    n, m = scenario.n_units, scenario.n_objectives
+    # positions, velocities, coverage, desired and diagnostics are allocated up front
+    need = (ratio + 1) * (8 * (6 * n + 2 * m) + 64)
+    if not math.isfinite(ratio) or need > MAX_RESULT_BYTES:
+        raise OptionError(f"duration / dt = {ratio:.3g} steps would need "
+                          f"{need / 1e9:.3g} GB of result arrays (limit "
+                          f"{MAX_RESULT_BYTES / 1e9:g} GB): shorten the run or enlarge dt")
+    try:
+        steps = step_count(duration, dt)
+    except SettingError as exc:
+        raise OptionError(f"duration {duration:g} s with dt {dt:g} s: {exc.message}") from None
+    return dt, duration, steps
 
 
 def _time_grid(scenario: Scenario, duration: Any, dt: Any) -> tuple[float, float]:
