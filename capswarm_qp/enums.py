@@ -33,7 +33,11 @@ class Stage(StrEnum):
     STAGE2 = "stage2"  #: strict, J x = task held
     STAGE1_2 = "stage1+2"  #: strict, least task residual first, then the secondary terms
     WEIGHTED = "weighted"  #: the weighted formulation
-    FALLBACK_PINV = "fallback_pinv"  #: every solver failed: the paper's law
+    FALLBACK_PINV = "fallback_pinv"  #: every solver failed: the paper's law (met the rows)
+    #: every solver failed: the paper's law scaled down per group of linked units until
+    #: it meets the distance rows (``backends/qp/row_fallback.py``)
+    FALLBACK_SCALED = "fallback_scaled"
+    FALLBACK_STOP = "fallback_stop"  #: every solver failed and the scaled law did not check
 
     @property
     def code(self) -> int:

@@ -11,8 +11,10 @@ Per step:
    its scope), fails, or answers; every answer is checked by :func:`.residuals.check`
    (strict: when J x = task cannot be met, stage 1 finds the least task residual the
    limits allow and stage 2 runs again on the set of best-residual commands);
-3. when the chain has nothing left: the paper's law with the radial clip
-   (``stage = fallback_pinv``).
+3. when the chain has nothing left: the paper's law with the radial clip, kept on the
+   distance rows (:mod:`.row_fallback`): as it is when it meets them
+   (``stage = fallback_pinv``), else scaled down per group of linked units
+   (``fallback_scaled``), zero velocity as the last resort (``fallback_stop``).
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from .closed_form import meets_constraints
 from .formulations import FORMULATIONS, QPFormulation
 from .program import Program
 from .residuals import QPSolution, check
+from .row_fallback import keep_rows
 from .solvers import Declined, SolverAdapter, make_chain
 
 
@@ -149,10 +152,25 @@ class QPBackend:
 
     def _fallback(self, problem: StepProblem, sol: StepSolution, rows: DistanceRows
                   ) -> StepSolution:
-        """Every solver of the chain failed: the paper's law with the radial clip."""
+        """Every solver of the chain failed: the paper's law with the radial clip, kept on
+        the distance rows (:func:`.row_fallback.keep_rows`)."""
         fb = solve_pinv(problem, self.settings)
+        kept = keep_rows(fb.qdot, rows)
+        fb.qdot = kept.qdot
         fb.events = sol.events + ["fallback: pinv law with radial clip"]
-        fb.stage, fb.solver, fb.rows = Stage.FALLBACK_PINV, "pinv", rows.count
+        fb.stage = Stage.FALLBACK_PINV
+        if kept.stopped:
+            fb.stage = Stage.FALLBACK_STOP
+            fb.events.append("fallback: the scaled command failed its check: zero velocity")
+        elif kept.scaled:
+            fb.stage = Stage.FALLBACK_SCALED
+            fb.events.append(f"fallback: {kept.scaled} units slowed down to meet the "
+                             f"distance rows")
+        if kept.stopped or kept.scaled:
+            fb.task_residual = float(np.linalg.norm(problem.J @ fb.qdot.reshape(-1)
+                                                    - problem.task))
+        fb.relaxed, fb.max_relaxation = kept.unmet, kept.shortfall
+        fb.solver, fb.rows = "pinv", rows.count
         fb.fallbacks = len(self.chain) + 1
         fb.status = Status.FALLBACK if fb.status == Status.OK else Status.FALLBACK_NONFINITE
         self._last = None
