@@ -229,26 +229,10 @@ class SimSettings(SettingsGroup):
     duration: float = setting(60.0, "s", "length of a run", low=0.0, low_open=True)
 
     def cross_check(self, prefix: str = "") -> None:
+        """A run is a whole number of steps (:func:`step_count`)."""
+        from .timegrid import step_count
+
         step_count(self.duration, self.dt, prefix)
-
-
-def step_count(duration: float, dt: float, prefix: str = "") -> int:
-    """Steps of a run, ``duration / dt``: a whole number >= 1 (to 1e-9 relative), so that
-    a run ends exactly at its duration.
-
-    Raises:
-        SettingError: on key ``prefix + "duration"`` otherwise.
-    """
-    ratio = duration / dt
-    steps = round(ratio) if math.isfinite(ratio) else 0
-    if steps < 1:
-        raise SettingError(prefix + "duration", f"must be at least one step dt = {dt:g} s, "
-                                                f"got {duration:g} s")
-    if abs(ratio - steps) > 1e-9 * ratio:
-        raise SettingError(prefix + "duration", f"must be a whole number of steps dt = "
-                                                f"{dt:g} s, got {duration:g} s ({ratio:.6g} "
-                                                f"steps; nearest: {steps * dt:g} s)")
-    return int(steps)
 
 
 @dataclass(frozen=True)
@@ -354,7 +338,7 @@ class QPOptions(SettingsGroup):
 
     formulation: str = setting(Formulation.STRICT.value, "", "strict (lexicographic) or "
                                "weighted", choices=_formulation_names, in_file=False)
-    solver: str = setting("clarabel", "", "first solver of the chain (see 'capswarm "
+    solver: str = setting("dual-newton", "", "first solver of the chain (see 'capswarm "
                           "solvers')", in_file=False)
     distance_constraints: bool = setting(True, "", "add the distance rows", in_file=False)
     facets: int = setting(32, "-", "facets of the inscribed speed polytope (QP-only "

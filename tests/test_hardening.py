@@ -181,8 +181,10 @@ def test_property_strict_qp_equals_pinv_when_nothing_active(seed: int, n: int, m
     prob = StepBuilder(sc, distance_rows=True).build(P, 0.0)
     prob.u = rng.normal(size=(n, 3))
     ref = solve_pinv(prob, sc.controller)
-    sol = cq.Controller(sc, backend="qp", closed_form_shortcut=False).solve(prob)
-    assert sol.solver == "clarabel" and np.abs(sol.qdot - ref.qdot).max() <= 1e-7
+    for solver in ("dual-newton", "clarabel"):  # the default, and the solver behind it
+        sol = cq.Controller(sc, backend="qp", solver=solver,
+                            closed_form_shortcut=False).solve(prob)
+        assert sol.solver == solver and np.abs(sol.qdot - ref.qdot).max() <= 1e-7
 
 
 @PROPS
@@ -298,7 +300,7 @@ def test_option_overrides_follow_the_loader_rules(scenarios_dir: Path,
 
 @pytest.mark.parametrize(("opts", "match"), [
     ({"solver": "daqp", "time_limit": 0.1}, "time_limit"),
-    ({"solver": "dual-newton", "tolerance": 1e-8}, "tolerance"),
+    ({"solver": "dual-newton", "tolerance": 1e-13}, "tolerance"),
 ])
 def test_options_a_solver_cannot_honour_are_refused(scenarios_dir: Path, opts: dict[str, object],
                                                    match: str) -> None:

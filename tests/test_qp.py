@@ -64,9 +64,10 @@ def test_weighted_equals_its_closed_form(free_family: Family) -> None:
         w = 1e4
         J, task, u = prob.J, prob.task, prob.u.reshape(-1)
         ref = np.linalg.solve(np.eye(J.shape[1]) + w * J.T @ J, u + w * J.T @ task)
-        sol = qp_solve(sc, prob, formulation="weighted", weight=w)
-        assert sol.stage == "weighted" and sol.solver == "clarabel"
-        worst = max(worst, float(np.abs(sol.qdot.reshape(-1) - ref).max()))
+        for solver in ("dual-newton", "clarabel"):  # the default and the solver behind it
+            sol = qp_solve(sc, prob, formulation="weighted", weight=w, solver=solver)
+            assert sol.stage == "weighted" and sol.solver == solver
+            worst = max(worst, float(np.abs(sol.qdot.reshape(-1) - ref).max()))
     assert worst <= 1e-7
 
 

@@ -36,7 +36,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", help="scenario TOML file")
     run.add_argument("--backend", default="pinv", choices=list(BACKENDS), help="default: pinv")
     run.add_argument("--solver", default=None,
-                     help="qp backend: clarabel (default), cvxpy, or a qpsolvers solver "
+                     help="qp backend: dual-newton (default, clarabel behind it), clarabel, "
+                          "cvxpy, or a qpsolvers solver "
                           "(osqp, daqp, ...); see 'capswarm solvers'")
     run.add_argument("--formulation", default=None, choices=list(FORMULATIONS),
                      help="qp backend: default strict")
@@ -54,7 +55,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--sizes", default="4x2,20x4,100x10,500x20,1000x50",
                    help="comma-separated NxM (units x objectives)")
     b.add_argument("--backends", default="pinv,qp", help="comma-separated: pinv, qp")
-    b.add_argument("--solvers", default="clarabel",
+    b.add_argument("--solvers", default="dual-newton",
                    help="comma-separated qp solvers (see 'capswarm solvers')")
     b.add_argument("--formulations", default="strict", help="comma-separated: strict, weighted")
     b.add_argument("--steps", type=int, default=50, help="measured steps per run")

@@ -15,7 +15,8 @@ from ..backends.solution import DIAGNOSTIC_FIELDS
 from ..errors import CapswarmError, OptionError
 from ..interrupts import deferred_signals, signal_name, stop_requests
 from ..scenario.record import Scenario
-from ..settings import SettingError, step_count
+from ..settings import SettingError
+from ..timegrid import step_count
 from ..values import real_number
 from .controller import Controller, check_scenario
 from .result import Result

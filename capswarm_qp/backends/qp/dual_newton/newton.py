@@ -26,6 +26,7 @@ is ~1e-9). A small relative ridge keeps J D J^T invertible when many units are c
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,6 +73,7 @@ def solve_dual_newton(
     max_iter: int = 60,
     ridge: float = 1e-12,
     weighted_rows: int | None = None,
+    deadline: float | None = None,
 ) -> DualNewtonResult:
     """Semismooth Newton on the dual of the strict (``weight=None``) or weighted step.
 
@@ -87,6 +89,8 @@ def solve_dual_newton(
         ridge: Relative ridge added to J D J^T (times its trace / m) when units are clipped.
         weighted_rows: With ``weight``, only the first this many rows carry the weight (the
             task rows); the others are hard equalities (active distance rows). Default: all.
+        deadline: ``time.perf_counter()`` value after which no further Newton step is
+            taken (the answer is then not converged).
     """
     m = J.shape[0]
     u3 = np.asarray(u, dtype=float).reshape(-1, 3)
@@ -109,7 +113,7 @@ def solve_dual_newton(
     it = 0
     while it < max_iter:
         gnorm = float(np.abs(g).max(initial=0.0))
-        if gnorm <= scale:
+        if gnorm <= scale or (deadline is not None and time.perf_counter() > deadline):
             break
         # generalised Hessian (negated): (1/2) J D J^T + reg I
         c = r / np.maximum(ny, r)

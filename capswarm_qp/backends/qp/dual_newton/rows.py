@@ -46,6 +46,7 @@ def solve_dual_newton_rows(
     weight: float | None = None,
     max_outer: int = 25,
     tol: float = 1e-10,
+    deadline: float | None = None,
 ) -> RowsResult:
     """The same projection with hard distance rows ``normal . (x_i - x_j) >= bound``.
 
@@ -53,7 +54,8 @@ def solve_dual_newton_rows(
     to J as equalities; a row violated by the answer joins the active set, an active row
     whose multiplier has the wrong sign (nu > 0 in lam^T (G x - b), i.e. the row pulls
     instead of pushes) leaves it, one at a time. Stops when no row is violated and every
-    active multiplier is <= 0 (the KKT conditions of the inequality problem).
+    active multiplier is <= 0 (the KKT conditions of the inequality problem). Past
+    ``deadline`` (``time.perf_counter()``) the inner solve stops unconverged.
     """
     m = J.shape[0]
     n = r.shape[0]
@@ -72,7 +74,8 @@ def solve_dual_newton_rows(
             prev = last.lam
             warm = np.concatenate([prev[:m], np.zeros(active.size)])
         res = solve_dual_newton(JA, tA, u, r, lam0=warm, weight=weight,
-                                weighted_rows=m if weight is not None else None)
+                                weighted_rows=m if weight is not None else None,
+                                deadline=deadline)
         last = res
         if not res.converged or res.infeasible:
             return RowsResult(res, active, outer, False)

@@ -84,9 +84,12 @@ def make_chain(opts: QPOptions, n: int) -> list[SolverAdapter]:
             supported = ", ".join(k for k, c in SOLVERS.items() if c.time_limit)
             raise OptionError(f"option 'time_limit' is not supported by solver {cls.name!r} "
                               f"(supported: {supported})")
-        if opts.tolerance != QPOptions.tolerance and not cls.settable_tolerance:
-            raise OptionError(f"option 'tolerance' cannot be set for solver {cls.name!r} "
-                              f"(it uses its own fixed tolerances)")
+        reached = cls.reached_tolerance
+        if (opts.tolerance != QPOptions.tolerance and not cls.settable_tolerance
+                and (reached is None or opts.tolerance < reached)):
+            floor = f" tighter than {reached:g}" if reached is not None else ""
+            raise OptionError(f"option 'tolerance' cannot be set{floor} for solver "
+                              f"{cls.name!r} (it uses its own fixed tolerances)")
     return [cls(opts, n) for cls in classes]
 
 

@@ -52,6 +52,9 @@ class SolverAdapter(ABC):
     time_limit: ClassVar[bool] = False
     #: Whether ``tolerance`` is passed to the solver (False: its own fixed tolerances).
     settable_tolerance: ClassVar[bool] = True
+    #: For a fixed-tolerance solver, the relative residual it always reaches: a requested
+    #: tolerance at least this large is met as is (None: unknown, every request refused).
+    reached_tolerance: ClassVar[float | None] = None
     #: Whether the previous step's answer is used as a warm start.
     warm_start: ClassVar[bool] = False
     #: Whether the data of an unchanged pattern is updated in place between steps.

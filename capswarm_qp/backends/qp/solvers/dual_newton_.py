@@ -9,6 +9,7 @@ task the limits cannot meet (detected from the diverging multipliers).
 
 from __future__ import annotations
 
+import time
 from typing import ClassVar
 
 import numpy as np
@@ -30,6 +31,8 @@ class DualNewtonAdapter(SolverAdapter):
     module: ClassVar[str] = "numpy"
     exact_cones: ClassVar[bool] = True
     settable_tolerance: ClassVar[bool] = False  # stops at |grad| <= 1e-12 (relative)
+    reached_tolerance: ClassVar[float | None] = 1e-12
+    time_limit: ClassVar[bool] = True  # checked before every Newton step
     warm_start: ClassVar[bool] = True
     inside_balls: ClassVar[bool] = True
     kinds: ClassVar[frozenset[ProgramKind]] = frozenset({ProgramKind.STAGE2,
@@ -64,14 +67,17 @@ class DualNewtonAdapter(SolverAdapter):
     def solve(self, prog: Program, x0: NDArray[np.float64] | None) -> QPSolution:
         weight = prog.weight
         events: list[str] = []
+        limit = self.opts.time_limit
+        deadline = None if limit is None else time.perf_counter() + limit
         try:
             res: DualNewtonResult
             if prog.rows.count:
                 rr = solve_dual_newton_rows(prog.J, prog.task, prog.u, prog.vmax, prog.rows,
-                                            lam0=self._lam, weight=weight)
+                                            lam0=self._lam, weight=weight, deadline=deadline)
                 res = rr.result
                 if not rr.converged:
                     self._lam = None
+                    _check_deadline(deadline, limit)
                     raise Declined(f"active set on {prog.rows.count} rows did not settle in "
                                    f"{rr.outer} rounds")
                 events.append(f"dual-newton: {rr.active.size} of {prog.rows.count} rows "
@@ -79,7 +85,7 @@ class DualNewtonAdapter(SolverAdapter):
                 res.lam = res.lam[: prog.J.shape[0]]
             else:
                 res = solve_dual_newton(prog.J, prog.task, prog.u, prog.vmax,
-                                        lam0=self._lam, weight=weight)
+                                        lam0=self._lam, weight=weight, deadline=deadline)
         except SolveFailure:
             raise
         except Exception as exc:  # never let a numerical failure escape the step
@@ -90,8 +96,15 @@ class DualNewtonAdapter(SolverAdapter):
             raise Declined(f"task unattainable under the limits after {res.iterations} steps")
         if not (res.converged and np.all(np.isfinite(res.x))):
             self._lam = None
+            _check_deadline(deadline, limit)
             raise SolveFailure(f"no convergence after {res.iterations} steps")
         self._lam = res.lam
         x = res.x.reshape(-1)
         z = x if prog.ne == 0 else np.concatenate([x, prog.J @ x - prog.task])
         return QPSolution(z, self.name, iterations=res.iterations, events=events)
+
+
+def _check_deadline(deadline: float | None, limit: float | None) -> None:
+    """Raise SolveFailure when an unconverged answer is due to the time limit."""
+    if deadline is not None and time.perf_counter() > deadline:
+        raise SolveFailure(f"time limit of {limit:g} s reached")
