@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import os
 import secrets
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
@@ -18,10 +19,11 @@ _FLAGS = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0) | get
     os, "O_CLOEXEC", 0)
 
 
-def _create_temporary(path: Path) -> tuple[int, Path]:
-    """A new, empty temporary file beside ``path``: its descriptor and name."""
+def _create_temporary(path: Path, suffix: str = "") -> tuple[int, Path]:
+    """A new, empty temporary file beside ``path`` (name ending in ``.tmp`` + ``suffix``):
+    its descriptor and name."""
     while True:
-        tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp"
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp{suffix}"
         try:
             return os.open(tmp, _FLAGS, 0o666), tmp  # the kernel applies the umask
         except FileExistsError:  # pragma: no cover - 48 random bits collided
@@ -37,6 +39,28 @@ def write_atomic(path: str | Path, writer: Callable[[IO[Any]], object], binary: 
         with os.fdopen(fd, "wb" if binary else "w") as fh:
             writer(fh)
             fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    _sync_folder(path.parent)
+
+
+@contextmanager
+def replaced_atomically(path: str | Path) -> Iterator[Path]:
+    """For writers that want a file name (``savefig``, matplotlib's movie writers): yield
+    an empty temporary file beside ``path`` with the same suffix, then rename it to
+    ``path``; on any exception the temporary file is removed and ``path`` untouched."""
+    path = Path(path)
+    fd, tmp = _create_temporary(path, path.suffix)
+    os.close(fd)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:

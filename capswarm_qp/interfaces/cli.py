@@ -48,6 +48,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, default=None, help="override [sim].duration [s]")
     run.add_argument("--dt", type=float, default=None, help="override [sim].dt [s]")
     run.add_argument("--no-figures", action="store_true", help="do not write the figures")
+    run.add_argument("--animate", nargs="?", const="animation.gif", default=None,
+                     metavar="FILE", help="also write an animation (.gif, or .mp4 with "
+                     "ffmpeg); a bare name goes into the output folder (default: "
+                     "animation.gif)")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     sub.add_parser("solvers", help="list the solvers usable with --backend qp")
     sub.add_parser("settings", help="print every setting: default, unit, bounds, meaning")
@@ -201,6 +205,7 @@ def _run(args: argparse.Namespace) -> int:
     Controller(sc, args.backend, **options)  # bad options fail before anything is written
     run_length(sc, args.duration, args.dt)  # and so do the run's length and size
     out = _output_folder(Path(args.out) if args.out else default_folder(sc.name), "--out")
+    movie = _animation_target(args.animate, out)
     bar = tqdm(total=1, disable=args.no_progress, unit="step", desc=sc.name, leave=False)
 
     def progress(done: int, total: int) -> None:
@@ -228,14 +233,31 @@ def _run(args: argparse.Namespace) -> int:
         return exit_code(late)
     try:
         figures = [] if args.no_figures else save_figures(result, sc, out)
+        if movie is not None:
+            figures.append(result.animate(movie, sc))
     except OSError as exc:
         raise OptionError(f"--out {out}: cannot write the figures ({exc.strerror})") from None
     print(f"{sc.name}: {result.n_steps} steps of {result.meta['dt']} s with backend "
           f"{args.backend}")
     print(format_summary(summarize(result, sc)))
     print(f"\nresult written to {out}/ (result.npz, meta.json"
-          + (", " + ", ".join(p.name for p in figures) if figures else "") + ")")
+          + (", " + ", ".join(str(p.relative_to(out)) if p.parent == out else str(p)
+                              for p in figures) if figures else "") + ")")
     return 0
+
+
+def _animation_target(value: str | None, out: Path) -> Path | None:
+    """Where ``--animate`` writes (checked before the run): a bare name in ``out``."""
+    if value is None:
+        return None
+    from .animation import check_target
+
+    path = Path(value)
+    path = out / path if path.parent == Path(".") else path
+    check_target(path)
+    if path.parent != out:
+        _output_folder(path.parent, "--animate")
+    return path
 
 
 def _save(result: Result, out: Path) -> int | None:

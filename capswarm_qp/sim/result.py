@@ -14,9 +14,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..atomic import write_atomic
+from ..errors import ResultError, ScenarioError
 from ..geometry.neighbours import min_pair_distance
 from ..geometry.obstacles import Obstacles
 from ..geometry.shadows import line_of_sight
+from ..scenario.record import Scenario
 from .result_files import ARRAYS, FORMAT, META_MEMBER, load_result
 
 _ARRAYS = ARRAYS
@@ -83,6 +85,33 @@ class Result:
                 are not regular files.
         """
         return load_result(cls, Path(directory))
+
+    def scenario(self) -> Scenario:
+        """The run's scenario, rebuilt from the metadata (``meta["scenario"]``).
+
+        Raises:
+            ResultError: the metadata holds no valid scenario.
+        """
+        from ..scenario.loader import scenario_from_dict
+
+        doc = self.meta.get("scenario")
+        if not isinstance(doc, dict):
+            raise ResultError("the result's metadata holds no scenario")
+        try:
+            return scenario_from_dict(doc, source="<result metadata>")
+        except ScenarioError as exc:
+            raise ResultError(f"the result's scenario is invalid: {exc}") from None
+
+    def animate(self, path: str | Path, scenario: Scenario | None = None, **options: Any
+                ) -> Path:
+        """Write a GIF or MP4 of the swarm beside the coverage bars (by the suffix of
+        ``path``); ``scenario`` defaults to :meth:`scenario`. ``options``: ``view``
+        (``"top"`` or ``"3d"``), ``frames``, ``fps``, ``trail`` [s], ``dpi`` (see
+        :func:`capswarm_qp.interfaces.animation.animate`)."""
+        from ..interfaces.animation import animate
+
+        return animate(self, scenario if scenario is not None else self.scenario(), path,
+                       **options)
 
     # ------------------------------------------------------------------ summaries
     def settling_time(self, tolerance: float = 0.02) -> NDArray[np.float64]:
