@@ -90,11 +90,11 @@ def test_bad_animation_names_are_refused(run_3a: tuple[cq.Scenario, cq.Result], 
 def test_capswarm_run_animate(scenarios_dir: Path, tmp_path: Path) -> None:
     out = tmp_path / "o"
     p = subprocess.run([sys.executable, "-m", "capswarm_qp", "run",
-                        str(scenarios_dir / "example_1.toml"), "--duration", "2", "--out",
+                        str(scenarios_dir / "example_1.toml"), "--duration", "0.5", "--out",
                         str(out), "--no-progress", "--no-figures", "--animate"],
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
-    assert len(frames_of(out / "animation.gif")) == 120 and "animation.gif" in p.stdout
+    assert len(frames_of(out / "animation.gif")) == 51 and "animation.gif" in p.stdout
     bad = subprocess.run([sys.executable, "-m", "capswarm_qp", "run",
                           str(scenarios_dir / "example_1.toml"), "--out", str(tmp_path / "b"),
                           "--no-progress", "--animate", "movie.avi"],

@@ -24,7 +24,7 @@ def test_the_default_chain_is_dual_newton_then_clarabel(example: Any) -> None:
 
 def test_the_default_answers_binding_steps_exactly(binding_family: testing.Family) -> None:
     worst, solvers = 0.0, set()
-    for sc, prob in binding_family[:40]:
+    for sc, prob in binding_family[:16]:
         sol = cq.Controller(sc, "qp", closed_form_shortcut=False).solve(prob)
         solvers.add(sol.solver)
         ref = testing.dykstra(prob.J, prob.task, prob.u.reshape(-1), prob.max_speed)

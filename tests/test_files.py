@@ -85,6 +85,7 @@ def umask(request: pytest.FixtureRequest) -> Iterator[int]:
     os.umask(old)
 
 
+@pytest.mark.filterwarnings("ignore:No artists with labels")  # an empty benchmark's legend
 def test_written_files_follow_the_umask(runs: tuple[cq.Scenario, cq.Result, cq.Result],
                                         tmp_path: Path, umask: int) -> None:
     sc, res, _ = runs

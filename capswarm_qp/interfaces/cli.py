@@ -15,6 +15,7 @@ import sys
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from ..atomic import probe_folder
 from ..backends import BACKENDS
@@ -217,15 +218,17 @@ def _run(args: argparse.Namespace) -> int:
         result = simulate(sc, args.backend, duration=args.duration, dt=args.dt,
                           progress=progress, **options)
     except SimulationInterrupted as exc:
-        bar.close()
-        _save(exc.result, out)  # a second Ctrl-C meanwhile is held back
+        # saved first: closing the bar can fail on a closed terminal (SIGHUP); a second
+        # Ctrl-C during the save is held back
+        _save(exc.result, out)
         what = "result" if exc.result.meta.get("complete") else "partial result"
-        print(f"capswarm: interrupted by {signal_name(exc.signum)} at t = "
-              f"{exc.result.t[-1]:.3f} s; {what} ({exc.result.n_steps} steps) saved to {out}",
-              file=sys.stderr)
+        _quietly(bar.close)
+        _quietly(print, f"capswarm: interrupted by {signal_name(exc.signum)} at t = "
+                 f"{exc.result.t[-1]:.3f} s; {what} ({exc.result.n_steps} steps) saved to "
+                 f"{out}", file=sys.stderr)
         return exit_code(exc.signum)
     finally:
-        bar.close()
+        _quietly(bar.close)
     late = _save(result, out)
     if late is not None:
         print(f"capswarm: interrupted by {signal_name(late)}; result saved to {out}, "
@@ -258,6 +261,14 @@ def _animation_target(value: str | None, out: Path) -> Path | None:
     if path.parent != out:
         _output_folder(path.parent, "--animate")
     return path
+
+
+def _quietly(call: Any, *args: Any, **kwargs: Any) -> None:
+    """Call ``call``, ignoring an OS error (output to a terminal that was closed: SIGHUP)."""
+    try:
+        call(*args, **kwargs)
+    except OSError:
+        pass
 
 
 def _save(result: Result, out: Path) -> int | None:
