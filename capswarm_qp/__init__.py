@@ -24,6 +24,7 @@ from .settings import QPOptions
 from .sim import Controller, Result, SimulationInterrupted, simulate
 from .step import StepProblem, build_step
 from .study import sweep
+from .values import real_array
 
 __version__ = "0.2.0"
 
@@ -37,9 +38,7 @@ def coverage(
     """Coverage V ``(P,)`` and Jacobian J ``(P, n, 3)`` (``J[p, i, a] = dV_p / dp_i[a]``)
     of the scenario's task rows (:attr:`Scenario.task_pairs`: the objectives, or the asked
     (objective, modality) pairs) at unit positions ``(n, 3)`` [m]."""
-    p = np.asarray(positions, dtype=float)
-    if p.shape != (scenario.n_units, 3):
-        raise OptionError(f"positions must have shape ({scenario.n_units}, 3), got {p.shape}")
+    p = real_array(positions, (scenario.n_units, 3), "positions")
     ev = scenario.capability_model.evaluate(p, scenario.objective_positions)
     return ev.V, ev.J
 

@@ -183,8 +183,10 @@ def test_property_strict_qp_equals_pinv_when_nothing_active(seed: int, n: int, m
     prob = StepBuilder(sc, distance_rows=True).build(P, 0.0)
     prob.u = rng.normal(size=(n, 3))
     ref = solve_pinv(prob, sc.controller)
-    sol = cq.Controller(sc, backend="qp", closed_form_shortcut=False).solve(prob)
-    assert sol.solver == "clarabel" and np.abs(sol.qdot - ref.qdot).max() <= 1e-7
+    for solver in ("dual-newton", "clarabel"):  # the default, and the solver behind it
+        sol = cq.Controller(sc, backend="qp", solver=solver,
+                            closed_form_shortcut=False).solve(prob)
+        assert sol.solver == solver and np.abs(sol.qdot - ref.qdot).max() <= 1e-7
 
 
 @PROPS
@@ -300,7 +302,7 @@ def test_option_overrides_follow_the_loader_rules(scenarios_dir: Path,
 
 @pytest.mark.parametrize(("opts", "match"), [
     ({"solver": "daqp", "time_limit": 0.1}, "time_limit"),
-    ({"solver": "dual-newton", "tolerance": 1e-8}, "tolerance"),
+    ({"solver": "dual-newton", "tolerance": 1e-13}, "tolerance"),
 ])
 def test_options_a_solver_cannot_honour_are_refused(scenarios_dir: Path, opts: dict[str, object],
                                                    match: str) -> None:
@@ -331,11 +333,12 @@ def test_unusable_out_folder_fails_before_the_run(scenarios_dir: Path, tmp_path:
     assert "--out" in capsys.readouterr().err
 
 
-def test_bench_size_without_room_is_a_clear_error(capsys: pytest.CaptureFixture[str],
-                                                  tmp_path: Path) -> None:
-    assert main(["bench", "--sizes", "4x400", "--steps", "1", "--out", str(tmp_path),
+def test_bench_size_beyond_the_layout_budget_is_a_clear_error(
+        capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    # 4x400 used to fail for lack of room; the layout now grows (issue 16, item 17)
+    assert main(["bench", "--sizes", "4x100000000", "--steps", "1", "--out", str(tmp_path),
                  "--no-progress"]) == 2
-    assert "size 4x400" in capsys.readouterr().err
+    assert "size 4x100000000" in capsys.readouterr().err
 
 
 def test_non_finite_positions_are_rejected_for_every_size() -> None:

@@ -177,10 +177,15 @@ def test_results_figures_and_summary(
     assert len(figure_coverage(again, example("example_1")).get_axes()) == 1
     assert format_summary(summarize(again, example("example_1"))).startswith(
         "objective   final V")
-    # arrays that do not match the modalities of meta.json are refused
-    meta = (tmp_path / "single" / "meta.json")
-    meta.write_text(meta.read_text().replace('"format"', '"modalities": ["a", "b"], "format"'))
-    with pytest.raises(cq.ResultError, match=r"expected \(T\+1, m, 2\)"):
+    # arrays that do not match the modalities of the stored metadata are refused
+    npz = tmp_path / "single" / "result.npz"
+    with np.load(npz) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays["meta_json"] = np.array(str(arrays["meta_json"]).replace(
+        '"format"', '"modalities": ["a", "b"], "format"'))
+    np.savez(npz, **arrays)
+    with pytest.raises(cq.ResultError, match=r"coverage has shape \(51, 2\), expected "
+                                             r"\(T\+1, m, 2\) for the 2 modalities"):
         cq.Result.load(tmp_path / "single")
 
 

@@ -1,23 +1,30 @@
 """Command line: ``capswarm run SCENARIO`` and ``capswarm check SCENARIO``.
 
 Bad input prints one line naming the file and the key, and exits with code 2 (no
-traceback). An interrupted run (Ctrl-C) saves the partial result and exits with 130.
+traceback). A run stopped by Ctrl-C, SIGTERM or SIGHUP saves the partial result (a second
+signal while it is written is held back) and exits with 128 + the signal number (130, 143,
+129).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from ..atomic import probe_folder
 from ..backends import BACKENDS
 from ..backends.qp.formulations import FORMULATIONS
-from ..errors import CapswarmError, OptionError
+from ..errors import CapswarmError, OptionError, one_line
+from ..interrupts import deferred_signals, exit_code, signal_name, signals_as_interrupts
 from ..scenario.loader import load_scenario
+from ..scenario.names import default_folder
+from ..sim.result import Result
 
 EXIT_INPUT = 2
 EXIT_INTERRUPTED = 130
@@ -30,7 +37,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", help="scenario TOML file")
     run.add_argument("--backend", default="pinv", choices=list(BACKENDS), help="default: pinv")
     run.add_argument("--solver", default=None,
-                     help="qp backend: clarabel (default), cvxpy, or a qpsolvers solver "
+                     help="qp backend: dual-newton (default, clarabel behind it), clarabel, "
+                          "cvxpy, or a qpsolvers solver "
                           "(osqp, daqp, ...); see 'capswarm solvers'")
     run.add_argument("--formulation", default=None, choices=list(FORMULATIONS),
                      help="qp backend: default strict")
@@ -41,6 +49,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, default=None, help="override [sim].duration [s]")
     run.add_argument("--dt", type=float, default=None, help="override [sim].dt [s]")
     run.add_argument("--no-figures", action="store_true", help="do not write the figures")
+    run.add_argument("--animate", nargs="?", const="animation.gif", default=None,
+                     metavar="FILE", help="also write an animation (.gif, or .mp4 with "
+                     "ffmpeg); a bare name goes into the output folder (default: "
+                     "animation.gif)")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     sub.add_parser("solvers", help="list the solvers usable with --backend qp")
     sub.add_parser("settings", help="print every setting: default, unit, bounds, meaning")
@@ -48,7 +60,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--sizes", default="4x2,20x4,100x10,500x20,1000x50",
                    help="comma-separated NxM (units x objectives)")
     b.add_argument("--backends", default="pinv,qp", help="comma-separated: pinv, qp")
-    b.add_argument("--solvers", default="clarabel",
+    b.add_argument("--solvers", default="dual-newton",
                    help="comma-separated qp solvers (see 'capswarm solvers')")
     b.add_argument("--formulations", default="strict", help="comma-separated: strict, weighted")
     b.add_argument("--steps", type=int, default=50, help="measured steps per run")
@@ -67,18 +79,42 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _error(message: str) -> int:
-    print(f"capswarm: error: {message}", file=sys.stderr)
+    print(f"capswarm: error: {one_line(message)}", file=sys.stderr)
     return EXIT_INPUT
 
 
 def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
                   file: object = None, line: str | None = None) -> None:
-    print(f"capswarm: warning: {message}", file=sys.stderr)
+    print(f"capswarm: warning: {one_line(str(message))}", file=sys.stderr)
+
+
+def _output_folder(path: Path, flag: str) -> Path:
+    """Create ``path`` and prove it writable before any work is done.
+
+    Raises:
+        OptionError: naming ``flag`` and the reason.
+    """
+    try:
+        probe_folder(path)
+    except OSError as exc:
+        raise OptionError(f"{flag} {path}: cannot write there ({exc.strerror or exc})"
+                          ) from None
+    return path
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     warnings.showwarning = _show_warning  # one line, no source location
+    try:
+        with signals_as_interrupts():  # SIGTERM/SIGHUP unwind like Ctrl-C: no litter
+            return _dispatch(args)
+    except KeyboardInterrupt as exc:
+        signum = getattr(exc, "signum", signal.SIGINT)
+        print(f"capswarm: interrupted by {signal_name(signum)}", file=sys.stderr)
+        return exit_code(signum)
+
+
+def _dispatch(args: argparse.Namespace) -> int:
     try:
         if args.command == "check":
             return _check(args)
@@ -136,6 +172,7 @@ def _bench(args: argparse.Namespace) -> int:
 
         for s in solvers:  # fail before running anything
             make_chain(QPOptions(solver=s), 1)
+    out = _output_folder(Path(args.out), "--out")  # before the benchmark, not after it
     n_cfg = len(sizes) * (("pinv" in backends) + ("qp" in backends) * len(solvers) * len(forms))
     bar = tqdm(total=n_cfg, disable=args.no_progress, unit="run", leave=False)
 
@@ -148,7 +185,7 @@ def _bench(args: argparse.Namespace) -> int:
                             args.seed, gap=not args.no_gap, progress=progress)
     finally:
         bar.close()
-    paths = write_outputs(results, Path(args.out))
+    paths = write_outputs(results, out)
     print(markdown_table(results))
     print("written: " + ", ".join(str(p) for p in paths))
     return 0
@@ -157,7 +194,7 @@ def _bench(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from ..sim.simulate import SimulationInterrupted, simulate
+    from ..sim.simulate import SimulationInterrupted, run_length, simulate
     from .plots import save_figures
     from .report import format_summary, summarize
 
@@ -174,12 +211,9 @@ def _run(args: argparse.Namespace) -> int:
     from ..sim.controller import Controller
 
     Controller(sc, args.backend, **options)  # bad options fail before anything is written
-    out = Path(args.out) if args.out else Path("runs") / sc.name
-    try:  # fail on an unusable output folder before the run, not after it
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OptionError(f"--out {out}: cannot create the output folder ({exc.strerror})"
-                          ) from None
+    run_length(sc, args.duration, args.dt)  # and so do the run's length and size
+    out = _output_folder(Path(args.out) if args.out else default_folder(sc.name), "--out")
+    movie = _animation_target(args.animate, out)
     bar = tqdm(total=1, disable=args.no_progress, unit="step", desc=sc.name, leave=False)
 
     def progress(done: int, total: int) -> None:
@@ -191,24 +225,68 @@ def _run(args: argparse.Namespace) -> int:
         result = simulate(sc, args.backend, duration=args.duration, dt=args.dt,
                           progress=progress, **options)
     except SimulationInterrupted as exc:
-        bar.close()
-        exc.result.save(out)
-        print(f"capswarm: interrupted at t = {exc.result.t[-1]:.3f} s; partial result "
-              f"({exc.result.n_steps} steps) saved to {out}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        # saved first: closing the bar can fail on a closed terminal (SIGHUP); a second
+        # Ctrl-C during the save is held back
+        _save(exc.result, out)
+        what = "result" if exc.result.meta.get("complete") else "partial result"
+        _quietly(bar.close)
+        _quietly(print, f"capswarm: interrupted by {signal_name(exc.signum)} at t = "
+                 f"{exc.result.t[-1]:.3f} s; {what} ({exc.result.n_steps} steps) saved to "
+                 f"{out}", file=sys.stderr)
+        return exit_code(exc.signum)
     finally:
-        bar.close()
+        _quietly(bar.close)
+    late = _save(result, out)
+    if late is not None:
+        print(f"capswarm: interrupted by {signal_name(late)}; result saved to {out}, "
+              f"figures not written", file=sys.stderr)
+        return exit_code(late)
     try:
-        result.save(out)
         figures = [] if args.no_figures else save_figures(result, sc, out)
+        if movie is not None:
+            figures.append(result.animate(movie, sc))
     except OSError as exc:
-        raise OptionError(f"--out {out}: cannot write the result ({exc.strerror})") from None
+        raise OptionError(f"--out {out}: cannot write the figures ({exc.strerror})") from None
     print(f"{sc.name}: {result.n_steps} steps of {result.meta['dt']} s with backend "
           f"{args.backend}")
     print(format_summary(summarize(result, sc)))
     print(f"\nresult written to {out}/ (result.npz, meta.json"
-          + (", " + ", ".join(p.name for p in figures) if figures else "") + ")")
+          + (", " + ", ".join(str(p.relative_to(out)) if p.parent == out else str(p)
+                              for p in figures) if figures else "") + ")")
     return 0
+
+
+def _animation_target(value: str | None, out: Path) -> Path | None:
+    """Where ``--animate`` writes (checked before the run): a bare name in ``out``."""
+    if value is None:
+        return None
+    from .animation import check_target
+
+    path = Path(value)
+    path = out / path if path.parent == Path(".") else path
+    check_target(path)
+    if path.parent != out:
+        _output_folder(path.parent, "--animate")
+    return path
+
+
+def _quietly(call: Any, *args: Any, **kwargs: Any) -> None:
+    """Call ``call``, ignoring an OS error (output to a terminal that was closed: SIGHUP)."""
+    try:
+        call(*args, **kwargs)
+    except OSError:
+        pass
+
+
+def _save(result: Result, out: Path) -> int | None:
+    """Save ``result`` with stop signals held back; the signal that arrived meanwhile."""
+    with deferred_signals() as late:
+        try:
+            result.save(out)
+        except OSError as exc:
+            raise OptionError(f"--out {out}: cannot write the result ({exc.strerror})"
+                              ) from None
+    return late.signum
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -21,6 +21,12 @@ class SimSettings(SettingsGroup):
                         low=0.0, low_open=True)
     duration: float = setting(60.0, "s", "length of a run", low=0.0, low_open=True)
 
+    def cross_check(self, prefix: str = "") -> None:
+        """A run is a whole number of steps (:func:`~capswarm_qp.timegrid.step_count`)."""
+        from ..timegrid import step_count
+
+        step_count(self.duration, self.dt, prefix)
+
 
 @dataclass(frozen=True)
 class ControllerSettings(SettingsGroup):

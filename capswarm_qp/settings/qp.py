@@ -20,7 +20,7 @@ class QPOptions(SettingsGroup):
 
     formulation: str = setting(Formulation.STRICT.value, "", "strict (lexicographic) or "
                                "weighted", choices=_formulation_names, in_file=False)
-    solver: str = setting("clarabel", "", "first solver of the chain (see 'capswarm "
+    solver: str = setting("dual-newton", "", "first solver of the chain (see 'capswarm "
                           "solvers')", in_file=False)
     distance_constraints: bool = setting(True, "", "add the distance rows", in_file=False)
     facets: int = setting(32, "-", "facets of the inscribed speed polytope (QP-only "

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import types
 import typing
 from collections.abc import Callable, Iterator
@@ -132,9 +133,10 @@ def check_value(spec: Spec, kind: Any, value: Any, key: str) -> Any:
                 isinstance(v, str) for v in value):
             raise SettingError(key, f"expected a list of names, got {value!r}")
         return tuple(value)
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if isinstance(value, bool) or type(value).__name__ == "bool_" or not isinstance(
+            value, numbers.Real):
         raise SettingError(key, f"expected a number, got {kind_name(value)} {value!r}")
-    if (kind is int or spec.integer) and not isinstance(value, int):
+    if (kind is int or spec.integer) and not isinstance(value, numbers.Integral):
         raise SettingError(key, f"expected an integer, got {value!r}")
     try:
         number = float(value)
@@ -150,7 +152,7 @@ def check_value(spec: Spec, kind: Any, value: Any, key: str) -> Any:
     if hi is not None and (number >= hi if spec.high_open else number > hi):
         raise SettingError(key, f"must be {'<' if spec.high_open else '<='} {_num(hi)}, "
                                 f"got {_num(number)}")
-    return int(value) if kind is int else number
+    return int(typing.cast(int, value)) if kind is int else number
 
 
 class SettingsGroup:

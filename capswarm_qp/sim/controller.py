@@ -15,6 +15,7 @@ from ..settings import ControllerSettings, SettingError, SettingsGroup
 from ..step.builder import StepBuilder
 from ..step.plant_model import PlantModel
 from ..step.problem import StepProblem
+from ..values import describe
 
 
 def split_options(backend: str, options: dict[str, Any], base: ControllerSettings
@@ -25,7 +26,7 @@ def split_options(backend: str, options: dict[str, Any], base: ControllerSetting
     Raises:
         OptionError: unknown backend or option, or an invalid value.
     """
-    if backend not in BACKENDS:
+    if not isinstance(backend, str) or backend not in BACKENDS:
         raise OptionError(f"unknown backend {backend!r} (expected one of: "
                           f"{', '.join(BACKENDS)})")
     kind = BACKENDS[backend]
@@ -43,6 +44,17 @@ def split_options(backend: str, options: dict[str, Any], base: ControllerSetting
     except SettingError as exc:
         raise OptionError(f"option {exc.key!r}: {exc.message}") from None
     return settings, own
+
+
+def check_scenario(scenario: Any) -> None:
+    """Refuse anything but a :class:`~capswarm_qp.scenario.Scenario`.
+
+    Raises:
+        OptionError: naming what was passed and how to make a scenario.
+    """
+    if not isinstance(scenario, Scenario):
+        raise OptionError(f"expected a Scenario (from load_scenario, scenario_from_dict or "
+                          f"random_scenario), got {describe(scenario)}")
 
 
 class Controller:
@@ -66,6 +78,7 @@ class Controller:
 
     def __init__(self, scenario: Scenario, backend: str = "pinv", dt: float | None = None,
                  plant: PlantModel | None = None, **options: Any) -> None:
+        check_scenario(scenario)
         self.settings, self.backend_options = split_options(backend, options,
                                                             scenario.controller)
         self.scenario = scenario

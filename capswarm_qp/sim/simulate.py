@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import platform
+import signal
 from collections.abc import Callable
 from importlib import metadata
 from typing import Any
@@ -16,8 +17,12 @@ import numpy as np
 
 from ..backends.solution import DIAGNOSTIC_FIELDS
 from ..errors import CapswarmError, OptionError
+from ..interrupts import deferred_signals, signal_name, stop_requests
 from ..scenario.record import Scenario
-from .controller import Controller
+from ..settings import SettingError
+from ..timegrid import step_count
+from ..values import real_number
+from .controller import Controller, check_scenario
 from .plants import Plant, make_plant
 from .result import Result
 
@@ -26,12 +31,16 @@ MAX_RESULT_BYTES = 8e9
 
 
 class SimulationInterrupted(CapswarmError):
-    """Raised when a run is interrupted (Ctrl-C); ``.result`` holds the samples so far."""
+    """Raised when a stop signal (Ctrl-C, SIGTERM, SIGHUP) ended a run; ``.result`` holds
+    the samples up to the last whole step (``meta["complete"]`` is True when the signal
+    came after the last step) and ``.signum`` the signal."""
 
-    def __init__(self, result: Result) -> None:
+    def __init__(self, result: Result, signum: int = signal.SIGINT) -> None:
         self.result = result
-        super().__init__(f"interrupted after {result.n_steps} steps "
-                         f"(t = {result.t[-1]:.3f} s)")
+        self.signum = int(signum)
+        what = ("after the last step" if result.meta.get("complete")
+                else f"after {result.n_steps} steps (t = {result.t[-1]:.3f} s)")
+        super().__init__(f"interrupted by {signal_name(signum)} {what}")
 
 
 def versions() -> dict[str, str]:
@@ -72,26 +81,27 @@ def simulate(
         A :class:`Result`; deterministic for the same inputs.
 
     Raises:
-        SimulationInterrupted: on KeyboardInterrupt, carrying the partial result.
+        SimulationInterrupted: on Ctrl-C, SIGTERM or SIGHUP (stopped after the current
+            step; a second signal stops at once), carrying the partial result.
+        OptionError: invalid options, a duration that is not a whole number of steps dt,
+            a run too large to allocate.
     """
-    for name, value in (("duration", duration), ("dt", dt)):
-        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
-                                  or not math.isfinite(value) or value <= 0):
-            raise OptionError(f"{name} must be a finite number > 0, got {value!r}")
-    dt = float(dt if dt is not None else scenario.dt)
-    duration = float(duration if duration is not None else scenario.duration)
-    ratio = duration / dt
-    n, m = scenario.n_units, scenario.n_task  # m: task rows
-    # positions, velocities, coverage, desired and diagnostics are allocated up front
-    need = (ratio + 1) * (8 * (6 * n + 2 * m) + 64)
-    if not math.isfinite(ratio) or need > MAX_RESULT_BYTES:
-        raise OptionError(f"duration / dt = {ratio:.3g} steps would need "
-                          f"{need / 1e9:.3g} GB of result arrays (limit "
-                          f"{MAX_RESULT_BYTES / 1e9:g} GB): shorten the run or enlarge dt")
-    steps = max(1, int(round(ratio)))
+    dt, duration, steps = run_length(scenario, duration, dt)
     units = make_plant(plant, scenario, dt)
-    ctrl = Controller(scenario, backend, dt=dt, plant=units.model(), **options)
+    try:  # a plant may hold a child process (crazyflow): always released
+        ctrl = Controller(scenario, backend, dt=dt, plant=units.model(), **options)
+        return _closed_loop(ctrl, units, steps, dt, duration, backend, options, progress)
+    finally:
+        units.close()
 
+
+def _closed_loop(ctrl: Controller, units: Plant, steps: int, dt: float, duration: float,
+                 backend: str, options: dict[str, Any],
+                 progress: Callable[[int, int], None] | None) -> Result:
+    """``steps`` steps of command then plant; a stop signal ends the loop after the
+    current step (:class:`SimulationInterrupted` carrying the whole partial result)."""
+    scenario = ctrl.scenario
+    n, m = scenario.n_units, scenario.n_task  # m: task rows
     t = dt * np.arange(steps + 1)
     pos = np.empty((steps + 1, n, 3))
     vel = np.empty((steps, n, 3))
@@ -104,8 +114,9 @@ def simulate(
     ctrl.reset(units.velocities)  # the units start at rest: the rate limit ramps up
     done = 0
     report_every = max(1, steps // 100)
+    signum: int | None = None
     try:
-        try:
+        with stop_requests() as stop:  # a signal stops the loop after the current step
             for s in range(steps):
                 q, v_now = units.positions, units.velocities
                 problem, sol = ctrl.run_step(q, t[s], v_now)
@@ -120,14 +131,60 @@ def simulate(
                 done = s + 1
                 if progress is not None and (done % report_every == 0 or done == steps):
                     progress(done, steps)
-        except KeyboardInterrupt:
-            partial = _finish(ctrl, units, t, pos, vel, plant_vel, cov, des, diag, done, dt,
-                              duration, backend, options, complete=False)
-            raise SimulationInterrupted(partial) from None
-        return _finish(ctrl, units, t, pos, vel, plant_vel, cov, des, diag, done, dt, duration,
-                       backend, options, complete=True)
-    finally:
-        units.close()
+                if stop.requested:
+                    break
+        signum = stop.signum
+    except KeyboardInterrupt as exc:  # a second signal mid-step, or no handler (a thread)
+        signum = getattr(exc, "signum", signal.SIGINT)
+    with deferred_signals() as late:  # the result is assembled whole
+        result = _finish(ctrl, units, t, pos, vel, plant_vel, cov, des, diag, done, dt,
+                         duration, backend, options, complete=done == steps)
+    signum = signum if signum is not None else late.signum
+    if signum is not None:
+        raise SimulationInterrupted(result, signum)
+    return result
+
+
+def run_length(scenario: Scenario, duration: Any = None, dt: Any = None
+               ) -> tuple[float, float, int]:
+    """The run's dt [s], duration [s] and number of steps, checked before anything runs:
+    the overrides (finite numbers > 0) or the scenario's values, a whole number of steps,
+    result arrays within :data:`MAX_RESULT_BYTES`.
+
+    Raises:
+        OptionError: naming the value at fault.
+    """
+    check_scenario(scenario)
+    dt, duration = _time_grid(scenario, duration, dt)
+    ratio = duration / dt
+    n, m = scenario.n_units, scenario.n_task  # m: task rows
+    # positions, velocities, coverage, desired and diagnostics are allocated up front
+    need = (ratio + 1) * (8 * (6 * n + 2 * m) + 64)
+    if not math.isfinite(ratio) or need > MAX_RESULT_BYTES:
+        raise OptionError(f"duration / dt = {ratio:.3g} steps would need "
+                          f"{need / 1e9:.3g} GB of result arrays (limit "
+                          f"{MAX_RESULT_BYTES / 1e9:g} GB): shorten the run or enlarge dt")
+    try:
+        steps = step_count(duration, dt)
+    except SettingError as exc:
+        raise OptionError(f"duration {duration:g} s with dt {dt:g} s: {exc.message}") from None
+    return dt, duration, steps
+
+
+def _time_grid(scenario: Scenario, duration: Any, dt: Any) -> tuple[float, float]:
+    """The run's dt and duration [s]: the overrides (finite numbers > 0) or the
+    scenario's."""
+    values = []
+    for name, value, default in (("dt", dt, scenario.dt),
+                                 ("duration", duration, scenario.duration)):
+        if value is None:
+            values.append(float(default))
+            continue
+        number = real_number(value, name)
+        if number <= 0:
+            raise OptionError(f"{name} must be a finite number > 0, got {value!r}")
+        values.append(number)
+    return values[0], values[1]
 
 
 def _finish(ctrl: Controller, units: Plant, t: np.ndarray, pos: np.ndarray, vel: np.ndarray,

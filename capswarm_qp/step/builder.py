@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from ..errors import OptionError
 from ..settings import ControllerSettings, repulsion_gain
+from ..values import real_array, real_number
 from .context import StepContext
 from .fields import FIELDS, SecondaryField
 from .limits import LIMITS, Limit
@@ -98,12 +99,9 @@ class StepBuilder:
         ``(n, 3)`` [m/s] (the rate limit acts only with one), ``velocity`` the plant's
         velocities ``(n, 3)`` [m/s] (default: the reference, as on the ideal plant)."""
         sc, settings = self.scenario, self.settings
-        positions = np.asarray(positions, dtype=float)
         n = sc.n_units
-        if positions.shape != (n, 3):
-            raise OptionError(f"positions must have shape ({n}, 3), got {positions.shape}")
-        if not np.all(np.isfinite(positions)):
-            raise OptionError("positions must be finite (got NaN or infinite coordinates)")
+        positions = real_array(positions, (n, 3), "positions")
+        time = real_number(time, "time")
         cov = sc.capability_model.evaluate(positions, sc.objective_positions)
         desired, task = self.task(cov.V, time)
         if velocity is None:

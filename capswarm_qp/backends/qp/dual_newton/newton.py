@@ -26,6 +26,7 @@ is ~1e-9). A small relative ridge keeps J D J^T invertible when many units are c
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -93,6 +94,7 @@ def solve_dual_newton(
     ridge: float = 1e-12,
     weighted_rows: int | None = None,
     sets: VelocitySets | None = None,
+    deadline: float | None = None,
 ) -> DualNewtonResult:
     """Semismooth Newton on the dual of the strict (``weight=None``) or weighted step.
 
@@ -111,6 +113,8 @@ def solve_dual_newton(
         sets: The velocity sets when they are more than the speed balls of ``r`` (rate
             limits: the intersection with the rate balls, projected in closed form by
             :func:`capswarm_qp.backends.balls.project`).
+        deadline: ``time.perf_counter()`` value after which no further Newton step is
+            taken (the answer is then not converged).
     """
     m = J.shape[0]
     u3 = np.asarray(u, dtype=float).reshape(-1, 3)
@@ -141,7 +145,7 @@ def solve_dual_newton(
     it = 0
     while it < max_iter:
         gnorm = float(np.abs(g).max(initial=0.0))
-        if gnorm <= scale:
+        if gnorm <= scale or (deadline is not None and time.perf_counter() > deadline):
             break
         # generalised Hessian (negated): (1/2) J D J^T + reg I
         if rate:
