@@ -3,11 +3,14 @@ brute force, and distance rows that hold on the plant (formulations/plants.md)."
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import capswarm_qp as cq
 from capswarm_qp.geometry.neighbours import min_pair_distance
+from capswarm_qp.interfaces.cli import main
 from capswarm_qp.sim.plants import make_plant
 from capswarm_qp.step.plant_model import PlantModel, invert_staircase
 from capswarm_qp.testing import dense_start, make_doc
@@ -154,6 +157,25 @@ def test_barrier_settings_are_checked() -> None:
         cq.Controller(ideal, "qp")
     cq.Controller(ideal, "pinv")  # the fields have no barrier: nothing to refuse
     cq.Controller(ideal, "qp", distance_constraints=False)
+
+
+def test_command_line_refuses_a_dt_that_breaks_the_barrier(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # the file is consistent at its own dt (gamma dt = 0.05); --dt 0.5 makes gamma dt = 2.5
+    path = tmp_path / "s.toml"
+    path.write_text('[controller]\nlaw = "paper"\n[safety]\ngamma = 5.0\n'
+                    '[[units]]\nposition = [0.0, 0.0, 1.0]\n'
+                    '[[units]]\nposition = [3.0, 0.0, 1.0]\n'
+                    '[[objectives]]\nposition = [1.5, 2.0, 1.0]\ndesired = 0.5\n')
+    out = tmp_path / "out"
+    for dt, code, text in (("0.5", 2, "safety.gamma: gamma dt = 2.5 > 1"),
+                           ("0.1", 0, "result written")):
+        got = main(["run", str(path), "--backend", "qp", "--dt", dt, "--duration", "1",
+                    "--out", str(out), "--no-progress", "--no-figures"])
+        captured = capsys.readouterr()
+        assert got == code and text in captured.err + captured.out
+        assert "Traceback" not in captured.err
+        assert out.exists() == (code == 0)  # nothing written when refused
 
 
 @pytest.mark.parametrize(("dynamics", "key", "message"), [

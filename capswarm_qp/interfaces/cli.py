@@ -209,9 +209,12 @@ def _run(args: argparse.Namespace) -> int:
                           f"need --backend qp")
     options.update(given)
     from ..sim.controller import Controller
+    from ..sim.plants import plant_model
 
-    Controller(sc, args.backend, **options)  # bad options fail before anything is written
-    run_length(sc, args.duration, args.dt)  # and so do the run's length and size
+    # bad options, run lengths and sizes, and a dt or plant with which the distance rows
+    # cannot hold fail before anything is written
+    dt, _, _ = run_length(sc, args.duration, args.dt)
+    Controller(sc, args.backend, dt=dt, plant=plant_model(None, sc, dt), **options)
     out = _output_folder(Path(args.out) if args.out else default_folder(sc.name), "--out")
     movie = _animation_target(args.animate, out)
     bar = tqdm(total=1, disable=args.no_progress, unit="step", desc=sc.name, leave=False)

@@ -55,12 +55,9 @@ def check_geometry(r: DocumentReader, sc: Scenario) -> None:
 def warn_barrier(sc: Scenario) -> None:
     """Warn when the distance rows of the qp backend could not hold with the file's own
     dt, plant and law (the qp backend refuses such a run; ``formulations/plants.md``)."""
-    from ..step.plant_model import PlantModel
+    from ..sim.plants import plant_model
 
-    model = sc.dynamics.model
-    kind = "double_integrator" if model == "crazyflow" else model
-    plant = PlantModel(kind, sc.dt, sc.max_acceleration, sc.max_speed,
-                       sc.tau if kind == "first_order" else None)
+    plant = plant_model(None, sc, sc.dt)
     rate_limited = sc.controller.rate_limited
     safety = sc.safety
     detection = (safety.detection if safety.detection is not None

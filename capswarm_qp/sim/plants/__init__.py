@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from ...errors import OptionError
+from ...step.plant_model import PlantModel
 from .base import PLANTS, Plant, register_plant
 from .double_integrator import DoubleIntegrator
 from .first_order import FirstOrder
@@ -12,6 +13,31 @@ from .single_integrator import SingleIntegrator
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ...scenario.record import Scenario
+
+
+def plant_class(name: str | None, scenario: Scenario) -> type[Plant]:
+    """The plant class of ``name`` (default: the scenario's ``[dynamics] model``).
+
+    Raises:
+        OptionError: an unknown name.
+    """
+    name = scenario.dynamics.model if name is None else name
+    if name == "crazyflow":
+        from .crazyflow_ import CrazyflowPlant
+
+        return CrazyflowPlant
+    if name not in PLANTS:
+        raise OptionError(f"unknown plant {name!r} (expected one of: "
+                          f"{', '.join([*PLANTS, 'crazyflow'])})")
+    return PLANTS[name]
+
+
+def plant_model(plant: str | Plant | None, scenario: Scenario, dt: float) -> PlantModel:
+    """The controller's model of the plant :func:`make_plant` would build, without building
+    it (no simulator is started)."""
+    if isinstance(plant, Plant):
+        return plant.model()
+    return plant_class(plant, scenario).controller_model(scenario, dt)
 
 
 def make_plant(plant: str | Plant | None, scenario: Scenario, dt: float) -> Plant:
@@ -25,16 +51,8 @@ def make_plant(plant: str | Plant | None, scenario: Scenario, dt: float) -> Plan
             raise OptionError(f"plant {plant.name!r} was built for dt = {plant.dt} s, the run "
                               f"uses dt = {dt} s")
         return plant
-    name = scenario.dynamics.model if plant is None else plant
-    if name == "crazyflow":
-        from .crazyflow_ import CrazyflowPlant
-
-        return CrazyflowPlant(scenario, dt)
-    if name not in PLANTS:
-        raise OptionError(f"unknown plant {name!r} (expected one of: "
-                          f"{', '.join([*PLANTS, 'crazyflow'])})")
-    return PLANTS[name](scenario, dt)
+    return plant_class(plant, scenario)(scenario, dt)
 
 
 __all__ = ["PLANTS", "DoubleIntegrator", "FirstOrder", "Plant", "SingleIntegrator",
-           "make_plant", "register_plant"]
+           "make_plant", "plant_class", "plant_model", "register_plant"]

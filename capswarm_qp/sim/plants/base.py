@@ -56,9 +56,15 @@ class Plant(ABC):
 
     def model(self) -> PlantModel:
         """The controller's view of this plant."""
-        sc = self.scenario
-        return PlantModel(self.model_kind, self.dt, sc.max_acceleration, sc.max_speed,
-                          sc.tau if self.model_kind == "first_order" else None)
+        return type(self).controller_model(self.scenario, self.dt)
+
+    @classmethod
+    def controller_model(cls, scenario: Scenario, dt: float) -> PlantModel:
+        """The controller's view of this plant for ``scenario`` at step ``dt`` [s], known
+        before the plant is built (a simulator need not start to check a run's set-up)."""
+        kind = cls.model_kind
+        return PlantModel(kind, float(dt), scenario.max_acceleration, scenario.max_speed,
+                          scenario.tau if kind == "first_order" else None)
 
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release resources (simulator processes); a no-op by default."""
