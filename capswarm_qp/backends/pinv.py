@@ -17,6 +17,8 @@ closed-form projection of :mod:`capswarm_qp.backends.balls`;
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -37,18 +39,19 @@ STAGNATION = 1e-6
 def clip_speeds(
     qdot: NDArray[np.float64], vmax: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Radially clip each unit's velocity ``(n, 3)`` to its limit ``(n,)`` [m/s].
+    """Radially clip each unit's velocity ``(..., n, 3)`` to its limit ``(..., n)`` [m/s].
 
     Returns the clipped velocities and the mask of units that were over their limit.
     """
-    speed = np.sqrt(np.einsum("na,na->n", qdot, qdot))
-    return qdot * (vmax / np.maximum(speed, vmax))[:, None], speed > vmax
+    speed = np.sqrt(np.einsum("...na,...na->...n", qdot, qdot))
+    return qdot * (vmax / np.maximum(speed, vmax))[..., None], speed > vmax
 
 
 def promoted_units(
     problem: StepProblem, row_space: RowSpace, settings: ControllerSettings
-) -> NDArray[np.intp]:
-    """Units whose avoidance must become primary this step.
+) -> NDArray[np.bool_]:
+    """Units whose avoidance must become primary this step, as a mask ``(B, n)`` of a
+    batch (``problem`` and ``row_space`` with a leading axis).
 
     A unit is promoted when its clearance is below ``promote_distance`` and the null-space
     projection of its own avoidance vector (zero for every other unit) keeps less than
@@ -56,40 +59,82 @@ def promoted_units(
     w_i = J_i a_i, computed for all candidates at once.
     """
     a = problem.u_avoid
-    norm2 = np.einsum("na,na->n", a, a)
-    cand = np.flatnonzero((problem.clearance < settings.promote_distance) & (norm2 > 0.0))
-    if cand.size == 0:
-        return cand
-    n = problem.n
-    Jc = problem.J.reshape(problem.m, n, 3)[:, cand, :]
-    W = np.einsum("mca,ca->mc", Jc, a[cand])  # (m, candidates)
-    kept = norm2[cand] - np.einsum("mc,mc->c", W, row_space.solve(W))
-    ratio = np.sqrt(np.clip(kept, 0.0, None) / norm2[cand])
-    return cand[ratio < settings.promote_ratio]
+    B, n, m = a.shape[0], problem.n, problem.m
+    norm2 = np.einsum("bna,bna->bn", a, a)
+    cand = (problem.clearance < settings.promote_distance) & (norm2 > 0.0)
+    out = np.zeros((B, n), dtype=bool)
+    swarms = np.flatnonzero(cand.any(axis=1))
+    if swarms.size == 0:
+        return out
+    J4 = problem.J[swarms].reshape(swarms.size, m, n, 3)
+    W = np.einsum("smna,sna->smn", J4, a[swarms])  # (swarms, m, units)
+    kept = norm2[swarms] - np.einsum("smn,smn->sn", W, row_space.solve(W, swarms))
+    c = cand[swarms]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.sqrt(np.clip(kept, 0.0, None) / np.where(c, norm2[swarms], 1.0))
+    out[swarms] = c & (ratio < settings.promote_ratio)
+    return out
 
 
 def _outside(q3: NDArray[np.float64], sets: VelocitySets, tolerance: float
              ) -> NDArray[np.bool_]:
     """Units beyond their speed or rate ball by more than ``tolerance`` (relative)."""
-    over = np.sqrt(np.einsum("na,na->n", q3, q3)) > sets.radius * (1.0 + tolerance)
+    over = np.sqrt(np.einsum("...na,...na->...n", q3, q3)) > sets.radius * (1.0 + tolerance)
     if sets.center is not None and sets.rate is not None:
         w = q3 - sets.center
-        over |= np.sqrt(np.einsum("na,na->n", w, w)) > sets.rate * (1.0 + tolerance)
+        over |= np.sqrt(np.einsum("...na,...na->...n", w, w)) > sets.rate * (1.0 + tolerance)
     return over
 
 
 def clip_sets(q3: NDArray[np.float64], sets: VelocitySets
                ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """The projection onto the sets (the radial clip without rate limits) and the units
-    it moved."""
+    it moved; ``q3`` ``(..., n, 3)`` with sets of the same leading shape."""
     if not sets.rate_limited:
         return clip_speeds(q3, sets.radius)
-    x = project(q3, sets).x
-    return x, np.any(x != q3, axis=1)
+    assert sets.center is not None and sets.rate is not None
+    flat = VelocitySets(sets.radius.reshape(-1), sets.center.reshape(-1, 3),
+                        sets.rate.reshape(-1))
+    x = project(q3.reshape(-1, 3), flat).x.reshape(q3.shape)
+    return x, np.any(x != q3, axis=-1)
+
+
+def _subsets(sets: VelocitySets, index: NDArray[np.intp]) -> VelocitySets:
+    return VelocitySets(sets.radius[index],
+                        None if sets.center is None else sets.center[index],
+                        None if sets.rate is None else sets.rate[index])
+
+
+@dataclass
+class BatchSolution:
+    """The law's answer for a batch of B swarms (one :class:`StepSolution` each, as
+    arrays): ``qdot`` ``(B, n, 3)``, ``promoted`` ``(B, n)`` mask, the rest ``(B,)``."""
+
+    qdot: NDArray[np.float64]
+    iterations: NDArray[np.intp]
+    converged: NDArray[np.bool_]
+    task_residual: NDArray[np.float64]
+    null_ratio: NDArray[np.float64]
+    promoted: NDArray[np.bool_]
+    rank: NDArray[np.intp]
+    cholesky: NDArray[np.bool_]
+    clipped: NDArray[np.bool_]
+    finite: NDArray[np.bool_]
+
+    def solution(self, b: int) -> StepSolution:
+        """Swarm ``b``'s :class:`StepSolution`."""
+        return StepSolution(
+            qdot=self.qdot[b], iterations=int(self.iterations[b]),
+            converged=bool(self.converged[b]), task_residual=float(self.task_residual[b]),
+            null_ratio=float(self.null_ratio[b]), promoted=np.flatnonzero(self.promoted[b]),
+            rank=int(self.rank[b]), inverse="cholesky" if self.cholesky[b] else "truncated",
+            clipped=bool(self.clipped[b]),
+            status=Status.OK if self.finite[b] else Status.NONFINITE)
 
 
 def solve_pinv(problem: StepProblem, settings: ControllerSettings) -> StepSolution:
-    """Solve one step with the paper's law (eq. 9 + speed correction).
+    """Solve one step with the paper's law (eq. 9 + speed correction): the batch of one
+    of :func:`solve_pinv_batch`.
 
     Args:
         problem: The step data (see :func:`capswarm_qp.step.build_step`).
@@ -98,82 +143,101 @@ def solve_pinv(problem: StepProblem, settings: ControllerSettings) -> StepSoluti
     Returns:
         A :class:`StepSolution` whose every unit is within its own speed limit.
     """
+    rate = None if problem.rate is None else (problem.rate[0][None], problem.rate[1][None])
+    one = StepProblem(problem.time, problem.positions[None], problem.J[None],
+                      problem.V[None], problem.desired[None], problem.task[None],
+                      problem.u[None], problem.u_avoid[None], problem.max_speed[None],
+                      problem.clearance[None], problem.f, problem.in_shadow, rate=rate)
+    return solve_pinv_batch(one, settings).solution(0)
+
+
+def solve_pinv_batch(problem: StepProblem, settings: ControllerSettings) -> BatchSolution:
+    """The law for a batch: ``problem`` with a leading axis of B swarms sharing the
+    solver settings. Each swarm iterates its speed correction until it converges (or
+    stagnates, or reaches the cap); the finished ones are left out of later iterations,
+    so that every swarm gets exactly what it gets alone."""
     n, m = problem.n, problem.m
     J, task = problem.J, problem.task
-    vmax = problem.max_speed
+    B = J.shape[0]
     sets = problem.sets
-    u = problem.u.reshape(-1).copy()
+    u = problem.u.reshape(B, 3 * n).copy()
     row_space = RowSpace(J, settings.rcond)
 
-    unorm = float(np.linalg.norm(u))
-    null_ratio = float(np.linalg.norm(row_space.project(u)) / unorm) if unorm > 0 else 1.0
+    unorm = np.sqrt(np.einsum("bk,bk->b", u, u))
+    Nu = row_space.project(u)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        null_ratio = np.where(unorm > 0, np.sqrt(np.einsum("bk,bk->b", Nu, Nu)) / unorm, 1.0)
 
-    promoted = np.zeros(0, dtype=np.intp)
-    J_eff, task_eff, row_space_eff = J, task, row_space
+    promoted = np.zeros((B, n), dtype=bool)
+    task_eff, row_space_eff = task, row_space
     if settings.promote and m:
         promoted = promoted_units(problem, row_space, settings)
-        if promoted.size:
+        swarms = np.flatnonzero(promoted.any(axis=1))
+        if swarms.size:
             # Task-priority swap: the promoted units follow their avoidance vector (within
             # their limits); the coverage task is met by the others, in the null space of
             # the promoted units' motion.
-            x_p, _ = clip_sets(problem.u_avoid[promoted], VelocitySets(
-                vmax[promoted], None if sets.center is None else sets.center[promoted],
-                None if sets.rate is None else sets.rate[promoted]))
-            J3 = J.reshape(m, n, 3).copy()
-            task_eff = task - np.einsum("mpa,pa->m", J3[:, promoted, :], x_p)
-            J3[:, promoted, :] = 0.0
-            J_eff = J3.reshape(m, 3 * n)
-            row_space_eff = RowSpace(J_eff, settings.rcond)
-            u3 = u.reshape(n, 3)
-            u3[promoted] = x_p
+            mask = promoted[swarms][..., None]
+            x_p, _ = clip_sets(problem.u_avoid[swarms], _subsets(sets, swarms))
+            x_p = np.where(mask, x_p, 0.0)
+            J3 = J[swarms].reshape(swarms.size, m, n, 3)
+            task_eff = task.copy()
+            task_eff[swarms] = task[swarms] - np.einsum("smna,sna->sm", J3, x_p)
+            J_eff = np.where(mask[:, None], 0.0, J3).reshape(swarms.size, m, 3 * n)
+            row_space_eff = row_space.replaced(swarms, RowSpace(J_eff, settings.rcond))
+            u3 = u.reshape(B, n, 3)
+            u3[swarms] = np.where(mask, x_p, u3[swarms])
 
     qdot = row_space_eff.pinv(task_eff) + row_space_eff.project(u) if m else u
-    q3 = qdot.reshape(n, 3)
-
-    limit = vmax * (1.0 + settings.speed_tolerance)
-    iterations = 0
-    converged = False
-    previous: NDArray[np.float64] | None = None
-    while True:
+    iterations = np.zeros(B, dtype=np.intp)
+    converged = np.zeros(B, dtype=bool)
+    previous = np.zeros((B, n, 3))
+    seen = np.zeros(B, dtype=bool)  # a previous correction exists
+    active = np.arange(B)
+    while active.size:
+        q3 = qdot[active].reshape(-1, n, 3)
+        sub = _subsets(sets, active)
         if sets.rate_limited:
-            if not _outside(q3, sets, settings.speed_tolerance).any():
-                converged = True
-                break
-            if iterations >= settings.max_iterations:
-                break
-            correction = project(q3, sets).x - q3
+            done = ~_outside(q3, sub, settings.speed_tolerance).any(axis=1)
+            converged[active[done]] = True
+            go = ~done & (iterations[active] < settings.max_iterations)
+            correction = clip_sets(q3, sub)[0] - q3
             # the alternating projection has reached its fixed point: the task cannot be
             # met inside the sets (e.g. the ramp-up from rest); more iterations change
             # nothing (within STAGNATION of the correction)
-            if previous is not None and float(np.abs(correction - previous).max()) <= (
-                    STAGNATION * max(float(np.abs(correction).max()), 1e-300)):
-                break
-            previous = correction
+            change = np.abs(correction - previous[active]).max(axis=(1, 2))
+            size = np.maximum(np.abs(correction).max(axis=(1, 2)), 1e-300)
+            go &= ~(seen[active] & (change <= STAGNATION * size))
+            previous[active[go]] = correction[go]
+            seen[active[go]] = True
         else:
-            speed = np.sqrt(np.einsum("na,na->n", q3, q3))
-            if not (speed > limit).any():
-                converged = True
-                break
-            if iterations >= settings.max_iterations:
-                break
+            speed = np.sqrt(np.einsum("bna,bna->bn", q3, q3))
+            done = ~(speed > sub.radius * (1.0 + settings.speed_tolerance)).any(axis=1)
+            converged[active[done]] = True
+            go = ~done & (iterations[active] < settings.max_iterations)
             # v_corr = clip(qdot) - qdot, unit by unit; then qdot += N v_corr
-            correction = q3 * (vmax / np.maximum(speed, vmax) - 1.0)[:, None]
-        qdot = qdot + row_space_eff.project(correction.reshape(-1))
-        q3 = qdot.reshape(n, 3)
-        iterations += 1
+            correction = q3 * (sub.radius / np.maximum(speed, sub.radius) - 1.0)[..., None]
+        active = active[go]
+        if active.size:
+            qdot[active] = qdot[active] + row_space_eff.project(
+                correction[go].reshape(active.size, 3 * n), active)
+            iterations[active] += 1
 
-    q3, over = clip_sets(q3, sets)
-    residual = float(np.linalg.norm(J @ q3.reshape(-1) - task)) if m else 0.0
-    status = Status.OK
-    if not np.all(np.isfinite(q3)):
+    q3, over = clip_sets(qdot.reshape(B, n, 3), sets)
+    if m:
+        r = (J @ q3.reshape(B, 3 * n, 1))[..., 0] - task
+        residual = np.sqrt(np.einsum("bm,bm->b", r, r))
+    else:
+        residual = np.zeros(B)
+    finite = np.isfinite(q3).all(axis=(1, 2))
+    if not finite.all():
         # Never command a non-finite velocity: hold position and report it.
-        q3 = np.zeros_like(q3)
-        converged, status = False, Status.NONFINITE
-    return StepSolution(
-        qdot=q3, iterations=iterations, converged=converged, task_residual=residual,
-        null_ratio=null_ratio, promoted=promoted, rank=row_space.rank, inverse=row_space.method,
-        clipped=bool(over.any()), status=status,
-    )
+        q3 = np.where(finite[:, None, None], q3, 0.0)
+        converged &= finite
+    return BatchSolution(qdot=q3, iterations=iterations, converged=converged,
+                         task_residual=residual, null_ratio=null_ratio, promoted=promoted,
+                         rank=np.asarray(row_space.ranks), cholesky=row_space.cholesky,
+                         clipped=over.any(axis=1), finite=finite)
 
 
 class PinvBackend:

@@ -14,10 +14,71 @@ The null-space projector is applied as ``N v = v - J^+ (J v)``.
 
 from __future__ import annotations
 
-import math
+import copy
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+
+def gram_inverse(gram: NDArray[np.float64], rcond: float
+                 ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.intp]]:
+    """(J J^T)^+ of a stack of Gram matrices ``(B, m, m)``, each decided on its own: the
+    inverse from the Cholesky factor where it is safely positive definite (squared
+    smallest pivot above ``1e3 * rcond * trace``), else the eigen-decomposition truncated
+    at ``rcond * lambda_max`` (zero for a zero or non-finite Gram matrix).
+
+    Returns:
+        ``(inverse (B, m, m), cholesky (B,), rank (B,))``.
+    """
+    count, m = gram.shape[0], gram.shape[-1]
+    inv = np.zeros((count, m, m))
+    chol = np.zeros(count, dtype=bool)
+    rank = np.zeros(count, dtype=np.intp)
+    if m == 0 or count == 0:
+        return inv, chol, rank
+    scale = np.trace(gram, axis1=-2, axis2=-1)
+    usable = np.flatnonzero(np.isfinite(scale) & (scale > 0.0))
+    if usable.size == 0:
+        return inv, chol, rank
+    factor, ok = _cholesky(gram[usable])
+    if ok.any():
+        good = usable[ok]
+        L = factor[ok]
+        pivot = np.abs(np.diagonal(L, axis1=-2, axis2=-1)).min(axis=-1)
+        safe = pivot**2 > rcond * scale[good] * 1e3
+        if safe.any():
+            Linv = np.linalg.inv(L[safe])  # triangular, well conditioned (checked above)
+            inv[good[safe]] = np.swapaxes(Linv, -1, -2) @ Linv
+            chol[good[safe]] = True
+            rank[good[safe]] = m
+    rest = usable[~chol[usable]]
+    if rest.size:
+        w, U = np.linalg.eigh(gram[rest])
+        keep = w > rcond * w.max(axis=-1, keepdims=True)
+        # dropped directions are divided by inf: exact zeros
+        inv[rest] = (U / np.where(keep, w, np.inf)[:, None, :]) @ np.swapaxes(U, -1, -2)
+        rank[rest] = keep.sum(axis=-1)
+    return inv, chol, rank
+
+
+def _cholesky(gram: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Cholesky factors of a stack ``(k, m, m)`` and which succeeded (LAPACK refuses the
+    whole stack when one matrix is not positive definite: those are then factored one
+    by one, a rare path)."""
+    try:
+        return np.linalg.cholesky(gram), np.ones(gram.shape[0], dtype=bool)
+    except np.linalg.LinAlgError:
+        pass
+    out = np.zeros_like(gram)
+    ok = np.zeros(gram.shape[0], dtype=bool)
+    for i in range(gram.shape[0]):  # only after a refusal: the stack's failing members
+        try:
+            out[i] = np.linalg.cholesky(gram[i])
+            ok[i] = True
+        except np.linalg.LinAlgError:
+            pass
+    return out, ok
 
 
 class RowSpace:
@@ -29,48 +90,58 @@ class RowSpace:
     products and no solver call (the speed-correction loop applies the projector up to
     hundreds of times per step). Otherwise the truncated eigen-decomposition is used.
 
+    ``J`` is ``(m, 3n)`` for one swarm or ``(B, m, 3n)`` for a batch (each swarm's
+    inverse decided on its own by :func:`gram_inverse`); vectors then carry the same
+    leading axis.
+
     Attributes:
-        method: ``"cholesky"`` or ``"truncated"``.
-        rank: Numerical rank used.
+        method: ``"cholesky"`` or ``"truncated"`` (one swarm); ``cholesky``: per swarm.
+        rank: Numerical rank used (an int for one swarm, ``(B,)`` for a batch).
     """
 
     def __init__(self, J: NDArray[np.float64], rcond: float = 1e-12) -> None:
         self.J = J
-        m = J.shape[0]
-        gram = J @ J.T
-        scale = float(gram.trace()) if m else 0.0
-        self._inv: NDArray[np.float64] | None = None
-        finite = math.isfinite(scale)
-        if m and scale > 0.0 and finite:
-            try:
-                L = np.linalg.cholesky(gram)
-                if float(np.abs(L.diagonal()).min()) ** 2 > rcond * scale * 1e3:
-                    Linv = np.linalg.inv(L)  # triangular, well conditioned (checked above)
-                    self._inv = Linv.T @ Linv
-            except np.linalg.LinAlgError:
-                pass
-        if self._inv is not None:
-            self.method, self.rank = "cholesky", m
-            return
-        self.method = "truncated"
-        if m == 0 or not (scale > 0.0 and finite):
-            self._inv, self.rank = np.zeros((m, m)), 0
-            return
-        w, U = np.linalg.eigh(gram)
-        keep = w > rcond * w.max()
-        Uk = U[:, keep]
-        self._inv = (Uk / w[keep]) @ Uk.T
-        self.rank = int(keep.sum())
+        self.batched = J.ndim == 3
+        stack = J if self.batched else J[None]
+        gram = stack @ np.swapaxes(stack, -1, -2)
+        inv, chol, rank = gram_inverse(gram, rcond)
+        self.cholesky = chol
+        self._inv = inv if self.batched else inv[0]
+        self.ranks = rank
+        self.rank: Any = rank if self.batched else int(rank[0])
+        self.method = "cholesky" if bool(chol.all()) else "truncated"
 
-    def solve(self, b: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(J J^T)^+ b for b of shape ``(m,)`` or ``(m, k)``."""
-        assert self._inv is not None
-        return self._inv @ b
+    def replaced(self, index: NDArray[np.intp], other: RowSpace) -> RowSpace:
+        """A batch's row space with the swarms ``index`` taken from ``other`` (a batch of
+        ``len(index)``)."""
+        out = copy.copy(self)
+        out.J = self.J.copy()
+        out.J[index] = other.J
+        out._inv = self._inv.copy()
+        out._inv[index] = other._inv
+        return out
 
-    def pinv(self, b: NDArray[np.float64]) -> NDArray[np.float64]:
-        """J^+ b: from task space ``(m,)`` to a flat velocity ``(3n,)``."""
-        return self.J.T @ (self._inv @ b)  # type: ignore[operator]
+    def solve(self, b: NDArray[np.float64],
+              index: NDArray[np.intp] | None = None) -> NDArray[np.float64]:
+        """(J J^T)^+ b for b of shape ``(m,)`` or ``(m, k)`` (a batch: ``(B, m, k)``, or
+        the swarms ``index`` only)."""
+        inv = self._inv if index is None else self._inv[index]
+        return inv @ b
 
-    def project(self, v: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Null-space projection ``N v = v - J^+ (J v)`` of a flat ``(3n,)`` vector."""
-        return v - self.J.T @ (self._inv @ (self.J @ v))  # type: ignore[operator]
+    def pinv(self, b: NDArray[np.float64],
+             index: NDArray[np.intp] | None = None) -> NDArray[np.float64]:
+        """J^+ b: from task space ``(m,)`` to a flat velocity ``(3n,)`` (a batch:
+        ``(B, m)`` to ``(B, 3n)``, or the swarms ``index`` only)."""
+        if not self.batched:
+            return self.J.T @ (self._inv @ b)
+        J, inv = (self.J, self._inv) if index is None else (self.J[index], self._inv[index])
+        return (np.swapaxes(J, -1, -2) @ (inv @ b[..., None]))[..., 0]
+
+    def project(self, v: NDArray[np.float64],
+                index: NDArray[np.intp] | None = None) -> NDArray[np.float64]:
+        """Null-space projection ``N v = v - J^+ (J v)`` of a flat ``(3n,)`` vector (a
+        batch: ``(B, 3n)``, or the swarms ``index`` only)."""
+        if not self.batched:
+            return v - self.J.T @ (self._inv @ (self.J @ v))
+        J, inv = (self.J, self._inv) if index is None else (self.J[index], self._inv[index])
+        return v - (np.swapaxes(J, -1, -2) @ (inv @ (J @ v[..., None])))[..., 0]

@@ -21,7 +21,7 @@ _HALF_PI = 0.5 * np.pi
 
 
 def capability(
-    d: ArrayLike, G: ArrayLike, A: ArrayLike, k: ArrayLike, M: float
+    d: ArrayLike, G: ArrayLike, A: ArrayLike, k: ArrayLike, M: float | ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Capability value and its derivative with respect to the distance.
 
@@ -33,7 +33,7 @@ def capability(
         G: Peak capability (value at d = k) [capability units].
         A: Decay rate of the far tail [1/m].
         k: Distance of peak capability [m], > 0.
-        M: Exponent of the near branch [-], >= 1.
+        M: Exponent of the near branch [-], >= 1 (a number, or an array that broadcasts).
 
     Returns:
         ``(f, df_dd)``: the capability [capability units] and its derivative with respect

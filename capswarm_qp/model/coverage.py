@@ -46,18 +46,20 @@ def evaluate_coverage(
     G: NDArray[np.float64],
     A: NDArray[np.float64],
     k: NDArray[np.float64],
-    M: float,
+    M: float | NDArray[np.float64],
 ) -> CoverageEval:
-    """Evaluate V and J for unit positions ``(n, 3)`` and objective points ``(m, 3)``.
+    """Evaluate V and J for unit positions ``(..., n, 3)`` and objective points
+    ``(..., m, 3)``; leading axes are a batch of swarms (none for one swarm).
 
-    Per-unit parameters are ``(n,)`` arrays (see :func:`capswarm_qp.capability.capability`).
-    Cost O(n m); no array larger than ``(m, n, 3)`` is formed.
+    Per-unit parameters are ``(n,)`` arrays, or ``(..., 1, n)`` for a batch, and ``M`` a
+    number or ``(..., 1, 1)`` (see :func:`capswarm_qp.capability.capability`). Cost
+    O(n m) per swarm; no array larger than ``(..., m, n, 3)`` is formed.
     """
-    diff = positions[None, :, :] - objectives[:, None, :]
-    dist = np.sqrt(np.einsum("mna,mna->mn", diff, diff))
+    diff = positions[..., None, :, :] - objectives[..., :, None, :]
+    dist = np.sqrt(np.einsum("...mna,...mna->...mn", diff, diff))
     f, df = capability(dist, G, A, k, M)
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(dist > 0.0, df / dist, 0.0)
-    J = diff * scale[:, :, None]
-    V = f.sum(axis=1)
+    J = diff * scale[..., None]
+    V = f.sum(axis=-1)
     return CoverageEval(V=V, J=J, f=f, diff=diff, dist=dist)

@@ -23,6 +23,9 @@ from ..geometry.distance import DistanceRows
 class StepProblem:
     """Everything a backend needs for one step; plain arrays, no solver objects.
 
+    A batch of B swarms of one shape is the same record with a leading axis of length B
+    on every array (``J`` ``(B, m, 3n)``, ``u`` ``(B, n, 3)``, ...; ``time`` shared).
+
     Attributes:
         time: Time of the step [s].
         positions: ``(n, 3)`` [m].
@@ -70,9 +73,9 @@ class StepProblem:
     @property
     def n(self) -> int:
         """Number of units."""
-        return int(self.positions.shape[0])
+        return int(self.positions.shape[-2])
 
     @property
     def m(self) -> int:
         """Number of task rows (objectives, or asked (objective, modality) pairs)."""
-        return int(self.V.shape[0])
+        return int(self.V.shape[-1])

@@ -94,14 +94,15 @@ class VerticalCylinders(ObstacleShape):
                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Signed distance [m] ``(n, c)`` (negative inside) and the horizontal outward
         unit normal ``(n, c, 3)`` (a fixed horizontal direction for a point exactly on
-        the axis)."""
-        rel = points[:, None, :2] - self.centers[None, :, :]
-        r = np.sqrt(np.einsum("nca,nca->nc", rel, rel))
-        d = r - self.radii[None, :]
-        normal = np.zeros(rel.shape[:2] + (3,))
+        the axis). Leading axes broadcast: a batch of swarms passes points ``(B, n, 3)``
+        with a set whose centres are ``(B, c, 2)`` and radii ``(B, c)``."""
+        rel = points[..., :, None, :2] - self.centers[..., None, :, :]
+        r = np.sqrt(np.einsum("...nca,...nca->...nc", rel, rel))
+        d = r - self.radii[..., None, :]
+        normal = np.zeros(rel.shape[:-1] + (3,))
         on_axis = r <= 0.0
         with np.errstate(divide="ignore", invalid="ignore"):
-            normal[:, :, :2] = np.where(on_axis[:, :, None], 0.0, rel / r[:, :, None])
+            normal[..., :2] = np.where(on_axis[..., None], 0.0, rel / r[..., None])
         normal[on_axis, 0] = 1.0
         return d, normal
 
@@ -181,15 +182,16 @@ class CylinderShadow:
 
     def __init__(self, objectives: NDArray[np.float64], cylinders: VerticalCylinders,
                  widening: float, offset: float, blend: float = 0.0) -> None:
-        self.objectives_xy = objectives[:, :2].copy()
+        # leading axes: a batch of swarms, objectives (B, m, 3) and centres (B, c, 2)
+        self.objectives_xy = objectives[..., :2].copy()
         self.offset = offset
         self.blend = blend
-        self.n_objectives, self.n_obstacles = objectives.shape[0], cylinders.count
-        oc = cylinders.centers[None, :, :] - self.objectives_xy[:, None, :]  # (m, c, 2)
-        self.D = np.sqrt(np.einsum("mca,mca->mc", oc, oc))
+        self.n_objectives, self.n_obstacles = objectives.shape[-2], cylinders.count
+        oc = cylinders.centers[..., None, :, :] - self.objectives_xy[..., :, None, :]
+        self.D = np.sqrt(np.einsum("...mca,...mca->...mc", oc, oc))  # (m, c)
         self.alpha_c = np.arctan2(oc[..., 1], oc[..., 0])
-        half = np.arcsin(np.minimum(cylinders.radii[None, :] / np.maximum(self.D, 1e-300),
-                                    1.0))
+        half = np.arcsin(np.minimum(cylinders.radii[..., None, :]
+                                    / np.maximum(self.D, 1e-300), 1.0))
         self.beta = np.minimum(half + widening, 0.5 * np.pi)
         self.r_w = self.D * np.sin(self.beta)
         a_lo = self.alpha_c + offset - 0.5 * np.pi  # alpha_d when alpha_R <= alpha_o
@@ -201,39 +203,45 @@ class CylinderShadow:
 
     def field(self, positions: NDArray[np.float64]
               ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-        """v_LOS ``(n, 3)`` [rad^3] and the in-shadow mask ``(n, m, c)``.
+        """v_LOS ``(n, 3)`` [rad^3] and the in-shadow mask ``(n, m, c)`` (with a batch
+        axis, ``(B, n, 3)`` and ``(B, n, m, c)`` from positions ``(B, n, 3)``).
 
         The cone test runs on dot and cross products for every triple (no trigonometry);
         angles are computed only for the triples found inside a shadow.
         """
-        n = positions.shape[0]
+        lead, n = positions.shape[:-2], positions.shape[-2]
         m, c = self.n_objectives, self.n_obstacles
         if c == 0 or m == 0:
-            return np.zeros((n, 3)), np.zeros((n, m, c), dtype=bool)
-        op = positions[:, None, :2] - self.objectives_xy[None, :, :]  # (n, m, 2)
-        rng = np.sqrt(np.einsum("nma,nma->nm", op, op))
+            return np.zeros(lead + (n, 3)), np.zeros(lead + (n, m, c), dtype=bool)
+        op = positions[..., :, None, :2] - self.objectives_xy[..., None, :, :]  # (n, m, 2)
+        rng = np.sqrt(np.einsum("...nma,...nma->...nm", op, op))
         # components of the unit's offset along and across the objective->obstacle axis
-        along = op[:, :, None, 0] * self.axis[None, :, :, 0] + op[:, :, None, 1] * self.axis[
-            None, :, :, 1]  # (n, m, c)
-        in_shadow = along > rng[:, :, None] * self.cos_beta[None]
+        axis = self.axis[..., None, :, :, :]
+        along = (op[..., :, :, None, 0] * axis[..., 0]
+                 + op[..., :, :, None, 1] * axis[..., 1])  # (n, m, c)
+        in_shadow = along > rng[..., None] * self.cos_beta[..., None, :, :]
         idx = np.nonzero(in_shadow)
-        v = np.zeros((n, 3))
+        v = np.zeros(lead + (n, 3))
         if idx[0].size == 0:
             return v, in_shadow
-        i, j, k = idx
+        *batch, i, j, k = idx
         a = along[idx]
-        ax = self.axis[j, k]
-        b = op[i, j, 1] * ax[:, 0] - op[i, j, 0] * ax[:, 1]  # cross(axis, offset)
-        r = rng[i, j]
-        D, r_w = self.D[j, k], self.r_w[j, k]
+        jk = (*batch, j, k)
+        ax = self.axis[jk]
+        ij = (*batch, i, j)
+        b = op[ij + (1,)] * ax[:, 0] - op[ij + (0,)] * ax[:, 1]  # cross(axis, offset)
+        r = rng[ij]
+        D, r_w = self.D[jk], self.r_w[jk]
         # behind the widened disk: beyond the ray's entry point
         # t = D cos - sqrt(r_w^2 - D^2 sin^2)
         cos_d, sin_d = a / r, b / r
         half_chord = np.sqrt(np.maximum(r_w**2 - (D * sin_d) ** 2, 0.0))
         t_enter = D * cos_d - half_chord
         behind = (r > t_enter) & (r > 0.0)
-        in_shadow[i[~behind], j[~behind], k[~behind]] = False
+        in_shadow[tuple(x[~behind] for x in idx)] = False
+        batch = [x[behind] for x in batch]
         i, j, k, a, b = i[behind], j[behind], k[behind], a[behind], b[behind]
+        jk = (*batch, j, k)
         if self.blend > 0.0:
             # smooth law: the push ramps in from the shadow's front (the entry into the
             # widened disk) to the chord's midpoint, so it is continuous there too
@@ -243,18 +251,20 @@ class CylinderShadow:
         else:
             ramp = None
         delta = np.arctan2(b, a)
-        beta = self.beta[j, k]
+        beta = self.beta[jk]
         if self.blend > 0.0:
             w = np.clip((delta - self.offset + self.blend) / (2.0 * self.blend), 0.0, 1.0)
             w = w * w * (3.0 - 2.0 * w)  # smoothstep: 0 on the low side, 1 on the high
-            push = (((1.0 - w) * (delta + beta) ** 3)[:, None] * self.dir_lo[j, k]
-                    + (w * (beta - delta) ** 3)[:, None] * self.dir_hi[j, k])
+            push = (((1.0 - w) * (delta + beta) ** 3)[:, None] * self.dir_lo[jk]
+                    + (w * (beta - delta) ** 3)[:, None] * self.dir_hi[jk])
         else:
             low = delta <= self.offset
             mag = np.where(low, delta + beta, beta - delta) ** 3
-            push = mag[:, None] * np.where(low[:, None], self.dir_lo[j, k], self.dir_hi[j, k])
+            push = mag[:, None] * np.where(low[:, None], self.dir_lo[jk], self.dir_hi[jk])
         if ramp is not None:
             push = push * ramp[:, None]
-        for axis in range(2):
-            v[:, axis] = np.bincount(i, weights=push[:, axis], minlength=n)
+        unit = i if not batch else batch[0] * n + i  # one batch axis at most
+        flat = v.reshape(-1, 3)
+        for axis_ in range(2):
+            flat[:, axis_] = np.bincount(unit, weights=push[:, axis_], minlength=flat.shape[0])
         return v, in_shadow

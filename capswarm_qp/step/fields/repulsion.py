@@ -28,11 +28,12 @@ D_FLOOR = 1e-6
 FALLBACK_DIRECTION = np.array([1.0, 0.5, 0.25]) / np.linalg.norm([1.0, 0.5, 0.25])
 
 
-def repulsion_magnitude(d: NDArray[np.float64], rho: float,
+def repulsion_magnitude(d: NDArray[np.float64], rho: NDArray[np.float64] | float,
                         slope: NDArray[np.float64] | float | None = None
                         ) -> NDArray[np.float64]:
     """(1/d - 1/rho)^2 where d < rho, else 0 (d floored at ``D_FLOOR``) [1/m^2]; with
-    ``slope`` [1/m^3] at most slope (rho - d)."""
+    ``slope`` [1/m^3] at most slope (rho - d). ``rho`` and ``slope`` broadcast against
+    ``d`` (per swarm of a batch: ``(B, 1)`` against ``(B, p)``)."""
     de = np.maximum(d, D_FLOOR)
     mag = np.where(d < rho, (1.0 / de - 1.0 / rho) ** 2, 0.0)
     if slope is not None:
@@ -41,20 +42,31 @@ def repulsion_magnitude(d: NDArray[np.float64], rho: float,
 
 
 def pair_repulsion(n: int, pairs: NDArray[np.intp], diff: NDArray[np.float64],
-                   d: NDArray[np.float64], rho: float,
+                   d: NDArray[np.float64], rho: NDArray[np.float64] | float,
                    slope: NDArray[np.float64] | float | None = None) -> NDArray[np.float64]:
-    """v_r ``(n, 3)`` [1/m^2] from neighbour pairs ``(p, 2)``, their ``p_i - p_j``
-    ``(p, 3)`` [m] and distances ``(p,)`` [m]: each pair pushes both units apart."""
-    v = np.zeros((n, 3))
+    """v_r ``(..., n, 3)`` [1/m^2] from neighbour pairs ``(p, 2)``, their ``p_i - p_j``
+    ``(..., p, 3)`` [m] and distances ``(..., p)`` [m]: each pair pushes both units apart.
+
+    Leading axes are a batch of swarms sharing the candidate pairs (a pair at or beyond
+    ``rho``, which broadcasts against ``d``, pushes with exactly zero); the pushes of each
+    unit are summed in pair order whatever the batch.
+    """
+    lead = d.shape[:-1]
     if pairs.shape[0] == 0:
-        return v
+        return np.zeros(lead + (n, 3))
     with np.errstate(divide="ignore", invalid="ignore"):
-        direction = np.where((d > 0.0)[:, None], diff / d[:, None], FALLBACK_DIRECTION)
-    push = repulsion_magnitude(d, rho, slope)[:, None] * direction
+        direction = np.where((d > 0.0)[..., None], diff / d[..., None], FALLBACK_DIRECTION)
+    push = (repulsion_magnitude(d, rho, slope)[..., None] * direction).reshape(-1, 3)
+    swarms = int(np.prod(lead, dtype=np.intp))
+    first, second = pairs[:, 0], pairs[:, 1]
+    if lead:
+        offset = (n * np.arange(swarms, dtype=np.intp))[:, None]
+        first, second = (offset + first).reshape(-1), (offset + second).reshape(-1)
+    v = np.zeros((swarms * n, 3))
     for axis in range(3):
-        v[:, axis] += np.bincount(pairs[:, 0], weights=push[:, axis], minlength=n)
-        v[:, axis] -= np.bincount(pairs[:, 1], weights=push[:, axis], minlength=n)
-    return v
+        v[:, axis] += np.bincount(first, weights=push[:, axis], minlength=swarms * n)
+        v[:, axis] -= np.bincount(second, weights=push[:, axis], minlength=swarms * n)
+    return v.reshape(lead + (n, 3))
 
 
 def unit_repulsion(
@@ -76,21 +88,23 @@ def unit_repulsion(
     return pair_repulsion(positions.shape[0], pairs, diff, d, rho), pairs, d
 
 
-def surface_repulsion(d: NDArray[np.float64], normal: NDArray[np.float64], rho: float,
+def surface_repulsion(d: NDArray[np.float64], normal: NDArray[np.float64],
+                      rho: NDArray[np.float64] | float,
                       slope: NDArray[np.float64] | float | None = None
                       ) -> NDArray[np.float64]:
-    """v_c ``(n, 3)`` [1/m^2] from signed surface distances ``(n, c)`` [m] and outward
-    normals ``(n, c, 3)``."""
-    return np.einsum("nc,nca->na", repulsion_magnitude(d, rho, slope), normal)
+    """v_c ``(..., n, 3)`` [1/m^2] from signed surface distances ``(..., n, c)`` [m] and
+    outward normals ``(..., n, c, 3)``."""
+    return np.einsum("...nc,...nca->...na", repulsion_magnitude(d, rho, slope), normal)
 
 
-def point_repulsion(diff: NDArray[np.float64], dist: NDArray[np.float64], rho: float,
+def point_repulsion(diff: NDArray[np.float64], dist: NDArray[np.float64],
+                    rho: NDArray[np.float64] | float,
                     slope: NDArray[np.float64] | float | None = None
                     ) -> NDArray[np.float64]:
-    """v_o ``(n, 3)`` [1/m^2] from ``p_i - o_j`` ``(m, n, 3)`` [m] and distances
-    ``(m, n)`` [m]."""
+    """v_o ``(..., n, 3)`` [1/m^2] from ``p_i - o_j`` ``(..., m, n, 3)`` [m] and distances
+    ``(..., m, n)`` [m]."""
     mag = repulsion_magnitude(dist, rho, slope)
     with np.errstate(divide="ignore", invalid="ignore"):
-        direction = np.where((dist > 0.0)[:, :, None], diff / dist[:, :, None],
+        direction = np.where((dist > 0.0)[..., None], diff / dist[..., None],
                              FALLBACK_DIRECTION)
-    return np.einsum("mn,mna->na", mag, direction)
+    return np.einsum("...mn,...mna->...na", mag, direction)
