@@ -21,7 +21,7 @@ from .enums import Backend, Formulation, Stage, Status
 from .errors import CapswarmError, CapswarmWarning, OptionError, ResultError, ScenarioError
 from .scenario import Scenario, load_scenario, random_scenario, scenario_from_dict
 from .settings import QPOptions
-from .sim import Controller, Result, SimulationInterrupted, simulate
+from .sim import Controller, Result, SimulationInterrupted, simulate, simulate_batch
 from .step import StepProblem, build_step
 from .study import sweep
 from .values import real_array
@@ -48,5 +48,5 @@ __all__ = [
     "Formulation", "OptionError", "QPOptions", "Result", "ResultError", "Scenario",
     "ScenarioError", "SimulationInterrupted", "Stage", "Status", "StepProblem",
     "StepSolution", "available_solvers", "build_step", "coverage", "load_scenario",
-    "random_scenario", "scenario_from_dict", "simulate", "sweep",
+    "random_scenario", "scenario_from_dict", "simulate", "simulate_batch", "sweep",
 ]

@@ -2,6 +2,7 @@
 
 from .controller import Controller
 from .result import Result
+from .batch import simulate_batch
 from .simulate import SimulationInterrupted, simulate
 
-__all__ = ["Controller", "Result", "SimulationInterrupted", "simulate"]
+__all__ = ["Controller", "Result", "SimulationInterrupted", "simulate", "simulate_batch"]

@@ -1,0 +1,189 @@
+"""Many closed loops at once: :func:`simulate_batch`.
+
+Scenarios that share a shape (:func:`~capswarm_qp.step.batch.batch_key`: number of
+units, objectives and cylinders, structural settings, dt and run length) are stepped
+together: one :class:`~capswarm_qp.step.batch.BatchBuilder` step and one
+:func:`~capswarm_qp.backends.pinv.solve_pinv_batch` solve per time step for the whole
+batch, then the ideal single integrator p+ = p + dt qdot for every swarm. Each returned
+:class:`Result` equals what :func:`~capswarm_qp.simulate` gives for that scenario alone
+(trajectories, coverage, per-step diagnostics; ``build_time`` and ``solve_time`` are the
+batch's wall times divided by B). Scenarios that cannot be batched (another backend,
+plant or obstacle shape, modalities, time-varying desired values) run one by one through
+:func:`~capswarm_qp.simulate`.
+
+A step whose batched solve raises is solved swarm by swarm; a swarm whose own solve
+raises holds position for that step (zero command, ``converged`` False) and the fault is
+listed in its ``meta["faults"]``; the other swarms go on unchanged.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ..backends.pinv import BatchSolution, solve_pinv_batch
+from ..backends.solution import DIAGNOSTIC_FIELDS
+from ..enums import Backend, Stage
+from ..scenario.record import Scenario
+from ..settings import ControllerSettings
+from ..step.batch import BatchBuilder, batch_key, take
+from .controller import split_options
+from .result import Result
+from .simulate import run_length, simulate, versions
+
+#: Working memory a batch may use [bytes]; larger batches are split.
+MAX_BATCH_BYTES = 256e6
+#: Errors of a step's numerics that isolate the swarms instead of ending the batch.
+STEP_ERRORS = (np.linalg.LinAlgError, FloatingPointError, ValueError, ArithmeticError)
+
+
+def batch_bytes(n: int, m: int, c: int) -> float:
+    """Working memory of one swarm in a batch step [bytes] (estimate, generous):
+    coverage and Jacobian O(n m), pairs O(n^2), obstacles and shadows O(n m c)."""
+    return 8.0 * (40.0 * n * m + 12.0 * n * n + 60.0 * n + 30.0 * n * m * max(c, 1)
+                  + 4.0 * m * m) + 512.0
+
+
+def simulate_batch(scenarios: Sequence[Scenario], backend: str = "pinv", *,
+                   duration: float | None = None, dt: float | None = None,
+                   max_bytes: float = MAX_BATCH_BYTES, **options: Any) -> list[Result]:
+    """Run the closed loop of every scenario, batching those of one shape.
+
+    Args:
+        scenarios: The scenarios (any mix of shapes).
+        backend: ``"pinv"`` is batched; ``"qp"`` runs one by one (not batched yet).
+        duration, dt: Overrides for every scenario (as :func:`~capswarm_qp.simulate`).
+        max_bytes: Working-memory budget of one batch [bytes]; larger groups are split.
+        **options: Backend options, the same for every scenario.
+
+    Returns:
+        One :class:`Result` per scenario, in order.
+
+    Raises:
+        OptionError: invalid options or run lengths (before anything runs).
+    """
+    scenarios = list(scenarios)
+    plans = []
+    for sc in scenarios:  # checks every scenario before running any
+        step_dt, length, steps = run_length(sc, duration, dt)
+        settings, _ = split_options(backend, options, sc.controller)
+        key = (batch_key(sc, settings, step_dt, steps, sc.dynamics.model)
+               if backend == Backend.PINV else None)
+        plans.append((key, settings, step_dt, length, steps))
+    results: list[Result | None] = [None] * len(scenarios)
+    groups: dict[Any, list[int]] = {}
+    for i, (key, *_rest) in enumerate(plans):
+        if key is None:
+            results[i] = simulate(scenarios[i], backend, duration=duration, dt=dt, **options)
+        else:
+            groups.setdefault(key, []).append(i)
+    for members in groups.values():
+        sc0 = scenarios[members[0]]
+        size = max(1, int(max_bytes // batch_bytes(sc0.n_units, sc0.n_objectives,
+                                                   sc0.obstacles.count)))
+        for start in range(0, len(members), size):
+            chunk = members[start:start + size]
+            _, _, step_dt, length, steps = plans[chunk[0]]
+            out = _run_batch([scenarios[i] for i in chunk], [plans[i][1] for i in chunk],
+                             step_dt, length, steps, backend, options)
+            for i, res in zip(chunk, out, strict=True):
+                results[i] = res
+    assert all(r is not None for r in results)
+    return [r for r in results if r is not None]
+
+
+def _solve(problem: Any, settings: ControllerSettings, step: int,
+           faults: list[list[dict[str, Any]]]) -> BatchSolution:
+    """The batch's solution; swarm by swarm when the batched solve raises."""
+    try:
+        return solve_pinv_batch(problem, settings)
+    except STEP_ERRORS:
+        pass
+    B, n = problem.u.shape[0], problem.n
+    sol = BatchSolution(
+        qdot=np.zeros((B, n, 3)), iterations=np.zeros(B, dtype=np.intp),
+        converged=np.zeros(B, dtype=bool), task_residual=np.zeros(B),
+        null_ratio=np.ones(B), promoted=np.zeros((B, n), dtype=bool),
+        rank=np.zeros(B, dtype=np.intp), cholesky=np.zeros(B, dtype=bool),
+        clipped=np.zeros(B, dtype=bool), finite=np.ones(B, dtype=bool))
+    for b in range(B):  # only after a fault: isolates the failing swarm
+        index = np.array([b])
+        try:
+            one = solve_pinv_batch(take(problem, index), settings)
+        except STEP_ERRORS as exc:
+            faults[b].append({"step": step, "time": problem.time,
+                              "error": f"{type(exc).__name__}: {exc}"})
+            continue
+        for name in ("qdot", "iterations", "converged", "task_residual", "null_ratio",
+                     "promoted", "rank", "cholesky", "clipped", "finite"):
+            getattr(sol, name)[b] = getattr(one, name)[0]
+    return sol
+
+
+def _run_batch(scenarios: list[Scenario], settings: list[ControllerSettings], dt: float,
+               duration: float, steps: int, backend: str, options: dict[str, Any]
+               ) -> list[Result]:
+    """``steps`` batched steps of command then plant (the ideal single integrator)."""
+    builder = BatchBuilder(scenarios, settings, dt)
+    B, n, m = builder.B, builder.n, builder.m
+    shared = settings[0]
+    t = dt * np.arange(steps + 1)
+    pos = np.empty((B, steps + 1, n, 3))
+    vel = np.empty((B, steps, n, 3))
+    plant_vel = np.empty((B, steps + 1, n, 3))
+    cov = np.empty((B, steps + 1, m))
+    des = np.empty((B, steps + 1, m))
+    diag = {k: np.zeros((B, steps), dtype=kind) for k, kind in DIAGNOSTIC_FIELDS.items()}
+    diag["stage"][:] = Stage.PINV.code
+    faults: list[list[dict[str, Any]]] = [[] for _ in range(B)]
+    q = builder.initial.copy()
+    v_now = np.zeros((B, n, 3))
+    reference = np.zeros((B, n, 3))  # the units start at rest: the rate limit ramps up
+    for s in range(steps):
+        t0 = _clock()
+        problem = builder.build(q, t[s], reference)
+        t1 = _clock()
+        sol = _solve(problem, shared, s, faults)
+        t2 = _clock()
+        pos[:, s] = q
+        plant_vel[:, s] = v_now
+        vel[:, s] = sol.qdot
+        cov[:, s] = problem.V
+        des[:, s] = problem.desired
+        diag["iterations"][:, s] = sol.iterations
+        diag["converged"][:, s] = sol.converged
+        diag["task_residual"][:, s] = sol.task_residual
+        diag["null_ratio"][:, s] = sol.null_ratio
+        diag["promoted"][:, s] = sol.promoted.sum(axis=1)
+        diag["rank"][:, s] = sol.rank
+        diag["clipped"][:, s] = sol.clipped
+        diag["build_time"][:, s] = (t1 - t0) / B
+        diag["solve_time"][:, s] = (t2 - t1) / B
+        if shared.rate_limited:
+            reference = sol.qdot
+        q = q + dt * sol.qdot
+        v_now = np.array(sol.qdot, dtype=float)
+    pos[:, steps] = q
+    plant_vel[:, steps] = v_now
+    cov[:, steps] = builder.coverage_of(q)
+    des[:, steps] = builder.desired
+    vers = versions()
+    out = []
+    for b, sc in enumerate(scenarios):
+        meta = {"scenario": sc.to_dict(), "backend": backend, "options": dict(options),
+                "dt": dt, "duration": duration, "steps": steps, "complete": True,
+                "versions": vers, "plant": "single_integrator", "batch": B}
+        if faults[b]:
+            meta["faults"] = faults[b]
+        out.append(Result(t=t.copy(), positions=pos[b].copy(), velocities=vel[b].copy(),
+                          coverage=cov[b].copy(), desired=des[b].copy(),
+                          diagnostics={k: v[b].copy() for k, v in diag.items()}, meta=meta,
+                          plant_velocities=plant_vel[b].copy()))
+    return out
+
+
+_clock = time.perf_counter
+

@@ -1,0 +1,203 @@
+"""The step problems of B swarms of one shape at once: :class:`BatchBuilder`.
+
+Formulation documents: ``formulations/pinv.md`` (task, secondary vector) and
+``formulations/secondary_fields.md`` (the fields). The builder stacks the static data of
+B scenarios that share the number of units, task rows and (vertical-cylinder) obstacles
+and the structural settings (law, rate limits, promotion, shadows, ...; see
+:func:`batch_key`), while every value may differ per swarm (positions, limits, gains,
+capability parameters, desired values, obstacle centres and radii). Each step calls the
+same kernels as :class:`~capswarm_qp.step.builder.StepBuilder` with a leading batch axis
+(coverage eq. 3-5, repulsion eq. 7, shadows eq. 8), so that swarm b of the batch gets the
+step problem it gets alone:
+
+    task = K (Vd - V)                                   [1/s]   (constant Vd)
+    u    = K_N (v_r + v_c + v_o + v_LOS)                [m/s]   (law = "paper")
+    u    = K_R (v_r + v_c + v_o) + clip_i(K_N v_LOS)    [m/s]   (law = "smooth")
+
+Unit pairs are every candidate pair of the n(n-1)/2 (a pair beyond the range pushes with
+exactly zero), which is what the single step does for n <= 32 units: memory grows as
+B n^2 for the pairs, B n m for coverage and Jacobian.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..geometry.shapes.vertical_cylinder import CylinderShadow, VerticalCylinders
+from ..model.coverage import evaluate_coverage
+from ..settings import ControllerSettings, repulsion_gain, shadow_blend
+from .context import ONE_STEP_ETA
+from .fields.repulsion import pair_repulsion, point_repulsion, surface_repulsion
+from .problem import StepProblem
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from ..scenario.record import Scenario
+
+#: Controller settings that must be equal across a batch (the others are per swarm).
+SHARED_SETTINGS = ("law", "rate_limit", "promote", "promote_distance", "promote_ratio",
+                   "max_iterations", "speed_tolerance", "rcond", "feed_forward")
+
+
+def batch_key(scenario: Scenario, settings: ControllerSettings, dt: float, steps: int,
+              plant: str) -> tuple[Any, ...] | None:
+    """What swarms stepped together must share (None: the scenario cannot be batched:
+    modalities, time-varying desired values, obstacles other than vertical cylinders, a
+    plant other than the ideal single integrator)."""
+    if scenario.modalities is not None or plant != "single_integrator":
+        return None
+    if not all(p.constant for p in scenario.desired_profiles):
+        return None
+    groups = scenario.obstacles.groups
+    if any(not isinstance(g, VerticalCylinders) for g in groups):
+        return None
+    sh = scenario.shadows
+    shadows = ((sh.widening, sh.offset, shadow_blend(sh, settings))
+               if sh.enabled and scenario.obstacles.count else None)
+    shared = tuple(getattr(settings, k) for k in SHARED_SETTINGS)
+    gain = repulsion_gain(settings)
+    return (scenario.n_units, scenario.n_objectives, scenario.obstacles.count, shadows,
+            shared, settings.K_R is None, gain > 0.0, float(dt), int(steps))
+
+
+def _triu(n: int) -> NDArray[np.intp]:
+    return np.column_stack(np.triu_indices(n, 1)).astype(np.intp)
+
+
+class BatchBuilder:
+    """Builds the step problems of B scenarios of one :func:`batch_key`.
+
+    Args:
+        scenarios: The B scenarios.
+        settings: Each scenario's controller settings (overrides applied).
+        dt: The closed loop's time step [s] (shared).
+    """
+
+    def __init__(self, scenarios: Sequence[Scenario],
+                 settings: Sequence[ControllerSettings], dt: float) -> None:
+        first, s0 = scenarios[0], settings[0]
+        self.B, self.n, self.m = len(scenarios), first.n_units, first.n_objectives
+        self.c = first.obstacles.count
+        self.dt = float(dt)
+        self.settings = s0
+        self.paper_sum = s0.law == "paper" and s0.K_R is None
+        self.clip_shadow = s0.law == "smooth"
+        self.one_step = s0.law == "smooth"
+        self.rate_limited = s0.rate_limited
+
+        def per_swarm(get: Any) -> NDArray[np.float64]:
+            return np.array([get(sc, st) for sc, st in zip(scenarios, settings, strict=True)],
+                            dtype=float)
+
+        self.K = per_swarm(lambda sc, st: st.K)[:, None]
+        self.K_N = per_swarm(lambda sc, st: st.K_N)[:, None, None]
+        self.K_R = per_swarm(lambda sc, st: repulsion_gain(st))[:, None, None]
+        self.rho = per_swarm(lambda sc, st: st.rho)
+        self.obstacle_rho = per_swarm(lambda sc, st: st.obstacle_rho)[:, None, None]
+        self.objective_rho = per_swarm(lambda sc, st: st.objective_rho)[:, None, None]
+        self.G = per_swarm(lambda sc, st: sc.G)[:, None, :]
+        self.A = per_swarm(lambda sc, st: sc.A)[:, None, :]
+        self.k = per_swarm(lambda sc, st: sc.k)[:, None, :]
+        self.M = per_swarm(lambda sc, st: sc.M)[:, None, None]
+        self.objectives = per_swarm(lambda sc, st: sc.objective_positions)
+        self.max_speed = per_swarm(lambda sc, st: sc.max_speed)
+        self.rate_radius = per_swarm(lambda sc, st: sc.max_acceleration) * self.dt
+        self.desired = per_swarm(lambda sc, st: sc.desired(0.0))
+        self.initial = per_swarm(lambda sc, st: sc.initial_positions)
+        self.pairs = _triu(self.n)
+        self.cylinders: VerticalCylinders | None = None
+        self.shadows: CylinderShadow | None = None
+        if self.c:
+            self.cylinders = VerticalCylinders(
+                per_swarm(lambda sc, st: sc.obstacles.groups[0].centers),
+                per_swarm(lambda sc, st: sc.obstacles.groups[0].radii))
+            sh = first.shadows
+            if sh.enabled:
+                self.shadows = CylinderShadow(self.objectives, self.cylinders, sh.widening,
+                                              sh.offset, shadow_blend(sh, s0))
+        self._no_shadow = np.zeros((self.B, self.n, self.m, self.c), dtype=bool)
+
+    def slope(self, movers: float) -> NDArray[np.float64] | None:
+        """The one-step cap of a repulsion field per swarm ``(B, 1, 1)`` [1/m^3]
+        (:meth:`~capswarm_qp.step.context.StepContext.repulsion_slope`)."""
+        if not self.one_step or not float(self.K_R.min()) > 0.0:
+            return None
+        return ONE_STEP_ETA / (movers * self.dt * self.K_R)
+
+    def coverage_of(self, positions: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Coverage V ``(B, m)`` at positions ``(B, n, 3)`` [m]."""
+        return evaluate_coverage(positions, self.objectives, self.G, self.A, self.k,
+                                 self.M).V
+
+    def build(self, positions: NDArray[np.float64], time: float,
+              reference: NDArray[np.float64] | None = None) -> StepProblem:
+        """The batch's step problem at positions ``(B, n, 3)`` [m] (a
+        :class:`StepProblem` with a leading axis); ``reference`` ``(B, n, 3)`` [m/s] is
+        the previous command of every swarm (the centre of the rate balls)."""
+        B, n, m = self.B, self.n, self.m
+        cov = evaluate_coverage(positions, self.objectives, self.G, self.A, self.k, self.M)
+        task = self.K * (self.desired - cov.V)
+        slope1, slope2 = self.slope(1.0), self.slope(2.0)
+        p0, p1 = self.pairs[:, 0], self.pairs[:, 1]
+        diff = positions[:, p0] - positions[:, p1]
+        sq = np.einsum("bpa,bpa->bp", diff, diff)
+        d = np.sqrt(sq)
+        rho = self.rho[:, None]
+        v_avoid = pair_repulsion(n, self.pairs, diff, d, rho,
+                                 None if slope2 is None else slope2[:, :, 0])
+        geometry = None
+        if self.cylinders is not None:
+            geometry = self.cylinders.surface_distance(positions)
+            v_avoid = v_avoid + surface_repulsion(geometry[0], geometry[1],
+                                                  self.obstacle_rho, slope1)
+        v_avoid = v_avoid + point_repulsion(cov.diff, cov.dist, self.objective_rho, slope1)
+        v_other, in_shadow = None, self._no_shadow
+        if self.shadows is not None:
+            v_other, in_shadow = self.shadows.field(positions)
+        if self.paper_sum:
+            u_avoid = self.K_N * v_avoid
+            u = self.K_N * (v_avoid if v_other is None else v_avoid + v_other)
+        else:
+            u_avoid = self.K_R * v_avoid
+            u = u_avoid if v_other is None else u_avoid + self._shadow_push(v_other)
+
+        clearance = cov.dist.min(axis=-2)
+        if geometry is not None:
+            clearance = np.minimum(clearance, geometry[0].min(axis=-1))
+        if self.pairs.shape[0]:
+            near = np.where(sq < rho * rho, d, np.inf)
+            flat = clearance.reshape(-1)
+            offset = (n * np.arange(B, dtype=np.intp))[:, None]
+            np.minimum.at(flat, (offset + p0).reshape(-1), near.reshape(-1))
+            np.minimum.at(flat, (offset + p1).reshape(-1), near.reshape(-1))
+        rate = None
+        if self.rate_limited and reference is not None:
+            rate = (reference, self.rate_radius)
+        return StepProblem(
+            time=float(time), positions=positions, J=cov.J.reshape(B, m, 3 * n), V=cov.V,
+            desired=self.desired, task=task, u=u, u_avoid=u_avoid, max_speed=self.max_speed,
+            clearance=clearance, f=cov.f, in_shadow=in_shadow, rate=rate)
+
+    def _shadow_push(self, v_other: NDArray[np.float64]) -> NDArray[np.float64]:
+        """K_N times the shadow field, each unit's push radially clipped to its speed
+        limit under the smooth law."""
+        push = self.K_N * v_other
+        if not self.clip_shadow:
+            return push
+        norm = np.sqrt(np.einsum("bna,bna->bn", push, push))
+        scale: NDArray[np.float64] = self.max_speed / np.maximum(norm, self.max_speed)
+        return push * scale[..., None]
+
+
+def take(problem: StepProblem, index: NDArray[np.intp]) -> StepProblem:
+    """The swarms ``index`` of a batch's step problem."""
+    rate = None if problem.rate is None else (problem.rate[0][index], problem.rate[1][index])
+    return StepProblem(
+        time=problem.time, positions=problem.positions[index], J=problem.J[index],
+        V=problem.V[index], desired=problem.desired[index], task=problem.task[index],
+        u=problem.u[index], u_avoid=problem.u_avoid[index],
+        max_speed=problem.max_speed[index], clearance=problem.clearance[index],
+        f=problem.f[index], in_shadow=problem.in_shadow[index], rate=rate)
