@@ -105,6 +105,76 @@ def _subsets(sets: VelocitySets, index: NDArray[np.intp]) -> VelocitySets:
                         None if sets.rate is None else sets.rate[index])
 
 
+def _flat(sets: VelocitySets) -> VelocitySets:
+    """The sets of a batch ``(B, n)`` as one list of units ``(B n,)``."""
+    return VelocitySets(sets.radius.reshape(-1),
+                        None if sets.center is None else sets.center.reshape(-1, 3),
+                        None if sets.rate is None else sets.rate.reshape(-1))
+
+
+def _correct(qdot: NDArray[np.float64], sets: VelocitySets, row_space: RowSpace,
+             settings: ControllerSettings, n: int
+             ) -> tuple[NDArray[np.intp], NDArray[np.bool_]]:
+    """The iterative speed correction of every swarm of a batch, in place on ``qdot``
+    ``(B, 3n)``: iterations and convergence per swarm. A swarm that has converged,
+    stagnated or reached the cap is left out of the later iterations (the others go on
+    without it); while every swarm goes on, no array is indexed."""
+    B = qdot.shape[0]
+    iterations = np.zeros(B, dtype=np.intp)
+    converged = np.zeros(B, dtype=bool)
+    rate_limited = sets.rate_limited
+    tolerance, cap = settings.speed_tolerance, settings.max_iterations
+    sub, flat = sets, _flat(sets)
+    previous: NDArray[np.float64] | None = None  # the last correction of each swarm
+    ids: NDArray[np.intp] | None = None  # the swarms still iterating (None: all)
+    count = 0  # iterations of every swarm in ids
+    while True:
+        q3 = qdot.reshape(B, n, 3) if ids is None else qdot[ids].reshape(-1, n, 3)
+        if rate_limited:
+            go = _outside(q3, sub, tolerance).any(axis=1)
+        else:
+            speed = np.sqrt(np.einsum("bna,bna->bn", q3, q3))
+            go = (speed > sub.radius * (1.0 + tolerance)).any(axis=1)
+        if ids is None:
+            converged |= ~go
+        else:
+            converged[ids[~go]] = True
+        if count >= cap or not go.any():
+            break
+        if rate_limited:
+            correction = project(q3.reshape(-1, 3), flat).x.reshape(q3.shape) - q3
+            # the alternating projection has reached its fixed point: the task cannot be
+            # met inside the sets (e.g. the ramp-up from rest); more iterations change
+            # nothing (within STAGNATION of the correction)
+            if previous is not None:
+                change = np.abs(correction - previous).max(axis=(1, 2))
+                size = np.maximum(np.abs(correction).max(axis=(1, 2)), 1e-300)
+                go &= change > STAGNATION * size
+                if not go.any():
+                    break
+        else:
+            # v_corr = clip(qdot) - qdot, unit by unit; then qdot += N v_corr
+            correction = q3 * (sub.radius / np.maximum(speed, sub.radius) - 1.0)[..., None]
+        if not go.all():  # some swarms are done: the others go on alone
+            keep = np.flatnonzero(go)
+            ids = keep if ids is None else ids[keep]
+            correction = correction[keep]
+            sub = _subsets(sets, ids)
+            flat = _flat(sub)
+        previous = correction
+        step = row_space.project(correction.reshape(-1, 3 * n), ids)
+        if ids is None:
+            qdot += step
+        else:
+            qdot[ids] = qdot[ids] + step
+        count += 1
+        if ids is None:
+            iterations += 1
+        else:
+            iterations[ids] += 1
+    return iterations, converged
+
+
 @dataclass
 class BatchSolution:
     """The law's answer for a batch of B swarms (one :class:`StepSolution` each, as
@@ -189,39 +259,7 @@ def solve_pinv_batch(problem: StepProblem, settings: ControllerSettings) -> Batc
             u3[swarms] = np.where(mask, x_p, u3[swarms])
 
     qdot = row_space_eff.pinv(task_eff) + row_space_eff.project(u) if m else u
-    iterations = np.zeros(B, dtype=np.intp)
-    converged = np.zeros(B, dtype=bool)
-    previous = np.zeros((B, n, 3))
-    seen = np.zeros(B, dtype=bool)  # a previous correction exists
-    active = np.arange(B)
-    while active.size:
-        q3 = qdot[active].reshape(-1, n, 3)
-        sub = _subsets(sets, active)
-        if sets.rate_limited:
-            done = ~_outside(q3, sub, settings.speed_tolerance).any(axis=1)
-            converged[active[done]] = True
-            go = ~done & (iterations[active] < settings.max_iterations)
-            correction = clip_sets(q3, sub)[0] - q3
-            # the alternating projection has reached its fixed point: the task cannot be
-            # met inside the sets (e.g. the ramp-up from rest); more iterations change
-            # nothing (within STAGNATION of the correction)
-            change = np.abs(correction - previous[active]).max(axis=(1, 2))
-            size = np.maximum(np.abs(correction).max(axis=(1, 2)), 1e-300)
-            go &= ~(seen[active] & (change <= STAGNATION * size))
-            previous[active[go]] = correction[go]
-            seen[active[go]] = True
-        else:
-            speed = np.sqrt(np.einsum("bna,bna->bn", q3, q3))
-            done = ~(speed > sub.radius * (1.0 + settings.speed_tolerance)).any(axis=1)
-            converged[active[done]] = True
-            go = ~done & (iterations[active] < settings.max_iterations)
-            # v_corr = clip(qdot) - qdot, unit by unit; then qdot += N v_corr
-            correction = q3 * (sub.radius / np.maximum(speed, sub.radius) - 1.0)[..., None]
-        active = active[go]
-        if active.size:
-            qdot[active] = qdot[active] + row_space_eff.project(
-                correction[go].reshape(active.size, 3 * n), active)
-            iterations[active] += 1
+    iterations, converged = _correct(qdot, sets, row_space_eff, settings, n)
 
     q3, over = clip_sets(qdot.reshape(B, n, 3), sets)
     if m:

@@ -107,6 +107,7 @@ class RowSpace:
         inv, chol, rank = gram_inverse(gram, rcond)
         self.cholesky = chol
         self._inv = inv if self.batched else inv[0]
+        self._JT = np.swapaxes(J, -1, -2)
         self.ranks = rank
         self.rank: Any = rank if self.batched else int(rank[0])
         self.method = "cholesky" if bool(chol.all()) else "truncated"
@@ -117,6 +118,7 @@ class RowSpace:
         out = copy.copy(self)
         out.J = self.J.copy()
         out.J[index] = other.J
+        out._JT = np.swapaxes(out.J, -1, -2)
         out._inv = self._inv.copy()
         out._inv[index] = other._inv
         return out
@@ -134,8 +136,9 @@ class RowSpace:
         ``(B, m)`` to ``(B, 3n)``, or the swarms ``index`` only)."""
         if not self.batched:
             return self.J.T @ (self._inv @ b)
-        J, inv = (self.J, self._inv) if index is None else (self.J[index], self._inv[index])
-        return (np.swapaxes(J, -1, -2) @ (inv @ b[..., None]))[..., 0]
+        if index is None:
+            return (self._JT @ (self._inv @ b[..., None]))[..., 0]
+        return (self._JT[index] @ (self._inv[index] @ b[..., None]))[..., 0]
 
     def project(self, v: NDArray[np.float64],
                 index: NDArray[np.intp] | None = None) -> NDArray[np.float64]:
@@ -143,5 +146,8 @@ class RowSpace:
         batch: ``(B, 3n)``, or the swarms ``index`` only)."""
         if not self.batched:
             return v - self.J.T @ (self._inv @ (self.J @ v))
-        J, inv = (self.J, self._inv) if index is None else (self.J[index], self._inv[index])
-        return v - (np.swapaxes(J, -1, -2) @ (inv @ (J @ v[..., None])))[..., 0]
+        if index is None:
+            J, JT, inv = self.J, self._JT, self._inv
+        else:
+            J, JT, inv = self.J[index], self._JT[index], self._inv[index]
+        return v - (JT @ (inv @ (J @ v[..., None])))[..., 0]

@@ -69,6 +69,11 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--no-gap", action="store_true",
                    help="skip the pinv optimality gap (one exact solve per pinv step)")
     b.add_argument("--out", default="bench", help="output folder (default: bench)")
+    b.add_argument("--batch", default=None, metavar="B1,B2,...",
+                   help="batched stepping instead: cost per run-step of simulate_batch "
+                        "(pinv) for these batch sizes, e.g. 1,4,16,64,256,1024")
+    b.add_argument("--law", default=None, choices=("smooth", "paper"),
+                   help="with --batch: the controller law (default: the scenarios')")
     b.add_argument("--no-progress", action="store_true")
     chk = sub.add_parser("check", help="validate a scenario file and print what it holds")
     chk.add_argument("scenario", help="scenario TOML file")
@@ -159,6 +164,8 @@ def _bench(args: argparse.Namespace) -> int:
     from .bench import markdown_table, parse_sizes, run_bench, write_outputs
 
     sizes = parse_sizes(args.sizes)
+    if args.batch is not None:
+        return _bench_batch(args, sizes)
     backends = [b for b in args.backends.split(",") if b]
     solvers = [s for s in args.solvers.split(",") if s]
     forms = [f for f in args.formulations.split(",") if f]
@@ -187,6 +194,25 @@ def _bench(args: argparse.Namespace) -> int:
         bar.close()
     paths = write_outputs(results, out)
     print(markdown_table(results))
+    print("written: " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def _bench_batch(args: argparse.Namespace, sizes: list[tuple[int, int]]) -> int:
+    from .bench_batch import (
+        batch_markdown,
+        parse_batches,
+        run_batch_bench,
+        write_batch_outputs,
+    )
+
+    batches = parse_batches(args.batch)
+    out = _output_folder(Path(args.out), "--out")
+    options = {} if args.law is None else {"law": args.law}
+    results = run_batch_bench(sizes, batches, args.steps, args.seed, options=options,
+                              progress=None if args.no_progress else print)
+    paths = write_batch_outputs(results, out)
+    print(batch_markdown(results))
     print("written: " + ", ".join(str(p) for p in paths))
     return 0
 

@@ -1,0 +1,187 @@
+"""Batched stepping (issue 14): ``simulate_batch`` of B swarms of one shape against
+``simulate`` of each alone, the shared kernels with and without a batch axis, the memory
+split and the isolation of a failing swarm."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+import capswarm_qp as cq
+from capswarm_qp.backends.row_space import RowSpace
+from capswarm_qp.sim import batch as batch_module
+from capswarm_qp.step.batch import BatchBuilder
+
+#: Per-step diagnostics compared exactly (integers, flags, stage codes).
+EXACT = ("iterations", "converged", "promoted", "rank", "clipped", "stage", "rows",
+         "relaxed", "fallbacks")
+#: Per-step diagnostics compared to 1e-12.
+CLOSE = ("task_residual", "null_ratio", "max_relaxation")
+
+
+def varied(kind: str, seed: int, duration: float = 0.5) -> cq.Scenario:
+    """A random scenario of one of the acceptance shapes, with its gains, ranges,
+    capability parameters and limits drawn per seed (all values differ per swarm)."""
+    rng = np.random.default_rng(1000 + seed)
+    controller = {"K": float(rng.uniform(0.1, 0.5)), "K_N": float(rng.uniform(300, 1500)),
+                  "rho": float(rng.uniform(0.3, 0.7)),
+                  "objective_rho": float(rng.uniform(0.2, 0.6))}
+    n, m, c = {"free": (4, 2, 0), "cylinder": (4, 2, 1), "large": (20, 4, 0)}[kind]
+    tables: dict[str, Any] = {"sim": {"duration": duration}, "controller": controller,
+                              "capability": {"M": float(rng.choice([2.0, 3.0]))}}
+    if kind == "cylinder":
+        tables["controller"]["obstacle_rho"] = float(rng.uniform(0.3, 0.8))
+        tables["shadows"] = {"enabled": True}
+    sc = cq.random_scenario(n, m, c, seed=seed, **tables)
+    speed = sc.max_speed * (0.25 if kind == "large" else 1.0)  # binding limits
+    return sc.replace(G=rng.uniform(1.0, 1.3, n), A=rng.uniform(0.2, 0.4, n),
+                      k=rng.uniform(0.8, 1.2, n), max_speed=speed,
+                      max_acceleration=rng.uniform(1.5, 3.0, n))
+
+
+def assert_same(batched: cq.Result, alone: cq.Result) -> None:
+    for name in ("positions", "velocities", "coverage", "desired", "plant_velocities"):
+        a, b = getattr(batched, name), getattr(alone, name)
+        assert a.shape == b.shape, name
+        assert float(np.abs(a - b).max(initial=0.0)) <= 1e-12, name
+    np.testing.assert_array_equal(batched.t, alone.t)
+    for name in EXACT:
+        np.testing.assert_array_equal(batched.diagnostics[name], alone.diagnostics[name],
+                                      err_msg=name)
+    for name in CLOSE:
+        np.testing.assert_allclose(batched.diagnostics[name], alone.diagnostics[name],
+                                   rtol=0, atol=1e-12, err_msg=name)
+    assert batched.meta["scenario"] == alone.meta["scenario"]
+    assert batched.meta["steps"] == alone.meta["steps"]
+
+
+@pytest.mark.parametrize("kind", ["free", "cylinder", "large"])
+def test_batch_equals_one_by_one(kind: str) -> None:
+    scenarios = [varied(kind, seed) for seed in range(64)]
+    results = cq.simulate_batch(scenarios)
+    assert [r.meta["batch"] for r in results] == [64] * 64  # one batch, not a fallback
+    for sc, res in zip(scenarios, results, strict=True):
+        assert_same(res, cq.simulate(sc))
+    iterations = np.array([r.diagnostics["iterations"] for r in results])
+    # the cases exercise what they claim: speed corrections of different lengths within
+    # one step, and (with the cylinder) shadows that push units
+    assert (iterations > 0).mean() > 0.1
+    assert len(set(iterations[:, 10].tolist())) > 3
+    if kind == "cylinder":
+        builder = BatchBuilder(scenarios, [sc.controller for sc in scenarios], 0.01)
+        shadowed = np.zeros(64, dtype=bool)
+        for s in (0, 25, 50):
+            q = np.stack([r.positions[s] for r in results])
+            shadowed |= builder.build(q, 0.0).in_shadow.any(axis=(1, 2, 3))
+        assert shadowed.sum() >= 3
+
+
+def test_paper_law_and_options_batch_alike() -> None:
+    scenarios = [varied("cylinder", seed) for seed in range(8)]
+    options = {"law": "paper", "max_iterations": 50, "promote_distance": 0.6}
+    results = cq.simulate_batch(scenarios, **options)
+    for sc, res in zip(scenarios, results, strict=True):
+        assert_same(res, cq.simulate(sc, **options))
+        assert res.meta["options"] == options
+
+
+def test_memory_budget_splits_without_changing_results() -> None:
+    scenarios = [varied("free", seed) for seed in range(6)]
+    whole = cq.simulate_batch(scenarios)
+    per = batch_module.batch_bytes(4, 2, 0)
+    split = cq.simulate_batch(scenarios, max_bytes=2.5 * per)  # batches of 2
+    assert [r.meta["batch"] for r in split] == [2] * 6
+    for a, b in zip(whole, split, strict=True):
+        np.testing.assert_array_equal(a.positions, b.positions)
+
+
+def test_mixed_shapes_are_grouped_and_unbatchable_ones_run_alone() -> None:
+    free = [varied("free", seed) for seed in range(3)]
+    large = [varied("large", seed) for seed in range(2)]
+    ramp = free[0].replace(desired_profiles=[[[0.0, 0.2], [0.3, 0.6]]] * 2)
+    mixed = [free[0], large[0], ramp, free[1], large[1], free[2]]
+    results = cq.simulate_batch(mixed)
+    assert [r.meta.get("batch") for r in results] == [3, 2, None, 3, 2, 3]
+    for sc, res in zip(mixed, results, strict=True):
+        assert_same(res, cq.simulate(sc))
+
+
+def test_empty_batch() -> None:
+    assert cq.simulate_batch([]) == []
+
+
+def test_bad_option_is_refused_before_running() -> None:
+    with pytest.raises(cq.OptionError, match="unknown option 'gain'"):
+        cq.simulate_batch([varied("free", 0)], gain=2.0)
+
+
+def test_failing_swarm_is_isolated(monkeypatch: pytest.MonkeyPatch) -> None:
+    scenarios = [varied("cylinder", seed) for seed in range(5)]
+    bad = 2
+    marker = 0.777  # the failing swarm's first speed limit
+    speeds = scenarios[bad].max_speed.copy()
+    speeds[0] = marker
+    scenarios[bad] = scenarios[bad].replace(max_speed=speeds)
+    real = batch_module.solve_pinv_batch
+    calls = {"batched": 0}
+
+    def faulty(problem: Any, settings: Any) -> Any:
+        if problem.time >= 0.2 and bool(np.any(problem.max_speed[:, 0] == marker)):
+            raise np.linalg.LinAlgError("injected fault")
+        calls["batched"] += 1
+        return real(problem, settings)
+
+    monkeypatch.setattr(batch_module, "solve_pinv_batch", faulty)
+    results = cq.simulate_batch(scenarios)
+    monkeypatch.undo()
+    for b, (sc, res) in enumerate(zip(scenarios, results, strict=True)):
+        if b != bad:
+            assert_same(res, cq.simulate(sc))
+            assert "faults" not in res.meta
+    res = results[bad]
+    faults = res.meta["faults"]
+    assert [f["step"] for f in faults] == list(range(20, 50))
+    assert all("injected fault" in f["error"] for f in faults)
+    alone = cq.simulate(scenarios[bad], duration=0.2)
+    np.testing.assert_allclose(res.positions[:21], alone.positions, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(res.velocities[20:], 0.0)  # held position
+    np.testing.assert_array_equal(res.positions[20:],
+                                  np.broadcast_to(res.positions[20], (31, 4, 3)))
+    assert not res.diagnostics["converged"][20:].any()
+
+
+def test_degenerate_swarm_holds_position_and_others_go_on() -> None:
+    scenarios = [varied("free", seed) for seed in range(3)]
+    builder = BatchBuilder(scenarios, [sc.controller for sc in scenarios], 0.01)
+    q = builder.initial.copy()
+    q[1, 0, 0] = np.nan  # a degenerate state: non-finite position of one unit
+    with np.errstate(invalid="ignore"):
+        problem = builder.build(q, 0.0, np.zeros_like(q))
+    sol = batch_module._solve(problem, builder.settings, 0, [[], [], []])
+    assert sol.finite.tolist() == [True, False, True]
+    np.testing.assert_array_equal(sol.qdot[1], 0.0)
+    alone = BatchBuilder(scenarios[2:], [scenarios[2].controller], 0.01)
+    ref = batch_module.solve_pinv_batch(alone.build(q[2:], 0.0, np.zeros_like(q[2:])),
+                                        builder.settings)
+    np.testing.assert_allclose(sol.qdot[2], ref.qdot[0], rtol=0, atol=1e-15)
+
+
+def test_row_space_batch_decides_each_swarm_alone(rng: np.random.Generator) -> None:
+    J = rng.normal(size=(5, 3, 6))
+    J[1] = 0.0  # no coverage gradient: rank 0
+    J[2, 2] = J[2, 0]  # rank loss: truncated
+    J[3, 1] = 1e-9 * J[3, 0] + J[3, 1] * 1e-300  # tiny: truncated
+    batched = RowSpace(J)
+    v = rng.normal(size=(5, 6))
+    b = rng.normal(size=(5, 3))
+    for i in range(5):
+        one = RowSpace(J[i])
+        assert batched.ranks[i] == one.rank
+        assert bool(batched.cholesky[i]) == (one.method == "cholesky")
+        np.testing.assert_allclose(batched.project(v)[i], one.project(v[i]), atol=1e-12)
+        np.testing.assert_allclose(batched.pinv(b)[i], one.pinv(b[i]), atol=1e-9)
+    # against numpy's pseudoinverse (an independent reference) where well conditioned
+    np.testing.assert_allclose(batched.pinv(b)[0], np.linalg.pinv(J[0]) @ b[0], atol=1e-10)
+    assert batched.ranks.tolist()[:3] == [3, 0, 2]
