@@ -132,11 +132,13 @@ def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False
         rho = np.sqrt(np.maximum(rc * rc - h * h, 0.0))
         perp = yc - np.einsum("na,na->n", yc, e)[:, None] * e
         npp = _norm(perp)
-        # y on the axis: any direction perpendicular to e
-        fallback = np.cross(e, np.where(np.abs(e[:, :1]) < 0.9, [[1.0, 0.0, 0.0]],
-                                        [[0.0, 1.0, 0.0]]))
-        t = np.where((npp > 1e-15)[:, None], perp / np.maximum(npp, 1e-300)[:, None],
-                     fallback / _norm(fallback)[:, None])
+        t = perp / np.maximum(npp, 1e-300)[:, None]
+        on_axis = npp <= 1e-15
+        if on_axis.any():  # y on the axis: any direction perpendicular to e
+            ea = e[on_axis]
+            fallback = np.cross(ea, np.where(np.abs(ea[:, :1]) < 0.9, [[1.0, 0.0, 0.0]],
+                                             [[0.0, 1.0, 0.0]]))
+            t[on_axis] = fallback / _norm(fallback)[:, None]
         x[ii] = h[:, None] * e + rho[:, None] * t
         case[ii] = CIRCLE
         k[ii] = rho / np.maximum(npp, 1e-300)
