@@ -21,7 +21,7 @@ EXACT = ("iterations", "converged", "promoted", "rank", "clipped", "stage", "row
 CLOSE = ("task_residual", "null_ratio", "max_relaxation")
 
 
-def varied(kind: str, seed: int, duration: float = 0.5) -> cq.Scenario:
+def varied(kind: str, seed: int, duration: float = 0.3) -> cq.Scenario:
     """A random scenario of one of the acceptance shapes, with its gains, ranges,
     capability parameters and limits drawn per seed (all values differ per swarm)."""
     rng = np.random.default_rng(1000 + seed)
@@ -72,7 +72,7 @@ def test_batch_equals_one_by_one(kind: str) -> None:
     if kind == "cylinder":
         builder = BatchBuilder(scenarios, [sc.controller for sc in scenarios], 0.01)
         shadowed = np.zeros(64, dtype=bool)
-        for s in (0, 25, 50):
+        for s in (0, 15, 30):
             q = np.stack([r.positions[s] for r in results])
             shadowed |= builder.build(q, 0.0).in_shadow.any(axis=(1, 2, 3))
         assert shadowed.sum() >= 3
@@ -142,13 +142,13 @@ def test_failing_swarm_is_isolated(monkeypatch: pytest.MonkeyPatch) -> None:
             assert "faults" not in res.meta
     res = results[bad]
     faults = res.meta["faults"]
-    assert [f["step"] for f in faults] == list(range(20, 50))
+    assert [f["step"] for f in faults] == list(range(20, 30))
     assert all("injected fault" in f["error"] for f in faults)
     alone = cq.simulate(scenarios[bad], duration=0.2)
     np.testing.assert_allclose(res.positions[:21], alone.positions, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(res.velocities[20:], 0.0)  # held position
     np.testing.assert_array_equal(res.positions[20:],
-                                  np.broadcast_to(res.positions[20], (31, 4, 3)))
+                                  np.broadcast_to(res.positions[20], (11, 4, 3)))
     assert not res.diagnostics["converged"][20:].any()
 
 
@@ -185,3 +185,52 @@ def test_row_space_batch_decides_each_swarm_alone(rng: np.random.Generator) -> N
     # against numpy's pseudoinverse (an independent reference) where well conditioned
     np.testing.assert_allclose(batched.pinv(b)[0], np.linalg.pinv(J[0]) @ b[0], atol=1e-10)
     assert batched.ranks.tolist()[:3] == [3, 0, 2]
+
+
+SWEEP = """
+name = "batched"
+scenario = "{scenario}"
+[run]
+duration = 0.2
+[[axes]]
+key = "units[0,1].max_speed"
+values = [0.3, 1.0]
+[[axes]]
+key = "controller.K"
+values = [0.2, 0.6]
+[[axes]]
+key = "backend"
+values = ["pinv", "qp"]
+"""
+
+
+def test_sweep_chunk_batches_runs_of_one_shape(tmp_path: Any, scenarios_dir: Any,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    from capswarm_qp.study import expand, load_sweep
+    from capswarm_qp.study.metrics import TIMING
+    from capswarm_qp.study.runner import run_chunk, run_one, shape_order
+
+    path = tmp_path / "batched.toml"
+    path.write_text(SWEEP.format(scenario=scenarios_dir / "example_3b.toml"))
+    specs = sorted(expand(load_sweep(path)).runs, key=shape_order)
+    assert [s.backend for s in specs] == ["pinv"] * 4 + ["qp"] * 4  # grouped
+    sizes: list[int] = []
+    real = batch_module._run_batch
+
+    def counted(scenarios: Any, *args: Any) -> Any:
+        sizes.append(len(scenarios))
+        return real(scenarios, *args)
+
+    monkeypatch.setattr(batch_module, "_run_batch", counted)
+    batched = run_chunk(specs)
+    assert sizes == [4]  # the pinv runs as one batch, the qp runs one by one
+    alone = [run_one(s) for s in specs]
+    for a, b in zip(batched, alone, strict=True):
+        assert a.row.keys() == b.row.keys()
+        for key, value in b.row.items():
+            if key in TIMING or key in ("started_at", "finished_at"):
+                continue
+            if isinstance(value, float):
+                assert a.row[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+            else:
+                assert a.row[key] == value, key

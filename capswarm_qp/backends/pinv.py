@@ -267,7 +267,7 @@ def solve_pinv_batch(problem: StepProblem, settings: ControllerSettings) -> Batc
         residual = np.sqrt(np.einsum("bm,bm->b", r, r))
     else:
         residual = np.zeros(B)
-    finite = np.isfinite(q3).all(axis=(1, 2))
+    finite: NDArray[np.bool_] = np.asarray(np.isfinite(q3).all(axis=(1, 2)))
     if not finite.all():
         # Never command a non-finite velocity: hold position and report it.
         q3 = np.where(finite[:, None, None], q3, 0.0)
@@ -275,7 +275,7 @@ def solve_pinv_batch(problem: StepProblem, settings: ControllerSettings) -> Batc
     return BatchSolution(qdot=q3, iterations=iterations, converged=converged,
                          task_residual=residual, null_ratio=null_ratio, promoted=promoted,
                          rank=np.asarray(row_space.ranks), cholesky=row_space.cholesky,
-                         clipped=over.any(axis=1), finite=finite)
+                         clipped=np.asarray(over.any(axis=1)), finite=finite)
 
 
 class PinvBackend:

@@ -67,7 +67,8 @@ def _cholesky(gram: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[n
     whole stack when one matrix is not positive definite: those are then factored one
     by one, a rare path)."""
     try:
-        return np.linalg.cholesky(gram), np.ones(gram.shape[0], dtype=bool)
+        factor: NDArray[np.float64] = np.asarray(np.linalg.cholesky(gram), dtype=float)
+        return factor, np.ones(gram.shape[0], dtype=bool)
     except np.linalg.LinAlgError:
         pass
     out = np.zeros_like(gram)

@@ -21,7 +21,7 @@ _HALF_PI = 0.5 * np.pi
 
 
 def capability(
-    d: ArrayLike, G: ArrayLike, A: ArrayLike, k: ArrayLike, M: float | ArrayLike
+    d: ArrayLike, G: ArrayLike, A: ArrayLike, k: ArrayLike, M: float | NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Capability value and its derivative with respect to the distance.
 

@@ -130,13 +130,14 @@ def _run_batch(scenarios: list[Scenario], settings: list[ControllerSettings], dt
     builder = BatchBuilder(scenarios, settings, dt)
     B, n, m = builder.B, builder.n, builder.m
     shared = settings[0]
-    t = dt * np.arange(steps + 1)
+    t: np.ndarray = dt * np.arange(steps + 1)
     pos = np.empty((B, steps + 1, n, 3))
     vel = np.empty((B, steps, n, 3))
     plant_vel = np.empty((B, steps + 1, n, 3))
     cov = np.empty((B, steps + 1, m))
     des = np.empty((B, steps + 1, m))
-    diag = {k: np.zeros((B, steps), dtype=kind) for k, kind in DIAGNOSTIC_FIELDS.items()}
+    diag: dict[str, np.ndarray] = {k: np.zeros((B, steps), dtype=kind)
+                                   for k, kind in DIAGNOSTIC_FIELDS.items()}
     diag["stage"][:] = Stage.PINV.code
     faults: list[list[dict[str, Any]]] = [[] for _ in range(B)]
     q = builder.initial.copy()

@@ -32,7 +32,8 @@ def sweep(sweep: str | Path | Sweep | Plan, out: str | Path, *, scheduler: str |
         scheduler: Address of a running ``dask scheduler`` (``tcp://host:8786``); None
             starts an embedded ``LocalCluster`` of ``workers`` single-threaded processes
             (default: one per core).
-        chunk_size: Runs per Dask task.
+        chunk_size: Runs per Dask task; the runs of one shape in a task are stepped as
+            one batch (:func:`capswarm_qp.simulate_batch`).
         retry_errors: Run again the runs stored with an error.
         progress: Show a progress bar (runs, rate, ETA).
         **kwargs: ``connect_timeout`` [s], ``verbose``, ``on_row`` (called with each

@@ -25,7 +25,9 @@ def add_parsers(sub: Any) -> None:
                         "an embedded LocalCluster")
     s.add_argument("--workers", type=int, default=None,
                    help="LocalCluster worker processes (default: one per core)")
-    s.add_argument("--chunk-size", type=int, default=1, help="runs per Dask task (default 1)")
+    s.add_argument("--chunk-size", type=int, default=1,
+                   help="runs per Dask task (default 1); runs of one shape in a task "
+                        "are stepped as one batch (simulate_batch)")
     s.add_argument("--dry-run", action="store_true", help="list the runs, run nothing")
     s.add_argument("--retry-errors", action="store_true",
                    help="run again the runs stored with an error")

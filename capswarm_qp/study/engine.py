@@ -30,7 +30,7 @@ from distributed import Client, LocalCluster, as_completed
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from ..errors import CapswarmError, OptionError
-from .runner import RunOutput, RunSpec, SimulateFn, run_chunk, warm_up
+from .runner import RunOutput, RunSpec, SimulateFn, run_chunk, shape_order, warm_up
 from .store import SweepStore, row_schema
 from .sweepfile import Plan, Sweep, expand, load_sweep
 
@@ -198,6 +198,8 @@ def run_sweep(
         bar = tqdm(total=summary.total, initial=summary.skipped, unit="run",
                    desc=plan.sweep.name, disable=not progress, dynamic_ncols=True,
                    smoothing=0.1)
+        if chunk_size > 1:  # runs of one shape share a chunk: one batched simulation
+            todo = sorted(todo, key=shape_order)
         chunks = iter([todo[i:i + chunk_size] for i in range(0, len(todo), chunk_size)])
         specs: dict[str, list[RunSpec]] = {}
 

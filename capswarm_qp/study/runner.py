@@ -3,13 +3,17 @@
 Pure and picklable: a :class:`RunSpec` carries everything a run needs (the validated
 scenario document, backend, options, duration and time step), so a worker needs nothing
 of the client but the installed package. The worker-side unit of work is a *list* of
-specs, so that a chunk of runs of one shape can later be handed to a batched simulator;
-today each spec is one :func:`capswarm_qp.simulate` call. A run that raises becomes a
-row with ``status = "error"`` and the message; it never loses the chunk.
+specs: the runs of a chunk that share backend, options, duration and time step go
+through :func:`capswarm_qp.simulate_batch` together (which steps the runs of one shape
+as one batch and the others one by one; rows equal those of single runs, with the
+group's wall and CPU time shared evenly); with a custom ``simulate_fn`` each spec is one
+call. A run that raises becomes a row with ``status = "error"`` and the message; it never
+loses the chunk (a group whose batched run raises is rerun spec by spec).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import time
@@ -139,6 +143,72 @@ def warm_up(spec: RunSpec) -> str:
 
 def run_chunk(specs: Sequence[RunSpec], simulate_fn: SimulateFn | None = None
               ) -> list[RunOutput]:
-    """Run a chunk of specs on one core (BLAS pinned to one thread), in order."""
+    """Run a chunk of specs on one core (BLAS pinned to one thread); outputs in order.
+    Without ``simulate_fn``, the specs that can share a :func:`simulate_batch` call do."""
     with threadpool_limits(limits=1):
-        return [run_one(spec, simulate_fn) for spec in specs]
+        if simulate_fn is not None or len(specs) < 2:
+            return [run_one(spec, simulate_fn) for spec in specs]
+        groups: dict[str, list[int]] = {}
+        for i, spec in enumerate(specs):
+            groups.setdefault(_group_key(spec), []).append(i)
+        out: list[RunOutput | None] = [None] * len(specs)
+        for members in groups.values():
+            for i, o in zip(members, run_group([specs[i] for i in members]), strict=True):
+                out[i] = o
+        return [o for o in out if o is not None]
+
+
+def _group_key(spec: RunSpec) -> str:
+    return json.dumps([spec.backend, spec.options, spec.duration, spec.dt], sort_keys=True,
+                      default=str)
+
+
+def shape_order(spec: RunSpec) -> tuple[str, int, int, int]:
+    """A sort key that puts runs of one batchable shape next to each other (the engine
+    chunks the runs in this order when chunks hold several runs)."""
+    doc = spec.document
+    return (_group_key(spec), len(doc.get("units", ())), len(doc.get("objectives", ())),
+            len(doc.get("obstacles", ())))
+
+
+def run_group(specs: Sequence[RunSpec]) -> list[RunOutput]:
+    """Specs of one backend, options, duration and dt through one
+    :func:`simulate_batch` call (spec by spec when it raises, or when only one loads)."""
+    from ..sim.batch import simulate_batch
+
+    started = time.time()
+    t0, c0 = time.perf_counter(), time.process_time()
+    loaded, notes = [], []
+    for spec in specs:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                loaded.append(scenario_from_dict(dict(spec.document), source=spec.source))
+            except Exception:  # noqa: BLE001 - the spec-by-spec rerun reports it
+                return [run_one(s) for s in specs]
+        notes.append({str(w.message) for w in caught})
+    first = specs[0]
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            results = simulate_batch(loaded, first.backend, duration=first.duration,
+                                     dt=first.dt, **first.options)
+            rows = [run_metrics(r, sc) for r, sc in zip(results, loaded, strict=True)]
+    except Exception:  # noqa: BLE001 - every spec gets its own row, or its own error
+        return [run_one(s) for s in specs]
+    shared = {str(w.message) for w in caught}
+    wall = (time.perf_counter() - t0) / len(specs)
+    cpu = (time.process_time() - c0) / len(specs)
+    outputs = []
+    for spec, metrics, result, note in zip(specs, rows, results, notes, strict=True):
+        row: dict[str, Any] = {"run_key": spec.key, "index": spec.index, **spec.params,
+                               "status": "ok", "error": None, "warnings": None}
+        row.update(metrics)
+        everything = sorted(note | shared)
+        row["warnings"] = "; ".join(everything) if everything else None
+        row.update(wall_time=wall, cpu_time=cpu, host=socket.gethostname(),
+                   worker=_worker_address(), pid=os.getpid(), version=_version(),
+                   started_at=started, finished_at=time.time())
+        traj = decimate(result, spec.trajectory_every) if spec.trajectory_every else None
+        outputs.append(RunOutput(row, traj))
+    return outputs
