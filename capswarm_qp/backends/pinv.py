@@ -117,28 +117,25 @@ def _correct(qdot: NDArray[np.float64], sets: VelocitySets, row_space: RowSpace,
              ) -> tuple[NDArray[np.intp], NDArray[np.bool_]]:
     """The iterative speed correction of every swarm of a batch, in place on ``qdot``
     ``(B, 3n)``: iterations and convergence per swarm. A swarm that has converged,
-    stagnated or reached the cap is left out of the later iterations (the others go on
-    without it); while every swarm goes on, no array is indexed."""
+    stagnated or reached the cap leaves the working set (the others go on without it,
+    on compact copies of their data); while every swarm goes on, nothing is copied."""
     B = qdot.shape[0]
     iterations = np.zeros(B, dtype=np.intp)
     converged = np.zeros(B, dtype=bool)
     rate_limited = sets.rate_limited
     tolerance, cap = settings.speed_tolerance, settings.max_iterations
-    sub, flat = sets, _flat(sets)
+    ids = np.arange(B)  # the working set
+    work, rs, sub, flat = qdot, row_space, sets, _flat(sets)  # work is qdot while full
     previous: NDArray[np.float64] | None = None  # the last correction of each swarm
-    ids: NDArray[np.intp] | None = None  # the swarms still iterating (None: all)
-    count = 0  # iterations of every swarm in ids
+    count = 0  # iterations of every swarm of the working set
     while True:
-        q3 = qdot.reshape(B, n, 3) if ids is None else qdot[ids].reshape(-1, n, 3)
+        q3 = work.reshape(-1, n, 3)
         if rate_limited:
             go = _outside(q3, sub, tolerance).any(axis=1)
         else:
             speed = np.sqrt(np.einsum("bna,bna->bn", q3, q3))
             go = (speed > sub.radius * (1.0 + tolerance)).any(axis=1)
-        if ids is None:
-            converged |= ~go
-        else:
-            converged[ids[~go]] = True
+        converged[ids[~go]] = True
         if count >= cap or not go.any():
             break
         if rate_limited:
@@ -157,21 +154,18 @@ def _correct(qdot: NDArray[np.float64], sets: VelocitySets, row_space: RowSpace,
             correction = q3 * (sub.radius / np.maximum(speed, sub.radius) - 1.0)[..., None]
         if not go.all():  # some swarms are done: the others go on alone
             keep = np.flatnonzero(go)
-            ids = keep if ids is None else ids[keep]
-            correction = correction[keep]
-            sub = _subsets(sets, ids)
+            iterations[ids[~go]] = count
+            if work is not qdot:
+                qdot[ids] = work
+            ids, work, correction = ids[keep], work[keep], correction[keep]
+            rs, sub = rs.take(keep), _subsets(sub, keep)
             flat = _flat(sub)
         previous = correction
-        step = row_space.project(correction.reshape(-1, 3 * n), ids)
-        if ids is None:
-            qdot += step
-        else:
-            qdot[ids] = qdot[ids] + step
+        work += rs.project(correction.reshape(-1, 3 * n))
         count += 1
-        if ids is None:
-            iterations += 1
-        else:
-            iterations[ids] += 1
+    iterations[ids] = count
+    if work is not qdot:
+        qdot[ids] = work
     return iterations, converged
 
 

@@ -124,6 +124,14 @@ class RowSpace:
         out._inv[index] = other._inv
         return out
 
+    def take(self, index: NDArray[np.intp]) -> RowSpace:
+        """The swarms ``index`` of a batch's row space (a batch of ``len(index)``)."""
+        out = copy.copy(self)
+        out.J, out._JT, out._inv = self.J[index], self._JT[index], self._inv[index]
+        out.cholesky, out.ranks = self.cholesky[index], self.ranks[index]
+        out.rank = out.ranks
+        return out
+
     def solve(self, b: NDArray[np.float64],
               index: NDArray[np.intp] | None = None) -> NDArray[np.float64]:
         """(J J^T)^+ b for b of shape ``(m,)`` or ``(m, k)`` (a batch: ``(B, m, k)``, or
