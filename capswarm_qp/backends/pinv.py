@@ -49,6 +49,15 @@ def clip_speeds(
 
 def promoted_units(
     problem: StepProblem, row_space: RowSpace, settings: ControllerSettings
+) -> NDArray[np.intp]:
+    """Indices of the units of one swarm whose avoidance must become primary this step
+    (:func:`promoted_mask` of the batch of one)."""
+    return np.flatnonzero(promoted_mask(_batch_of_one(problem), row_space.stacked(),
+                                        settings)[0])
+
+
+def promoted_mask(
+    problem: StepProblem, row_space: RowSpace, settings: ControllerSettings
 ) -> NDArray[np.bool_]:
     """Units whose avoidance must become primary this step, as a mask ``(B, n)`` of a
     batch (``problem`` and ``row_space`` with a leading axis).
@@ -207,12 +216,16 @@ def solve_pinv(problem: StepProblem, settings: ControllerSettings) -> StepSoluti
     Returns:
         A :class:`StepSolution` whose every unit is within its own speed limit.
     """
+    return solve_pinv_batch(_batch_of_one(problem), settings).solution(0)
+
+
+def _batch_of_one(problem: StepProblem) -> StepProblem:
+    """One swarm's step problem with a leading batch axis of one (views)."""
     rate = None if problem.rate is None else (problem.rate[0][None], problem.rate[1][None])
-    one = StepProblem(problem.time, problem.positions[None], problem.J[None],
-                      problem.V[None], problem.desired[None], problem.task[None],
-                      problem.u[None], problem.u_avoid[None], problem.max_speed[None],
-                      problem.clearance[None], problem.f, problem.in_shadow, rate=rate)
-    return solve_pinv_batch(one, settings).solution(0)
+    return StepProblem(problem.time, problem.positions[None], problem.J[None],
+                       problem.V[None], problem.desired[None], problem.task[None],
+                       problem.u[None], problem.u_avoid[None], problem.max_speed[None],
+                       problem.clearance[None], problem.f, problem.in_shadow, rate=rate)
 
 
 def solve_pinv_batch(problem: StepProblem, settings: ControllerSettings) -> BatchSolution:
@@ -235,7 +248,7 @@ def solve_pinv_batch(problem: StepProblem, settings: ControllerSettings) -> Batc
     promoted = np.zeros((B, n), dtype=bool)
     task_eff, row_space_eff = task, row_space
     if settings.promote and m:
-        promoted = promoted_units(problem, row_space, settings)
+        promoted = promoted_mask(problem, row_space, settings)
         swarms = np.flatnonzero(promoted.any(axis=1))
         if swarms.size:
             # Task-priority swap: the promoted units follow their avoidance vector (within

@@ -124,6 +124,15 @@ class RowSpace:
         out._inv[index] = other._inv
         return out
 
+    def stacked(self) -> RowSpace:
+        """This row space as a batch (of one, for a single swarm's)."""
+        if self.batched:
+            return self
+        out = copy.copy(self)
+        out.J, out._JT, out._inv = self.J[None], self._JT[None], self._inv[None]
+        out.batched, out.rank = True, self.ranks
+        return out
+
     def take(self, index: NDArray[np.intp]) -> RowSpace:
         """The swarms ``index`` of a batch's row space (a batch of ``len(index)``)."""
         out = copy.copy(self)

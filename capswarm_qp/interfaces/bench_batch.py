@@ -4,8 +4,8 @@ For every size (n, m) and batch size B, the B scenarios ``bench_scenario(n, m, s
 (the benchmark's own random scenarios, one seed per swarm: every value differs) run
 ``steps`` closed-loop steps through :func:`~capswarm_qp.sim.batch.simulate_batch` with
 the pinv backend; the figure is the best of ``repeat`` wall times divided by B x steps
-(whole closed loop: build, solve, integration, results). The same scenarios run one by
-one through :func:`~capswarm_qp.simulate` (the first ``min(B, alone)`` of them) give the
+(whole closed loop: build, solve, integration, results). The first ``min(B, alone)`` of
+the same scenarios run one by one through :func:`~capswarm_qp.simulate` give the
 reference cost per run-step. The speed correction's iteration counts are reported with
 it: a batch step lasts as long as its slowest swarm's correction loop.
 """
@@ -53,18 +53,21 @@ def run_batch_bench(sizes: Sequence[tuple[int, int]], batches: Sequence[int], st
     options = dict(options or {})
     rows = []
     with threadpool_limits(1):
+        blas = _blas()
         for n, m in sizes:
             pool = [bench_scenario(n, m, seed + b) for b in range(max(batches))]
-            dt = pool[0].dt
-            duration = steps * dt
-            ref_count = min(alone, max(batches))
-            t0 = time.perf_counter()
-            for sc in pool[:ref_count]:
-                simulate(sc, duration=duration, **options)
-            single_us = (time.perf_counter() - t0) / (ref_count * steps) * 1e6
+            duration = steps * pool[0].dt
             for B in batches:
                 if progress is not None:
                     progress(f"{n}x{m} B={B}")
+                ref_count = min(alone, B)
+                single = np.inf
+                for _ in range(repeat):
+                    t0 = time.perf_counter()
+                    for sc in pool[:ref_count]:
+                        simulate(sc, duration=duration, **options)
+                    single = min(single, time.perf_counter() - t0)
+                single_us = single / (ref_count * steps) * 1e6
                 best = np.inf
                 results: list[Any] = []
                 for _ in range(repeat):
@@ -80,7 +83,7 @@ def run_batch_bench(sizes: Sequence[tuple[int, int]], batches: Sequence[int], st
                              "batches": sorted({int(r.meta.get("batch", 1))
                                                 for r in results})})
     return {"format": "capswarm-qp-bench-batch/1",
-            "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "blas": _blas(),
+            "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "blas": blas,
             "versions": versions(), "options": options,
             "settings": {"sizes": [list(s) for s in sizes], "batches": list(batches),
                          "steps": steps, "seed": seed, "repeat": repeat}, "rows": rows}
@@ -88,8 +91,8 @@ def run_batch_bench(sizes: Sequence[tuple[int, int]], batches: Sequence[int], st
 
 def batch_markdown(results: dict[str, Any]) -> str:
     """The curve as a markdown table."""
-    lines = ["| n | m | B | us per run-step (batched) | us per run-step (one by one) | "
-             "speed-up | iterations per step (mean / slowest swarm) |",
+    lines = ["| n | m | B | us per run-step (batched) | us per run-step (one by one, "
+             "first min(B, 16)) | speed-up | iterations per step (mean / slowest swarm) |",
              "|---|---|---|---|---|---|---|"]
     for r in results["rows"]:
         lines.append(f"| {r['n']} | {r['m']} | {r['B']} | {r['us_per_run_step']:.1f} | "

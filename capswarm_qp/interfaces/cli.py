@@ -74,6 +74,9 @@ def _parser() -> argparse.ArgumentParser:
                         "(pinv) for these batch sizes, e.g. 1,4,16,64,256,1024")
     b.add_argument("--law", default=None, choices=("smooth", "paper"),
                    help="with --batch: the controller law (default: the scenarios')")
+    b.add_argument("--max-iterations", type=int, default=None,
+                   help="with --batch: cap of the speed correction (default: the "
+                        "scenarios')")
     b.add_argument("--no-progress", action="store_true")
     chk = sub.add_parser("check", help="validate a scenario file and print what it holds")
     chk.add_argument("scenario", help="scenario TOML file")
@@ -208,7 +211,11 @@ def _bench_batch(args: argparse.Namespace, sizes: list[tuple[int, int]]) -> int:
 
     batches = parse_batches(args.batch)
     out = _output_folder(Path(args.out), "--out")
-    options = {} if args.law is None else {"law": args.law}
+    options: dict[str, object] = {}
+    if args.law is not None:
+        options["law"] = args.law
+    if args.max_iterations is not None:
+        options["max_iterations"] = args.max_iterations
     results = run_batch_bench(sizes, batches, args.steps, args.seed, options=options,
                               progress=None if args.no_progress else print)
     paths = write_batch_outputs(results, out)
