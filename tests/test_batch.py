@@ -234,3 +234,23 @@ def test_sweep_chunk_batches_runs_of_one_shape(tmp_path: Any, scenarios_dir: Any
                 assert a.row[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
             else:
                 assert a.row[key] == value, key
+
+
+def test_bench_batch_smoke(tmp_path: Any) -> None:
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "bench"
+    p = subprocess.run([sys.executable, "-m", "capswarm_qp", "bench", "--sizes", "4x2",
+                        "--batch", "1,3", "--steps", "3", "--out", str(out), "--no-progress"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    res = json.loads((out / "batch.json").read_text())
+    assert [(r["n"], r["m"], r["B"]) for r in res["rows"]] == [(4, 2, 1), (4, 2, 3)]
+    assert all(r["us_per_run_step"] > 0 and r["batches"] == [r["B"]] for r in res["rows"])
+    assert "| 4 | 2 | 3 |" in (out / "batch.md").read_text()
+    bad = subprocess.run([sys.executable, "-m", "capswarm_qp", "bench", "--batch", "0,x",
+                          "--out", str(out)], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2
+    assert "--batch" in bad.stderr and "Traceback" not in bad.stderr
