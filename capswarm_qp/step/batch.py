@@ -21,13 +21,15 @@ B n^2 for the pairs, B n m for coverage and Jacobian.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ..geometry.shapes.vertical_cylinder import CylinderShadow, VerticalCylinders
+from ..geometry.shapes.base import ShadowModel
+from ..geometry.shapes.vertical_cylinder import VerticalCylinders
 from ..model.coverage import evaluate_coverage
 from ..settings import ControllerSettings, repulsion_gain, shadow_blend
 from .context import ONE_STEP_ETA
@@ -109,15 +111,15 @@ class BatchBuilder:
         self.initial = per_swarm(lambda sc, st: sc.initial_positions)
         self.pairs = _triu(self.n)
         self.cylinders: VerticalCylinders | None = None
-        self.shadows: CylinderShadow | None = None
+        self.shadows: ShadowModel | None = None
         if self.c:
             self.cylinders = VerticalCylinders(
                 per_swarm(lambda sc, st: sc.obstacles.groups[0].centers),
                 per_swarm(lambda sc, st: sc.obstacles.groups[0].radii))
             sh = first.shadows
-            if sh.enabled:
-                self.shadows = CylinderShadow(self.objectives, self.cylinders, sh.widening,
-                                              sh.offset, shadow_blend(sh, s0))
+            if sh.enabled:  # the shape's own shadow model, as the single step builds it
+                self.shadows = self.cylinders.shadow_model(
+                    self.objectives, dataclasses.replace(sh, blend=shadow_blend(sh, s0)))
         self._no_shadow = np.zeros((self.B, self.n, self.m, self.c), dtype=bool)
 
     def slope(self, movers: float) -> NDArray[np.float64] | None:
