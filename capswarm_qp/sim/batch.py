@@ -14,6 +14,10 @@ plant or obstacle shape, modalities, time-varying desired values) run one by one
 A step whose batched solve raises is solved swarm by swarm; a swarm whose own solve
 raises holds position for that step (zero command, ``converged`` False) and the fault is
 listed in its ``meta["faults"]``; the other swarms go on unchanged.
+
+Memory: the working arrays of a batch step grow as B (n m + n^2) (:func:`batch_bytes`);
+groups beyond ``max_bytes`` are split. The trajectories are written straight into the
+results' arrays (one block per batch, each result a contiguous view of it).
 """
 
 from __future__ import annotations
@@ -179,10 +183,12 @@ def _run_batch(scenarios: list[Scenario], settings: list[ControllerSettings], dt
                 "versions": vers, "plant": "single_integrator", "batch": B}
         if faults[b]:
             meta["faults"] = faults[b]
-        out.append(Result(t=t.copy(), positions=pos[b].copy(), velocities=vel[b].copy(),
-                          coverage=cov[b].copy(), desired=des[b].copy(),
-                          diagnostics={k: v[b].copy() for k, v in diag.items()}, meta=meta,
-                          plant_velocities=plant_vel[b].copy()))
+        # swarm-major arrays: each result's arrays are contiguous views of the batch's
+        # (no second copy of the trajectories)
+        out.append(Result(t=t.copy(), positions=pos[b], velocities=vel[b],
+                          coverage=cov[b], desired=des[b],
+                          diagnostics={k: v[b] for k, v in diag.items()}, meta=meta,
+                          plant_velocities=plant_vel[b]))
     return out
 
 
