@@ -232,3 +232,21 @@ def test_promotion_on_the_stacked_task(scenarios_dir: Path, rng: np.random.Gener
     assert 0 < got.size < n
     sol = solve_pinv(prob, settings)
     np.testing.assert_array_equal(sol.promoted, got)
+
+
+def test_check_lists_the_modalities_and_their_carriers(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    import tomllib
+
+    from capswarm_qp.interfaces.cli import main
+
+    path = Path(__file__).resolve().parent.parent / "scenarios" / "multimodal.toml"
+    doc = tomllib.loads(path.read_text())
+    carriers = {k["name"]: sum(k["name"] in u["capabilities"] for u in doc["units"])
+                for k in doc["modalities"]}
+    asked = sum(len(o["desired"]) if isinstance(o["desired"], dict) else 1
+                for o in doc["objectives"])
+    assert main(["check", str(path)]) == 0
+    line = capsys.readouterr().out.splitlines()[1]
+    expected = ", ".join(f"{name} ({count} units)" for name, count in carriers.items())
+    assert line == f"  modalities: {expected}; {asked} asked (objective, modality) pairs"

@@ -150,6 +150,11 @@ def _check(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     print(f"{args.scenario}: ok: {sc.name}: {sc.n_units} units, {sc.n_objectives} objectives, "
           f"{sc.obstacles.count} obstacles, dt {sc.dt} s, duration {sc.duration} s")
+    if sc.modalities is not None:
+        mdl = sc.modalities.model
+        carried = ", ".join(f"{name} ({int(mdl.carries[mu].sum())} units)"
+                            for mu, name in enumerate(sc.modalities.names))
+        print(f"  modalities: {carried}; {mdl.n_pairs} asked (objective, modality) pairs")
     return 0
 
 
