@@ -87,6 +87,32 @@ def test_paper_law_and_options_batch_alike() -> None:
         assert res.meta["options"] == options
 
 
+@pytest.mark.parametrize("law", ["smooth", "paper"])
+def test_promotion_batches_alike(law: str) -> None:
+    # a wide promotion band: in some steps some swarms promote units and others do not
+    options = {"law": law, "promote_distance": 3.0, "promote_ratio": 0.99}
+    scenarios = [cq.random_scenario(4, 2, 1, seed=seed, sim={"duration": 0.3})
+                 for seed in range(16)]
+    results = cq.simulate_batch(scenarios, **options)
+    alone = [cq.simulate(sc, **options) for sc in scenarios]
+    for res, ref in zip(results, alone, strict=True):
+        assert_same(res, ref)
+    promoted = np.array([r.diagnostics["promoted"] for r in alone])
+    mixed = (promoted > 0).any(axis=0) & (promoted == 0).any(axis=0)
+    assert mixed.sum() >= 10 and (promoted.sum(axis=1) > 0).sum() >= 3
+
+
+def test_rank_loss_in_one_swarm_batches_alike() -> None:
+    scenarios = [varied("free", seed) for seed in range(4)]
+    far = scenarios[1]  # 3 km away: the coverage gradient underflows to zero (rank 0)
+    scenarios[1] = far.replace(initial_positions=far.initial_positions + [3000.0, 0, 0])
+    results = cq.simulate_batch(scenarios)
+    for sc, res in zip(scenarios, results, strict=True):
+        assert_same(res, cq.simulate(sc))
+    assert (results[1].diagnostics["rank"] == 0).all()
+    assert all((r.diagnostics["rank"] == 2).all() for i, r in enumerate(results) if i != 1)
+
+
 def test_memory_budget_splits_without_changing_results() -> None:
     scenarios = [varied("free", seed) for seed in range(6)]
     whole = cq.simulate_batch(scenarios)
