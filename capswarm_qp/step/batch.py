@@ -14,9 +14,10 @@ step problem it gets alone:
     u    = K_N (v_r + v_c + v_o + v_LOS)                [m/s]   (law = "paper")
     u    = K_R (v_r + v_c + v_o) + clip_i(K_N v_LOS)    [m/s]   (law = "smooth")
 
-Unit pairs are every candidate pair of the n(n-1)/2 (a pair beyond the range pushes with
-exactly zero), which is what the single step does for n <= 32 units: memory grows as
-B n^2 for the pairs, B n m for coverage and Jacobian.
+Unit pairs are found among every candidate pair of the n(n-1)/2, as the single step does
+for n <= 32 units (a KD-tree beyond); only the pairs within range are pushed, as pairs of
+the batch's B n units in the single step's order: memory grows as B n^2 for the
+candidates, B n m for coverage and Jacobian.
 """
 
 from __future__ import annotations
@@ -143,13 +144,20 @@ class BatchBuilder:
         cov = evaluate_coverage(positions, self.objectives, self.G, self.A, self.k, self.M)
         task = self.K * (self.desired - cov.V)
         slope1, slope2 = self.slope(1.0), self.slope(2.0)
+        # the candidate pairs within range, swarm by swarm in pair order (the pairs the
+        # single step keeps), as pairs of the batch's B n units
         p0, p1 = self.pairs[:, 0], self.pairs[:, 1]
+        P = self.pairs.shape[0]
         diff = positions[:, p0] - positions[:, p1]
         sq = np.einsum("bpa,bpa->bp", diff, diff)
-        d = np.sqrt(sq)
-        rho = self.rho[:, None]
-        v_avoid = pair_repulsion(n, self.pairs, diff, d, rho,
-                                 None if slope2 is None else slope2[:, :, 0])
+        close = np.flatnonzero(sq < (self.rho * self.rho)[:, None])
+        swarm, k = np.divmod(close, max(P, 1))
+        pairs = np.stack([swarm * n + p0[k], swarm * n + p1[k]], axis=1)
+        d = np.sqrt(sq.reshape(-1)[close])
+        v_avoid = pair_repulsion(B * n, pairs, diff.reshape(-1, 3)[close], d,
+                                 self.rho[swarm],
+                                 None if slope2 is None else slope2[swarm, 0, 0]
+                                 ).reshape(B, n, 3)
         geometry = None
         if self.cylinders is not None:
             geometry = self.cylinders.surface_distance(positions)
@@ -169,12 +177,10 @@ class BatchBuilder:
         clearance = cov.dist.min(axis=-2)
         if geometry is not None:
             clearance = np.minimum(clearance, geometry[0].min(axis=-1))
-        if self.pairs.shape[0]:
-            near = np.where(sq < rho * rho, d, np.inf)
+        if pairs.shape[0]:
             flat = clearance.reshape(-1)
-            offset = (n * np.arange(B, dtype=np.intp))[:, None]
-            np.minimum.at(flat, (offset + p0).reshape(-1), near.reshape(-1))
-            np.minimum.at(flat, (offset + p1).reshape(-1), near.reshape(-1))
+            np.minimum.at(flat, pairs[:, 0], d)
+            np.minimum.at(flat, pairs[:, 1], d)
         rate = None
         if self.rate_limited and reference is not None:
             rate = (reference, self.rate_radius)
