@@ -120,7 +120,8 @@ class Floor(ObstacleShape):
     def count(self) -> int:
         return len(self.heights)
 
-    def surface_distance(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def surface_distance(self, points: np.ndarray, within: float | None = None
+                         ) -> tuple[np.ndarray, np.ndarray]:
         d = points[:, 2:3] - self.heights[None, :]
         normal = np.zeros(d.shape + (3,))
         normal[..., 2] = 1.0

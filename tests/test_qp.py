@@ -141,7 +141,6 @@ def test_fcl_rows_match_closed_form(rng: np.random.Generator) -> None:
                          rng.uniform(-3, 3, 400)])
     r = sc.radius[0]
     model.radius = np.full(len(P), r)
-    model._unit_objects = [model._unit_objects[0]] * len(P)
     rows = model._obstacle_rows(P)
     assert rows is not None
     ii, _, _, cc, normal, gap = rows
@@ -153,6 +152,7 @@ def test_fcl_rows_match_closed_form(rng: np.random.Generator) -> None:
     np.testing.assert_allclose(normal[:, :2], rel / dist[:, None], atol=1e-8)
     assert np.all(np.abs(normal[:, 2]) < 1e-8)
     assert np.any(gap < 0)  # penetrating cases are covered by the closed form
+    assert np.all(np.abs(P[ii, 2]) < 3.0)  # FCL stand-ins end at 5 km: compared below it
 
 
 def test_rows_and_bounded_slack() -> None:

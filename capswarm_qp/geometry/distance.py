@@ -3,7 +3,7 @@
 Formulation document: ``formulations/qp.md`` (section "Distance constraints").
 
 Unit bodies are spheres (per-unit radius), objectives keep-out spheres
-(``safety.objective_radius``), obstacles python-fcl objects. For every pair whose surface
+(``safety.objective_radius``), obstacles any registered shape. For every pair whose surface
 gap d is below ``safety.detection`` one row of a first-order control barrier function for
 the holonomic model:
 
@@ -15,11 +15,14 @@ right-hand side is below -(vmax_i + vmax_j) cannot bind under the speed cones an
 out (provably inactive: the answer is the same with or without it).
 
 Sphere-sphere pairs (unit-unit from a KD-tree, unit-objective from the coverage distances)
-use the exact closed form, vectorised. Unit-obstacle pairs go through python-fcl in
-unsigned mode (``../shared/notes/python-fcl.md``: signed mode is inaccurate and can abort
-the process): a vectorised closed-form bound picks the candidate pairs, FCL gives the gap
-and the witness point w on the obstacle, and n = (c - w) / |c - w| for the unit centre c.
-FCL reports -1 on penetration; the gap and normal then come from the closed form.
+use the exact closed form, vectorised. A unit-obstacle gap is the obstacle shape's signed
+surface distance from the unit centre c minus the unit radius, and n its outward normal
+(the gradient of the distance at c): closed forms for the primitives and the unbounded
+cylinder (exact at every altitude: the former python-fcl stand-in of height 1e4 m
+constrained nothing above 5 km), python-fcl in unsigned mode for meshes
+(``../shared/notes/python-fcl.md``: signed mode is inaccurate and can abort the process),
+with a broad phase so that only units within the detection range are queried. Inside a
+shape the gap is negative and the normal points out through the nearest surface.
 """
 
 from __future__ import annotations
@@ -27,7 +30,6 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import fcl
 import numpy as np
 from numpy.typing import NDArray
 
@@ -118,12 +120,8 @@ class DistanceModel:
         self.vmax = max_speed
         self.prune = True  # leave out the rows that provably cannot bind
         self.obstacles = obstacles
-        self._request = fcl.DistanceRequest(enable_nearest_points=True,
-                                            enable_signed_distance=False)
-        self._obstacle_objects = obstacles.fcl_objects()
-        # one sphere per unit, each with its own geometry instance (python-fcl note)
-        self._unit_objects = [fcl.CollisionObject(fcl.Sphere(float(r)), fcl.Transform())
-                              for r in radius]
+        #: centre distance below which obstacle gaps must be exact [m]
+        self.within = self.detection + float(radius.max(initial=0.0))
 
     def rows(self, positions: NDArray[np.float64], obj_dist: NDArray[np.float64],
              obj_diff: NDArray[np.float64],
@@ -190,27 +188,13 @@ class DistanceModel:
                        ) -> tuple[NDArray, ...] | None:
         if self.obstacles.count == 0:
             return None
-        # closed-form broad phase (reused from the step's obstacle field when given)
-        d_axis, radial = geometry if geometry is not None else self.obstacles.surface_distance(P)
-        closed_gap = d_axis - self.radius[:, None]
-        ii, cc = np.nonzero(closed_gap < self.detection)
+        # every shape's surface distance is exact within the range asked for (closed
+        # forms; meshes through python-fcl): reused from the step's obstacle field
+        d_axis, normal = geometry if geometry is not None else self.obstacles.surface_distance(
+            P, self.within)
+        gap = d_axis - self.radius[:, None]
+        ii, cc = np.nonzero(gap < self.detection)
         if ii.size == 0:
             return None
-        gap = np.empty(ii.size)
-        normal = np.empty((ii.size, 3))
-        for k, (i, c) in enumerate(zip(ii.tolist(), cc.tolist(), strict=True)):
-            # near (unit, obstacle) candidates only; FCL has no vectorised query
-            unit = self._unit_objects[i]
-            unit.setTranslation(P[i])
-            res = fcl.DistanceResult()
-            d = fcl.distance(unit, self._obstacle_objects[c], self._request, res)
-            if d > 0.0:
-                w = np.asarray(res.nearest_points[1])
-                vec = P[i] - w
-                norm = float(np.sqrt(vec @ vec))
-                if norm > 0.0:
-                    gap[k], normal[k] = d, vec / norm
-                    continue
-            # penetration (FCL returns -1) or contact: the shape's closed form
-            gap[k], normal[k] = closed_gap[i, c], radial[i, c]
-        return (ii, np.full(ii.size, -1), np.full(ii.size, KIND_OBSTACLE), cc, normal, gap)
+        return (ii, np.full(ii.size, -1), np.full(ii.size, KIND_OBSTACLE), cc,
+                normal[ii, cc], gap[ii, cc])

@@ -62,8 +62,8 @@ class Obstacles:
     @staticmethod
     def parse(reader: DocumentReader, tables: list[dict[str, Any]]) -> Obstacles:
         """Validate ``[[obstacles]]`` tables (``type`` selects the shape's parser)."""
-        members: dict[str, list[dict[str, Any]]] = {}
-        index: dict[str, list[int]] = {}
+        members: dict[type[ObstacleShape], list[dict[str, Any]]] = {}
+        index: dict[type[ObstacleShape], list[int]] = {}
         for c, table in enumerate(tables):
             path = f"obstacles[{c}]"
             if "type" not in table:
@@ -73,11 +73,11 @@ class Obstacles:
                 shown = repr(kind) if isinstance(kind, str) else f"of type {type(kind).__name__}"
                 raise reader.fail(f"{path}.type", f"unknown obstacle type {shown} (expected "
                                                   f"one of: {', '.join(sorted(SHAPES))})")
-            shape = SHAPES[kind]
+            shape = SHAPES[kind].resolve(table)
             reader.keys(table, set(shape.keys), path)
-            members.setdefault(kind, []).append(shape.parse(reader, table, path))
-            index.setdefault(kind, []).append(c)
-        groups = [SHAPES[kind].from_members(ms) for kind, ms in members.items()]
+            members.setdefault(shape, []).append(shape.parse(reader, table, path))
+            index.setdefault(shape, []).append(c)
+        groups = [shape.from_members(ms) for shape, ms in members.items()]
         return Obstacles(groups, [np.array(index[kind], dtype=np.intp) for kind in members])
 
     def to_tables(self) -> list[dict[str, Any]]:
@@ -107,14 +107,15 @@ class Obstacles:
             out[(slice(None),) * len(lead) + (cols,)] = part
         return out
 
-    def surface_distance(self, points: NDArray[np.float64]
+    def surface_distance(self, points: NDArray[np.float64], within: float | None = None
                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Signed surface distance ``(n, c)`` [m] (negative inside) and outward unit
-        normals ``(n, c, 3)`` from points ``(n, 3)``."""
+        normals ``(n, c, 3)`` from points ``(n, 3)``; exact wherever below ``within``
+        (None: everywhere; see ``ObstacleShape.surface_distance``)."""
         n = points.shape[0]
         if self.count == 0:
             return np.zeros((n, 0)), np.zeros((n, 0, 3))
-        res = [g.surface_distance(points) for g in self.groups]
+        res = [g.surface_distance(points, within) for g in self.groups]
         d = self._scatter([r[0] for r in res], (n,), (), float)
         normal = self._scatter([r[1] for r in res], (n,), (3,), float)
         return d, normal

@@ -65,6 +65,11 @@ class StepBuilder:
         made_limits = [lim.create(scenario, self.settings, distance_rows, self.plant)
                        for lim in LIMITS.values()]
         self.limits: list[Limit] = [lim for lim in made_limits if lim is not None]
+        #: centre distance below which obstacle distances must be exact [m] (repulsion
+        #: range, detection range of the rows plus the largest body)
+        self.obstacle_within = max([float(self.settings.obstacle_rho)]
+                                   + [float(getattr(lim, "obstacle_range", 0.0))
+                                      for lim in self.limits])
         constant = all(p.constant for p in scenario.desired_profiles)
         self._desired = scenario.desired(0.0) if constant else None
         self._no_shadow = np.zeros((scenario.n_units, scenario.n_objectives,
@@ -108,7 +113,7 @@ class StepBuilder:
             velocity = reference
         ctx = StepContext(positions, time, sc, settings, cov, reference, self.dt, self.K_R,
                           one_step=settings.law == "smooth", velocity=velocity,
-                          plant=self.plant)
+                          plant=self.plant, obstacle_within=self.obstacle_within)
 
         v_avoid: NDArray[np.float64] | None = None
         v_other: NDArray[np.float64] | None = None

@@ -55,7 +55,8 @@ class StepContext:
                  reference: NDArray[np.float64] | None = None, dt: float = 0.01,
                  gain: float = 0.0, one_step: bool = False,
                  velocity: NDArray[np.float64] | None = None,
-                 plant: PlantModel | None = None) -> None:
+                 plant: PlantModel | None = None, obstacle_within: float | None = None
+                 ) -> None:
         self.positions = positions
         self.reference = reference
         self.dt = dt
@@ -63,6 +64,7 @@ class StepContext:
         self.one_step = one_step
         self.velocity = velocity
         self.plant = plant
+        self.obstacle_within = obstacle_within
         self.time = time
         self.scenario = scenario
         self.settings = settings
@@ -83,9 +85,11 @@ class StepContext:
     @property
     def obstacle_geometry(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         """Signed surface distance ``(n, c)`` [m] and outward normals ``(n, c, 3)`` of
-        every (unit, obstacle) pair; None without obstacles."""
+        every (unit, obstacle) pair (exact below ``obstacle_within``); None without
+        obstacles."""
         if self._obstacle_geometry is None and self.scenario.obstacles.count:
-            self._obstacle_geometry = self.scenario.obstacles.surface_distance(self.positions)
+            self._obstacle_geometry = self.scenario.obstacles.surface_distance(
+                self.positions, self.obstacle_within)
         return self._obstacle_geometry
 
     def unit_pairs(self, radius: float

@@ -4,6 +4,8 @@ Importing this package registers every shipped shape (``type`` key of the schema
 """
 
 from .base import SHAPES, ObstacleShape, ShadowModel, register
+from .primitives import Boxes, Capsules, FiniteCylinders, Spheres
 from .vertical_cylinder import VerticalCylinders
 
-__all__ = ["SHAPES", "ObstacleShape", "ShadowModel", "VerticalCylinders", "register"]
+__all__ = ["SHAPES", "Boxes", "Capsules", "FiniteCylinders", "ObstacleShape", "ShadowModel",
+           "Spheres", "VerticalCylinders", "register"]

@@ -55,6 +55,12 @@ class ObstacleShape(ABC):
 
     # -- schema ------------------------------------------------------------------
     @classmethod
+    def resolve(cls, table: dict[str, Any]) -> type[ObstacleShape]:
+        """The class that reads ``table`` (one ``type`` may cover several shape sets,
+        e.g. ``cylinder`` with or without a height); default: this one."""
+        return cls
+
+    @classmethod
     @abstractmethod
     def parse(cls, reader: DocumentReader, table: dict[str, Any], path: str
               ) -> dict[str, Any]:
@@ -76,12 +82,17 @@ class ObstacleShape(ABC):
 
     # -- distances ---------------------------------------------------------------
     @abstractmethod
-    def surface_distance(self, points: NDArray[np.float64]
+    def surface_distance(self, points: NDArray[np.float64], within: float | None = None
                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Signed distance to each member's surface and the outward unit normal.
 
+        Exact at every point (closed forms) or at least wherever it is below ``within``
+        [m] (a shape that needs a per-point query, e.g. a mesh, may return any value
+        >= ``within`` from a bounding volume beyond it, with that volume's normal).
+
         Args:
             points: ``(n, 3)`` [m].
+            within: The range that matters to the caller (None: everywhere).
 
         Returns:
             ``(d, normal)``: ``(n, c)`` [m], negative inside, and ``(n, c, 3)``.

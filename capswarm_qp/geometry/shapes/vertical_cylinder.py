@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from .angular import AngularExtents
 from .base import ObstacleShape, register
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
@@ -75,6 +76,15 @@ class VerticalCylinders(ObstacleShape):
 
     # -- schema ------------------------------------------------------------------
     @classmethod
+    def resolve(cls, table: dict[str, Any]) -> type[ObstacleShape]:
+        """A ``cylinder`` with ``z_min``, ``z_max``, ``height`` or ``axis`` is finite."""
+        from .primitives import FiniteCylinders
+
+        if any(key in table for key in ("z_min", "z_max", "height", "axis")):
+            return FiniteCylinders
+        return cls
+
+    @classmethod
     def parse(cls, reader: DocumentReader, table: dict[str, Any], path: str
               ) -> dict[str, Any]:
         return {"center": reader.vector(table, "center", path, 2),
@@ -90,18 +100,18 @@ class VerticalCylinders(ObstacleShape):
                 for c, r in zip(self.centers, self.radii, strict=True)]
 
     # -- distances ---------------------------------------------------------------
-    def surface_distance(self, points: NDArray[np.float64]
+    def surface_distance(self, points: NDArray[np.float64], within: float | None = None
                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Signed distance [m] ``(n, c)`` (negative inside) and the horizontal outward
         unit normal ``(n, c, 3)`` (a fixed horizontal direction for a point exactly on
-        the axis)."""
-        rel = points[:, None, :2] - self.centers[None, :, :]
-        r = np.sqrt(np.einsum("nca,nca->nc", rel, rel))
-        d = r - self.radii[None, :]
-        normal = np.zeros(rel.shape[:2] + (3,))
+        the axis); exact at every altitude (the distance rows use it too)."""
+        rel = points[..., None, :2] - self.centers[None, :, :]
+        r = np.sqrt(np.einsum("...ca,...ca->...c", rel, rel))
+        d = r - self.radii
+        normal = np.zeros(rel.shape[:-1] + (3,))
         on_axis = r <= 0.0
         with np.errstate(divide="ignore", invalid="ignore"):
-            normal[:, :, :2] = np.where(on_axis[:, :, None], 0.0, rel / r[:, :, None])
+            normal[..., :2] = np.where(on_axis[..., None], 0.0, rel / r[..., None])
         normal[on_axis, 0] = 1.0
         return d, normal
 
@@ -120,7 +130,18 @@ class VerticalCylinders(ObstacleShape):
         dist = np.sqrt(np.einsum("...a,...a->...", closest, closest))
         return dist < (self.radii + widen)
 
+    def angular_extents(self, objectives: NDArray[np.float64]) -> AngularExtents:
+        """The cylinder as an angular box (``angular.py``): azimuths alpha_c +- asin(R/D),
+        no top and no bottom; :class:`AngularShadow` of it is eq. (8) (tested)."""
+        oc = self.centers[None, :, :] - objectives[:, None, :2]
+        D = np.sqrt(np.einsum("mca,mca->mc", oc, oc))
+        half = np.arcsin(np.minimum(self.radii[None, :] / np.maximum(D, 1e-300), 1.0))
+        inf = np.full(D.shape, np.inf)
+        return AngularExtents(np.arctan2(oc[..., 1], oc[..., 0]), D, half, half, -inf, inf)
+
     def fcl_objects(self) -> list[fcl.CollisionObject]:
+        """Stand-ins of height ``FCL_HEIGHT`` centred at z = 0, for cross-checks near the
+        ground only: the step uses the closed form, which holds at every altitude."""
         import fcl
 
         return [fcl.CollisionObject(fcl.Cylinder(float(r), FCL_HEIGHT),

@@ -67,6 +67,8 @@ class DistanceLimit(Limit):
 
     def __init__(self, model: DistanceModel) -> None:
         self.model = model
+        #: centre distance below which obstacle distances must be exact [m]
+        self.obstacle_range = model.within
 
     @classmethod
     def create(cls, scenario: Scenario, settings: ControllerSettings,

@@ -1,0 +1,190 @@
+"""Closed-form geometry kernels shared by the primitive shapes.
+
+Formulation document: ``formulations/secondary_fields.md`` (section "Obstacle shapes").
+
+Every kernel broadcasts over leading axes (``...``) and over the members of a shape set
+(the last axis before the coordinates, ``c``); none loops in Python over points or pairs.
+Local frames: a member's rotation ``R`` ``(c, 3, 3)`` holds its local axes as columns, so
+a world point p has local coordinates ``(p - center) @ R`` and a local vector n is
+``R @ n`` in the world.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+def yaw_matrix(yaw_deg: Array) -> Array:
+    """Rotations about +z by ``yaw_deg`` [degrees]: ``(c, 3, 3)``."""
+    a = np.radians(np.asarray(yaw_deg, dtype=float))
+    c, s = np.cos(a), np.sin(a)
+    out = np.zeros(a.shape + (3, 3))
+    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = c, -s, s, c
+    out[..., 2, 2] = 1.0
+    return out
+
+
+def quaternion_matrix(q: Array) -> Array:
+    """Rotations of unit quaternions ``(..., 4)`` in the order (w, x, y, z): ``(..., 3, 3)``."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    out = np.empty(q.shape[:-1] + (3, 3))
+    out[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    out[..., 0, 1] = 2 * (x * y - w * z)
+    out[..., 0, 2] = 2 * (x * z + w * y)
+    out[..., 1, 0] = 2 * (x * y + w * z)
+    out[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    out[..., 1, 2] = 2 * (y * z - w * x)
+    out[..., 2, 0] = 2 * (x * z - w * y)
+    out[..., 2, 1] = 2 * (y * z + w * x)
+    out[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return out
+
+
+def matrix_quaternion(R: Array) -> Array:
+    """Unit quaternions (w, x, y, z) ``(c, 4)`` of rotations ``(c, 3, 3)`` (w >= 0)."""
+    out = np.empty(R.shape[:-2] + (4,))
+    for k, Rk in enumerate(R.reshape(-1, 3, 3)):  # per member, at load and save only
+        tr = np.trace(Rk)
+        if tr > 0:
+            s = 2.0 * np.sqrt(1.0 + tr)
+            q = [0.25 * s, (Rk[2, 1] - Rk[1, 2]) / s, (Rk[0, 2] - Rk[2, 0]) / s,
+                 (Rk[1, 0] - Rk[0, 1]) / s]
+        else:
+            i = int(np.argmax(np.diag(Rk)))
+            j, m = (i + 1) % 3, (i + 2) % 3
+            s = 2.0 * np.sqrt(1.0 + Rk[i, i] - Rk[j, j] - Rk[m, m])
+            q = [0.0, 0.0, 0.0, 0.0]
+            q[0] = (Rk[m, j] - Rk[j, m]) / s
+            q[1 + i] = 0.25 * s
+            q[1 + j] = (Rk[j, i] + Rk[i, j]) / s
+            q[1 + m] = (Rk[m, i] + Rk[i, m]) / s
+        qa = np.array(q)
+        out.reshape(-1, 4)[k] = qa if qa[0] >= 0 else -qa
+    return out
+
+
+def axis_matrix(axis: Array) -> Array:
+    """A rotation ``(c, 3, 3)`` whose third column is the unit vector along ``axis``."""
+    z = np.asarray(axis, dtype=float)
+    z = z / np.linalg.norm(z, axis=-1, keepdims=True)
+    helper = np.where((np.abs(z[..., 0]) < 0.9)[..., None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x, axis=-1, keepdims=True)
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=-1)
+
+
+def to_local(points: Array, center: Array, rot: Array) -> Array:
+    """Local coordinates ``(..., c, 3)`` of points ``(..., 3)`` in each member's frame."""
+    rel = np.asarray(points)[..., None, :] - center
+    return np.einsum("...ca,cab->...cb", rel, rot)
+
+
+def to_world(vectors: Array, rot: Array) -> Array:
+    """World components ``(..., c, 3)`` of local vectors ``(..., c, 3)``."""
+    return np.einsum("cab,...cb->...ca", rot, vectors)
+
+
+def _unit(v: Array, fallback: Array) -> tuple[Array, Array]:
+    """v / |v| and |v| over the last axis; ``fallback`` where |v| = 0."""
+    norm = np.sqrt(np.einsum("...a,...a->...", v, v))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = np.where((norm > 0.0)[..., None], v / norm[..., None], fallback)
+    return u, norm
+
+
+def box_sdf(q: Array, half: Array) -> tuple[Array, Array]:
+    """Signed distance ``(..., c)`` and outward local normal ``(..., c, 3)`` of local points
+    ``q`` to boxes of half sizes ``half`` ``(c, 3)`` (inside: the nearest face's axis)."""
+    sign = np.where(q < 0.0, -1.0, 1.0)
+    e = np.abs(q) - half
+    out_part = np.maximum(e, 0.0)
+    n_out, d_out = _unit(sign * out_part, np.array([1.0, 0.0, 0.0]))
+    k = np.argmax(e, axis=-1)
+    d_in = np.take_along_axis(e, k[..., None], axis=-1)[..., 0]
+    n_in = np.zeros(q.shape)
+    np.put_along_axis(n_in, k[..., None], np.take_along_axis(sign, k[..., None], -1), -1)
+    outside = d_in > 0.0
+    return np.where(outside, d_out, d_in), np.where(outside[..., None], n_out, n_in)
+
+
+def cylinder_sdf(q: Array, radius: Array, half_height: Array) -> tuple[Array, Array]:
+    """Signed distance and outward local normal of local points to finite cylinders along
+    the local z axis (radius ``(c,)``, z from -half_height to +half_height)."""
+    radial, r = _unit(q[..., :2], np.array([1.0, 0.0]))
+    er = r - radius
+    ez = np.abs(q[..., 2]) - half_height
+    sz = np.where(q[..., 2] < 0.0, -1.0, 1.0)
+    pr, pz = np.maximum(er, 0.0), np.maximum(ez, 0.0)
+    d_out = np.sqrt(pr * pr + pz * pz)
+    outside = d_out > 0.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n_out = np.concatenate([radial * (pr / d_out)[..., None], (sz * pz / d_out)[..., None]],
+                               axis=-1)
+    side = er >= ez
+    n_in = np.concatenate([radial * side[..., None], (sz * ~side)[..., None]], axis=-1)
+    d = np.where(outside, d_out, np.maximum(er, ez))
+    return d, np.where(outside[..., None], n_out, n_in.astype(float))
+
+
+def capsule_sdf(q: Array, radius: Array, half_length: Array) -> tuple[Array, Array]:
+    """Signed distance and outward local normal of local points to capsules around the
+    local z segment from -half_length to +half_length."""
+    t = np.clip(q[..., 2], -half_length, half_length)
+    v = q.copy()
+    v[..., 2] = q[..., 2] - t
+    n, dist = _unit(v, np.array([1.0, 0.0, 0.0]))
+    return dist - radius, n
+
+
+def segment_point_distance(a: Array, b: Array, p: Array) -> Array:
+    """Distance from segments a-b ``(..., 3)`` to points p (broadcast) [m]."""
+    ab = b - a
+    den = np.einsum("...a,...a->...", ab, ab)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(den > 0.0, np.einsum("...a,...a->...", p - a, ab) / den, 0.0)
+    t = np.clip(t, 0.0, 1.0)
+    closest = a + t[..., None] * ab - p
+    return np.sqrt(np.einsum("...a,...a->...", closest, closest))
+
+
+def segment_segment_distance(p1: Array, q1: Array, p2: Array, q2: Array) -> Array:
+    """Distance between segments p1-q1 and p2-q2 (all ``(..., 3)``, broadcast) [m]
+    (Ericson, Real-Time Collision Detection, 5.1.9, vectorised)."""
+    d1, d2 = q1 - p1, q2 - p2
+    r = p1 - p2
+    a = np.einsum("...a,...a->...", d1, d1)
+    e = np.einsum("...a,...a->...", d2, d2)
+    f = np.einsum("...a,...a->...", d2, r)
+    c = np.einsum("...a,...a->...", d1, r)
+    b = np.einsum("...a,...a->...", d1, d2)
+    den = a * e - b * b
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(den > 1e-300, np.clip((b * f - c * e) / den, 0.0, 1.0), 0.0)
+        s = np.where(a > 0.0, s, 0.0)
+        t = np.where(e > 0.0, (b * s + f) / e, 0.0)
+        # t outside [0, 1]: clamp it and recompute s for the clamped t
+        s_lo = np.where(a > 0.0, np.clip(-c / a, 0.0, 1.0), 0.0)
+        s_hi = np.where(a > 0.0, np.clip((b - c) / a, 0.0, 1.0), 0.0)
+    s = np.where((t < 0.0) | (e <= 0.0), s_lo, np.where(t > 1.0, s_hi, s))
+    t = np.clip(t, 0.0, 1.0)
+    gap = p1 + s[..., None] * d1 - (p2 + t[..., None] * d2)
+    return np.sqrt(np.einsum("...a,...a->...", gap, gap))
+
+
+def slab_interval(a: Array, d: Array, half: Array) -> tuple[Array, Array]:
+    """Parameters [t0, t1] of the part of the lines a + t d (local, ``(..., c, k)`` per
+    axis k) inside |x_k| < half_k for every axis k given (open slabs; empty: t0 >= t1)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t_a = (-half - a) / d
+        t_b = (half - a) / d
+    parallel = d == 0.0
+    inside = np.abs(a) < half
+    lo = np.where(parallel, np.where(inside, -np.inf, np.inf), np.minimum(t_a, t_b))
+    hi = np.where(parallel, np.where(inside, np.inf, -np.inf), np.maximum(t_a, t_b))
+    return lo.max(axis=-1), hi.min(axis=-1)
