@@ -4,8 +4,9 @@ Importing this package registers every shipped shape (``type`` key of the schema
 """
 
 from .base import SHAPES, ObstacleShape, ShadowModel, register
+from .mesh import Meshes
 from .primitives import Boxes, Capsules, FiniteCylinders, Spheres
 from .vertical_cylinder import VerticalCylinders
 
-__all__ = ["SHAPES", "Boxes", "Capsules", "FiniteCylinders", "ObstacleShape", "ShadowModel",
-           "Spheres", "VerticalCylinders", "register"]
+__all__ = ["SHAPES", "Boxes", "Capsules", "FiniteCylinders", "Meshes", "ObstacleShape",
+           "ShadowModel", "Spheres", "VerticalCylinders", "register"]

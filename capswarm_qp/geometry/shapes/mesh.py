@@ -1,0 +1,326 @@
+"""Triangle-mesh obstacles (``type = "mesh"``): a file read with trimesh, python-fcl BVHs.
+
+Formulation document: ``formulations/secondary_fields.md`` (section "Obstacle shapes").
+
+Schema: ``file`` (OBJ, STL, PLY, GLB, ...; a path relative to the scenario file),
+optional ``scale`` (a number or three, > 0), ``yaw`` [degrees] or ``quaternion`` (w, x,
+y, z) and ``translation = [x, y, z]`` [m], applied in that order to the file's vertices.
+The mesh should be closed (watertight) for "inside" to mean anything; it is a triangle
+soup to python-fcl.
+
+- **Distance** (repulsion, distance rows, checks): a broad phase on the mesh's bounding
+  box; only points whose box distance is below ``within`` are queried, one unsigned
+  python-fcl distance each between a point-like sphere and the BVH (the witness point w
+  on the mesh). Beyond ``within`` the box distance stands in (a lower bound, >= within).
+  The sign comes from a vectorised ray-parity test (a vertical ray, the triangles whose
+  footprint boxes hold the point), run only for points inside the bounding box; the
+  normal is (p - w) / |p - w| outside and the opposite inside.
+- **Line of sight**: a vectorised segment-triangle test (Moeller-Trumbore) on the
+  triangles whose boxes meet the segment's box (python-fcl capsules when grown).
+- **Shadow**: the convex hull of the vertices stands in for the mesh (``angular.py``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .angular import AngularExtents, AngularShadow, extents_from_points
+from .base import ObstacleShape, register
+from .kernels import axis_matrix
+from .posed import ROTATION_KEYS, read_rotation
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    import fcl
+    from matplotlib.axes import Axes
+
+    from ...document import DocumentReader
+    from ...settings import ShadowSettings
+
+Array = NDArray[np.float64]
+#: Radius of the point-like sphere of the python-fcl queries [m] (added back).
+PROBE = 1e-9
+#: Most faces drawn per mesh in the 3-D figure.
+DRAW_FACES = 3000
+
+
+def read_mesh(reader: DocumentReader, table: dict[str, Any], path: str
+              ) -> tuple[Array, NDArray[np.intp], dict[str, Any]]:
+    """World vertices ``(v, 3)``, faces ``(f, 3)`` and the keys to write back."""
+    import trimesh
+
+    key = f"{path}.file"
+    name = reader.string(table, "file", path)
+    file = Path(name)
+    if not file.is_absolute() and reader.base_dir is not None:
+        file = reader.base_dir / file
+    if not file.is_file():
+        raise reader.fail(key, f"mesh file not found: {file}")
+    try:
+        mesh = trimesh.load(str(file), force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many kinds for unreadable files
+        reason = " ".join(str(exc).split())[:200] or type(exc).__name__
+        raise reader.fail(key, f"not a readable mesh file: {file} ({reason})") from None
+    verts = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=float)
+    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.intp)
+    if faces.ndim != 2 or faces.shape[0] == 0 or faces.shape[1] != 3:
+        raise reader.fail(key, f"{file} holds no triangles (an empty mesh)")
+    if not np.all(np.isfinite(verts)):
+        raise reader.fail(key, f"{file} holds NaN or infinite vertices")
+    if faces.min() < 0 or faces.max() >= verts.shape[0]:
+        raise reader.fail(key, f"{file} has faces that name missing vertices")
+    keys: dict[str, Any] = {"file": str(file.resolve())}
+    scale = np.ones(3)
+    if "scale" in table:
+        value = table["scale"]
+        if isinstance(value, list):
+            scale = reader.vector(table, "scale", path, 3)
+        else:
+            scale = np.full(3, reader.number(table, "scale", path))
+        bad = np.flatnonzero(~(scale > 0.0))
+        if bad.size:
+            raise reader.fail(f"{path}.scale", f"must be > 0, got {scale[bad[0]]:g}")
+        keys["scale"] = value if not isinstance(value, list) else [float(v) for v in scale]
+    rot, rkeys = read_rotation(reader, table, path)
+    keys.update(rkeys)
+    shift = np.zeros(3)
+    if "translation" in table:
+        shift = reader.vector(table, "translation", path, 3)
+        keys["translation"] = [float(v) for v in shift]
+    world = (verts * scale) @ rot.T + shift
+    area = np.linalg.norm(np.cross(world[faces[:, 1]] - world[faces[:, 0]],
+                                   world[faces[:, 2]] - world[faces[:, 0]]), axis=1)
+    if not area.max() > 0.0:
+        raise reader.fail(key, f"{file}: every triangle is degenerate (zero area)")
+    return world, faces, keys
+
+
+class _Mesh:
+    """One mesh: triangles, boxes, its BVH and convex hull (built once)."""
+
+    def __init__(self, verts: Array, faces: NDArray[np.intp]) -> None:
+        import fcl
+        from scipy.spatial import ConvexHull
+
+        self.verts, self.faces = verts, faces
+        self.tri = verts[faces]  # (f, 3, 3)
+        self.lo, self.hi = verts.min(axis=0), verts.max(axis=0)
+        self.tri_lo, self.tri_hi = self.tri.min(axis=1), self.tri.max(axis=1)
+        n = np.cross(self.tri[:, 1] - self.tri[:, 0], self.tri[:, 2] - self.tri[:, 0])
+        norm = np.linalg.norm(n, axis=1, keepdims=True)
+        self.face_normal = np.where(norm > 0, n / np.maximum(norm, 1e-300), [0.0, 0.0, 1.0])
+        bvh = fcl.BVHModel()
+        bvh.beginModel(len(verts), len(faces))
+        bvh.addSubModel(verts, faces)
+        bvh.endModel()
+        self.bvh = bvh
+        self.object = fcl.CollisionObject(bvh, fcl.Transform())
+        self.probe = fcl.CollisionObject(fcl.Sphere(PROBE), fcl.Transform())
+        self.request = fcl.DistanceRequest(enable_nearest_points=True,
+                                           enable_signed_distance=False)
+        try:
+            self.hull = verts[ConvexHull(verts).vertices]
+        except Exception:  # flat or degenerate: every vertex covers it
+            self.hull = verts
+
+    def box_distance(self, p: Array) -> tuple[Array, Array]:
+        q = np.maximum(np.maximum(self.lo - p, p - self.hi), 0.0)
+        d = np.sqrt(np.einsum("ka,ka->k", q, q))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            n = np.where((d > 0)[:, None], q * np.sign(p - 0.5 * (self.lo + self.hi))
+                         / d[:, None], [1.0, 0.0, 0.0])
+        return d, n
+
+    def exact(self, p: Array) -> tuple[Array, Array]:
+        """Unsigned distance and (outward if outside) unit normal, one FCL query each."""
+        import fcl
+
+        d = np.empty(p.shape[0])
+        n = np.empty((p.shape[0], 3))
+        for k, point in enumerate(p):  # near points only (broad phase); no batch API
+            self.probe.setTranslation(point)
+            res = fcl.DistanceResult()
+            dist = fcl.distance(self.probe, self.object, self.request, res)
+            w = np.asarray(res.nearest_points[0])
+            vec = point - w
+            norm = float(np.sqrt(vec @ vec))
+            if dist >= 0.0 and norm > 0.0:
+                d[k], n[k] = dist + PROBE, vec / norm
+            else:  # touching (within the probe): the face normal
+                d[k], n[k] = 0.0, self.face_normal[max(int(res.b1), 0)]
+        return d, n
+
+    def inside(self, p: Array) -> NDArray[np.bool_]:
+        """Ray parity along +z for points ``(k, 3)`` (odd crossings: inside)."""
+        out = np.zeros(p.shape[0], dtype=bool)
+        cand = ((p[:, None, 0] >= self.tri_lo[None, :, 0]) & (p[:, None, 0] <= self.tri_hi[
+            None, :, 0]) & (p[:, None, 1] >= self.tri_lo[None, :, 1]) & (
+            p[:, None, 1] <= self.tri_hi[None, :, 1]) & (p[:, None, 2] <= self.tri_hi[None, :, 2]))
+        ii, ff = np.nonzero(cand)
+        if ii.size == 0:
+            return out
+        t = self.tri[ff]
+        x, y = p[ii, 0], p[ii, 1]
+        e = [(t[:, (a + 1) % 3, 0] - t[:, a, 0]) * (y - t[:, a, 1])
+             - (t[:, (a + 1) % 3, 1] - t[:, a, 1]) * (x - t[:, a, 0]) for a in range(3)]
+        area = e[0] + e[1] + e[2]
+        hit = ((e[0] > 0) & (e[1] > 0) & (e[2] > 0)) | ((e[0] < 0) & (e[1] < 0) & (e[2] < 0))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            # barycentric weights: e[a] belongs to the vertex opposite edge a
+            z = (e[1] * t[:, 0, 2] + e[2] * t[:, 1, 2] + e[0] * t[:, 2, 2]) / area
+        above = hit & (z > p[ii, 2])
+        counts = np.bincount(ii[above], minlength=p.shape[0])
+        return (counts % 2) == 1
+
+    def segment_hits(self, a: Array, b: Array) -> NDArray[np.bool_]:
+        """Whether segments a-b ``(s, 3)`` cross a triangle (Moeller-Trumbore)."""
+        out = np.zeros(a.shape[0], dtype=bool)
+        s_lo, s_hi = np.minimum(a, b), np.maximum(a, b)
+        near = np.all((s_hi >= self.lo) & (s_lo <= self.hi), axis=1)
+        for s in np.flatnonzero(near):  # per segment, vectorised over its triangles
+            cand = np.flatnonzero(np.all((self.tri_hi >= s_lo[s]) & (self.tri_lo <= s_hi[s]),
+                                         axis=1))
+            if cand.size == 0:
+                continue
+            t = self.tri[cand]
+            d = b[s] - a[s]
+            e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+            h = np.cross(d, e2)
+            det = np.einsum("fa,fa->f", e1, h)
+            ok = np.abs(det) > 1e-14
+            inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+            sv = a[s] - t[:, 0]
+            u = inv * np.einsum("fa,fa->f", sv, h)
+            q = np.cross(sv, e1)
+            v = inv * (q @ d)
+            tt = inv * np.einsum("fa,fa->f", e2, q)
+            out[s] = bool(np.any(ok & (u > 0) & (v > 0) & (u + v < 1) & (tt > 0) & (tt < 1)))
+        return out
+
+
+@register
+class Meshes(ObstacleShape):
+    """Triangle meshes (module docstring)."""
+
+    type_name: ClassVar[str] = "mesh"
+    keys: ClassVar[frozenset[str]] = frozenset({"type", "file", "scale", "translation"}
+                                               ) | ROTATION_KEYS
+
+    def __init__(self, meshes: list[_Mesh], tables: list[dict[str, Any]]) -> None:
+        self.meshes = meshes
+        self.tables = [dict(t) for t in tables]
+
+    @property
+    def count(self) -> int:
+        return len(self.meshes)
+
+    @classmethod
+    def parse(cls, reader: DocumentReader, table: dict[str, Any], path: str
+              ) -> dict[str, Any]:
+        verts, faces, keys = read_mesh(reader, table, path)
+        return {"verts": verts, "faces": faces, "table": keys}
+
+    @classmethod
+    def from_members(cls, members: list[dict[str, Any]]) -> Meshes:
+        return cls([_Mesh(m["verts"], m["faces"]) for m in members],
+                   [m["table"] for m in members])
+
+    def to_tables(self) -> list[dict[str, Any]]:
+        return [{"type": self.type_name, **t} for t in self.tables]
+
+    def surface_distance(self, points: Array, within: float | None = None
+                         ) -> tuple[Array, Array]:
+        lead = points.shape[:-1]
+        p = points.reshape(-1, 3)
+        d = np.empty((p.shape[0], self.count))
+        normal = np.empty((p.shape[0], self.count, 3))
+        for c, mesh in enumerate(self.meshes):  # few meshes, each vectorised over points
+            d_box, n_box = mesh.box_distance(p)
+            d[:, c], normal[:, c] = d_box, n_box
+            near = np.flatnonzero(d_box < within) if within is not None else np.arange(
+                p.shape[0])
+            if near.size == 0:
+                continue
+            d_u, n_u = mesh.exact(p[near])
+            inside = np.zeros(near.size, dtype=bool)
+            boxed = d_box[near] <= 0.0
+            if boxed.any():
+                inside[boxed] = mesh.inside(p[near[boxed]])
+            sign = np.where(inside, -1.0, 1.0)
+            d[near, c] = sign * d_u
+            normal[near, c] = sign[:, None] * n_u
+        return d.reshape(lead + (self.count,)), normal.reshape(lead + (self.count, 3))
+
+    def blocks_segment(self, a: Array, b: Array, widen: float = 0.0) -> NDArray[np.bool_]:
+        a, b = np.broadcast_arrays(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
+        lead = a.shape[:-1]
+        A, B = a.reshape(-1, 3), b.reshape(-1, 3)
+        out = np.empty((A.shape[0], self.count), dtype=bool)
+        for c, mesh in enumerate(self.meshes):
+            hit = mesh.segment_hits(A, B)
+            # a segment wholly inside crosses no triangle
+            hit |= mesh.inside(A) & (mesh.box_distance(A)[0] <= 0.0)
+            if widen > 0.0:
+                hit |= self._grown_hits(mesh, A, B, widen)
+            out[:, c] = hit
+        return out.reshape(lead + (self.count,))
+
+    @staticmethod
+    def _grown_hits(mesh: _Mesh, A: Array, B: Array, widen: float) -> NDArray[np.bool_]:
+        import fcl
+
+        out = np.zeros(A.shape[0], dtype=bool)
+        for s in range(A.shape[0]):  # rare (drawing and checks), one capsule each
+            d = B[s] - A[s]
+            length = float(np.linalg.norm(d))
+            rot = axis_matrix(d[None] if length > 0 else np.array([[0.0, 0.0, 1.0]]))[0]
+            capsule = fcl.CollisionObject(fcl.Capsule(widen, length),
+                                          fcl.Transform(rot, 0.5 * (A[s] + B[s])))
+            out[s] = fcl.collide(capsule, mesh.object, fcl.CollisionRequest(),
+                                 fcl.CollisionResult()) > 0
+        return out
+
+    def fcl_objects(self) -> list[fcl.CollisionObject]:
+        import fcl
+
+        return [fcl.CollisionObject(m.bvh, fcl.Transform()) for m in self.meshes]
+
+    def shadow_model(self, objectives: Array, settings: ShadowSettings) -> AngularShadow:
+        return AngularShadow(objectives, self._extents(objectives), settings.widening,
+                             settings.offset, settings.blend or 0.0)
+
+    def _extents(self, objectives: Array) -> AngularExtents:
+        parts = [extents_from_points(objectives, 0.5 * (m.lo + m.hi)[None], m.hull[None])
+                 for m in self.meshes]
+        return AngularExtents(*(np.concatenate([getattr(p, f) for p in parts], axis=1)
+                                for f in ("alpha_c", "D", "beta_lo", "beta_hi", "eps_bot",
+                                          "eps_top")))
+
+    def shadow_edges(self, objectives: Array, length: float) -> list[Array]:
+        return AngularShadow(objectives, self._extents(objectives), 0.0, 0.0).edges(length)
+
+    def draw_top(self, ax: Axes) -> None:
+        from scipy.spatial import ConvexHull
+
+        for m in self.meshes:
+            xy = m.verts[:, :2]
+            try:
+                idx = ConvexHull(xy).vertices
+            except Exception:
+                continue
+            ax.fill(xy[idx, 0], xy[idx, 1], color="0.7")
+
+    def draw_3d(self, ax: Any, z_top: float) -> None:
+        from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+        for m in self.meshes:
+            step = max(1, int(np.ceil(len(m.faces) / DRAW_FACES)))
+            ax.add_collection3d(Poly3DCollection(m.tri[::step], facecolor="0.65", alpha=0.4,
+                                                 edgecolor="none"))
+
+    def extent_xy(self) -> Array:
+        return np.concatenate([np.array([m.lo[:2], m.hi[:2]]) for m in self.meshes]
+                              ) if self.meshes else np.zeros((0, 2))

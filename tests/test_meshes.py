@@ -1,0 +1,182 @@
+"""Mesh obstacles (issue 12): a box written as OBJ, STL, PLY and GLB against the closed-form
+box, the shipped site mesh against python-fcl and an independent inside test, segment
+tests, the broad phase, and one-line errors for bad files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import trimesh
+
+import capswarm_qp as cq
+from capswarm_qp.testing import make_doc
+
+SITE = Path(__file__).resolve().parent.parent / "scenarios" / "meshes" / "site.ply"
+
+
+def with_obstacles(tables: list[dict[str, Any]], base: Path | None = None) -> cq.Scenario:
+    doc = make_doc(np.array([[50.0, 50.0, 50.0]]), np.array([[60.0, 60.0, 60.0]]), 0.5,
+                   obstacles=tables)
+    from capswarm_qp.scenario.loader import scenario_from_dict
+
+    return scenario_from_dict(doc, source=str(base / "x.toml") if base else "<memory>",
+                              base_dir=base)
+
+
+@pytest.mark.parametrize("ext", ["obj", "stl", "ply", "glb"])
+def test_a_box_mesh_is_the_closed_form_box(tmp_path: Path, rng: np.random.Generator,
+                                           ext: str) -> None:
+    trimesh.creation.box(extents=[2.0, 1.0, 3.0]).export(str(tmp_path / f"b.{ext}"))
+    pose = {"yaw": 30.0, "translation": [1.0, -0.5, 1.5]}
+    sc = with_obstacles([{"type": "mesh", "file": f"b.{ext}", "scale": [1.0, 2.0, 1.0],
+                          **pose},
+                         {"type": "box", "center": [1.0, -0.5, 1.5], "size": [2.0, 2.0, 3.0],
+                          "yaw": 30.0}], tmp_path)
+    P = rng.uniform(-2, 4, (600, 3))
+    d, n = sc.obstacles.surface_distance(P)
+    away = np.abs(d[:, 1]) > 1e-6
+    np.testing.assert_allclose(d[away, 0], d[away, 1], atol=1e-9)
+    # normals agree except inside on the box's medial planes (equidistant faces)
+    inside_ties = (d[:, 1] < 0)
+    ok = away & ~inside_ties
+    np.testing.assert_allclose(n[ok, 0], n[ok, 1], atol=1e-6)
+    assert (d[:, 1] < 0).sum() > 10
+    np.testing.assert_array_equal((d[:, 0] < 0)[away], (d[:, 1] < 0)[away])
+    a, b = rng.uniform(-3, 5, (300, 3)), rng.uniform(-3, 5, (300, 3))
+    blocked = sc.obstacles.blocks_segment(a, b)
+    np.testing.assert_array_equal(blocked[:, 0], blocked[:, 1])
+    assert blocked[:, 1].sum() > 30
+
+
+def winding_number(tri: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Generalised winding number of closed triangle meshes at points (solid angles,
+    Van Oosterom and Strackee): ~1 inside, ~0 outside."""
+    a = tri[None, :, 0] - P[:, None]
+    b = tri[None, :, 1] - P[:, None]
+    c = tri[None, :, 2] - P[:, None]
+    la, lb, lc = (np.linalg.norm(v, axis=2) for v in (a, b, c))
+    num = np.einsum("pfa,pfa->pf", a, np.cross(b, c))
+    den = (la * lb * lc + np.einsum("pfa,pfa->pf", a, b) * lc
+           + np.einsum("pfa,pfa->pf", b, c) * la + np.einsum("pfa,pfa->pf", c, a) * lb)
+    return np.arctan2(num, den).sum(axis=1) / (2 * np.pi)
+
+
+def closest_on_triangles(tri: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Distance from points to the nearest of the triangles, brute force over all of them
+    (Ericson, Real-Time Collision Detection 5.1.5, vectorised)."""
+    A, B, C = (tri[None, :, k] for k in range(3))
+    p = P[:, None]
+    ab, ac, ap = B - A, C - A, p - A
+    d1, d2 = np.einsum("pfa,pfa->pf", ab, ap), np.einsum("pfa,pfa->pf", ac, ap)
+    bp, cp = p - B, p - C
+    d3, d4 = np.einsum("pfa,pfa->pf", ab, bp), np.einsum("pfa,pfa->pf", ac, bp)
+    d5, d6 = np.einsum("pfa,pfa->pf", ab, cp), np.einsum("pfa,pfa->pf", ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        den = va + vb + vc
+        v, w = vb / den, vc / den
+        face = A + v[..., None] * ab + w[..., None] * ac
+        t_ab = np.clip(d1 / (d1 - d3), 0, 1)
+        t_ac = np.clip(d2 / (d2 - d6), 0, 1)
+        t_bc = np.clip((d4 - d3) / ((d4 - d3) + (d5 - d6)), 0, 1)
+    cands = [face, A + t_ab[..., None] * ab, A + t_ac[..., None] * ac,
+             B + t_bc[..., None] * (C - B)]
+    inside = (va >= 0) & (vb >= 0) & (vc >= 0)
+    dist = [np.linalg.norm(q - p, axis=2) for q in cands]
+    best = np.where(inside, dist[0], np.minimum.reduce([np.nan_to_num(x, nan=np.inf)
+                                                       for x in dist[1:]]))
+    return best.min(axis=1)
+
+
+def test_the_site_mesh_against_fcl_and_an_independent_inside_test(
+        rng: np.random.Generator) -> None:
+    import fcl
+
+    sc = with_obstacles([{"type": "mesh", "file": str(SITE), "translation": [0, 0, 0]}])
+    (mesh_set,) = sc.obstacles.groups
+    mesh = mesh_set.meshes[0]
+    assert len(mesh.faces) == 5120
+    P = rng.uniform([-4, -3, -0.5], [4, 3, 4.5], (300, 3))
+    d, n = sc.obstacles.surface_distance(P)
+    # inside: the winding number (solid angles: independent of the ray parity)
+    inside_ref = winding_number(mesh.tri, P) > 0.5
+    np.testing.assert_array_equal(d[:, 0] < 0, inside_ref)
+    assert 30 < inside_ref.sum() < 270
+    # distances: brute force over every triangle (independent of python-fcl's BVH)
+    np.testing.assert_allclose(np.abs(d[:, 0]), closest_on_triangles(mesh.tri, P), atol=1e-9)
+    # normals: the gradient of the distance, by central differences
+    out = d[:, 0] > 1e-3
+    h = 1e-6
+    grad = np.stack([(sc.obstacles.surface_distance(P[out] + h * e)[0][:, 0]
+                      - sc.obstacles.surface_distance(P[out] - h * e)[0][:, 0]) / (2 * h)
+                     for e in np.eye(3)], axis=1)
+    np.testing.assert_allclose(n[out, 0], grad, atol=1e-6)
+    assert isinstance(sc.obstacles.fcl_objects()[0], fcl.CollisionObject)
+
+
+def test_the_broad_phase_only_queries_near_points(monkeypatch: pytest.MonkeyPatch,
+                                                  rng: np.random.Generator) -> None:
+    sc = with_obstacles([{"type": "mesh", "file": str(SITE)}])
+    mesh = sc.obstacles.groups[0].meshes[0]
+    asked: list[int] = []
+    exact = type(mesh).exact
+    monkeypatch.setattr(type(mesh), "exact",
+                        lambda self, p: (asked.append(len(p)), exact(self, p))[1])
+    P = rng.uniform(-30, 30, (500, 3))
+    d, _ = sc.obstacles.surface_distance(P, within=1.5)
+    d_all, _ = sc.obstacles.surface_distance(P)
+    near = d_all[:, 0] < 1.5
+    np.testing.assert_array_equal(d[near], d_all[near])  # exact where it matters
+    assert np.all(d[~near, 0] >= 1.5 - 1e-12) and np.all(d <= d_all + 1e-12)
+    assert asked[0] < 60 and asked[1] == 500  # the broad phase skipped most points
+
+
+def test_mesh_line_of_sight_matches_sampling(rng: np.random.Generator) -> None:
+    sc = with_obstacles([{"type": "mesh", "file": str(SITE)}])
+    a = rng.uniform([-6, -5, 0], [6, 5, 4], (150, 3))
+    b = rng.uniform([-6, -5, 0], [6, 5, 4], (150, 3))
+    blocked = sc.obstacles.blocks_segment(a, b)[:, 0]
+    t = np.linspace(0, 1, 801)
+    pts = a[:, None] + t[None, :, None] * (b - a)[:, None]
+    d = sc.obstacles.surface_distance(pts.reshape(-1, 3))[0].reshape(150, -1).min(axis=1)
+    clear = np.abs(d) > 0.02
+    np.testing.assert_array_equal(blocked[clear], (d < 0)[clear])
+    assert blocked.sum() > 20
+    grown = sc.obstacles.blocks_segment(a, b, 0.3)[:, 0]
+    assert np.all(grown >= blocked) and grown.sum() > blocked.sum()
+
+
+def test_bad_mesh_files_give_one_line_errors(tmp_path: Path) -> None:
+    (tmp_path / "junk.stl").write_bytes(b"\x00\x01garbage" * 10)
+    (tmp_path / "empty.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\n")
+    (tmp_path / "nan.obj").write_text("v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "flat.obj").write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n")
+    cases = [
+        ({"file": "missing.stl"}, r"obstacles\[0\]\.file: mesh file not found"),
+        ({"file": "junk.stl"}, r"obstacles\[0\]\.file: "),
+        ({"file": "empty.obj"}, r"obstacles\[0\]\.file: .*no triangles"),
+        ({"file": "nan.obj"}, r"obstacles\[0\]\.file: .*NaN or infinite"),
+        ({"file": "flat.obj"}, r"obstacles\[0\]\.file: .*degenerate"),
+        ({"file": str(SITE), "scale": -1}, r"obstacles\[0\]\.scale: must be > 0"),
+        ({"file": str(SITE), "scale": [1, 0, 1]}, r"obstacles\[0\]\.scale: must be > 0"),
+        ({"file": str(SITE), "translation": [1, 2]}, r"obstacles\[0\]\.translation"),
+        ({"file": str(SITE), "quaternion": [2, 0, 0, 0]}, r"obstacles\[0\]\.quaternion"),
+        ({"file": str(SITE), "size": 3}, r"obstacles\[0\]\.size: unknown key"),
+        ({"file": 3}, r"obstacles\[0\]\.file: expected a string"),
+    ]
+    for extra, message in cases:
+        with pytest.raises(cq.ScenarioError, match=message) as info:
+            with_obstacles([{"type": "mesh", **extra}], tmp_path)
+        assert "\n" not in str(info.value), extra
+
+
+def test_a_mesh_scenario_round_trips(tmp_path: Path) -> None:
+    sc = with_obstacles([{"type": "mesh", "file": str(SITE), "scale": 0.5, "yaw": 10.0}])
+    again = cq.scenario_from_dict(sc.to_dict())
+    assert again == sc
+    P = np.random.default_rng(1).uniform(-4, 4, (50, 3))
+    np.testing.assert_array_equal(again.obstacles.surface_distance(P)[0],
+                                  sc.obstacles.surface_distance(P)[0])
