@@ -93,9 +93,19 @@ class Obstacles:
             return NotImplemented
         return self.to_tables() == other.to_tables()
 
+    def describe(self) -> str:
+        """What the obstacles are, e.g. ``"8 box"`` or ``"9 sphere, 10 capsule"``."""
+        return ", ".join(f"{g.count} {g.type_name}" for g in self.groups) or "none"
+
+    def kind_of(self, column: int) -> str:
+        """The ``type`` of obstacle ``column`` (global order)."""
+        for g, cols in zip(self.groups, self.columns, strict=True):
+            if column in cols:
+                return g.type_name
+        raise CapswarmError(f"no obstacle {column} (there are {self.count})")
+
     def __repr__(self) -> str:
-        kinds = ", ".join(f"{g.count} {g.type_name}" for g in self.groups)
-        return f"Obstacles({kinds or 'none'})"
+        return f"Obstacles({self.describe()})"
 
     # -- queries in global order -------------------------------------------------
     def _scatter(self, parts: list[NDArray[Any]], lead: tuple[int, ...],

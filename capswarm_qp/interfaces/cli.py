@@ -149,7 +149,8 @@ def _dispatch(args: argparse.Namespace) -> int:
 def _check(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     print(f"{args.scenario}: ok: {sc.name}: {sc.n_units} units, {sc.n_objectives} objectives, "
-          f"{sc.obstacles.count} obstacles, dt {sc.dt} s, duration {sc.duration} s")
+          f"{sc.obstacles.count} obstacles ({sc.obstacles.describe()}), dt {sc.dt} s, "
+          f"duration {sc.duration} s")
     return 0
 
 

@@ -24,6 +24,9 @@ class Summary:
         min_unit_distance: Smallest unit-unit centre distance over the run [m].
         min_obstacle_clearance: Smallest centre distance to an obstacle surface [m]
             (inf without obstacles).
+        obstacles: What the obstacles are (``"8 box"``, ``"none"``).
+        closest_obstacle: The obstacle of that smallest clearance, as
+            ``"obstacles[c] (type)"`` (empty without obstacles).
         max_speed_ratio: Per unit, the largest commanded speed over its limit [-].
         line_of_sight: Whether, at the end, every unit providing >= 10 % of an objective's
             coverage sees it past the unwidened obstacles.
@@ -56,6 +59,8 @@ class Summary:
     plant: Smoothness | None = None
     tracking_rms: float | None = None
     plant_name: str = "single_integrator"
+    obstacles: str = "none"
+    closest_obstacle: str = ""
 
 
 def summarize(result: Result, scenario: Scenario) -> Summary:
@@ -72,6 +77,7 @@ def summarize(result: Result, scenario: Scenario) -> Summary:
         settling_time=result.settling_time(0.02),
         min_unit_distance=float(result.min_unit_distance().min()),
         min_obstacle_clearance=float(result.obstacle_clearance(scenario.obstacles).min()),
+        obstacles=scenario.obstacles.describe(), closest_obstacle=_closest(result, scenario),
         max_speed_ratio=ratio.max(axis=0) if ratio.size else np.zeros(scenario.n_units),
         line_of_sight=result.final_line_of_sight(scenario.objective_positions,
                                                  scenario.obstacles, ev.f,
@@ -83,6 +89,16 @@ def summarize(result: Result, scenario: Scenario) -> Summary:
         labels=tuple(labels) if result.modalities else (),
         **_smoothness(result, scenario),
     )
+
+
+def _closest(result: Result, scenario: Scenario) -> str:
+    """``"obstacles[c] (type)"`` of the smallest clearance over the run."""
+    obstacles = scenario.obstacles
+    if obstacles.count == 0:
+        return ""
+    d, _ = obstacles.surface_distance(result.positions.reshape(-1, 3))
+    c = int(np.argmin(d.min(axis=0)))
+    return f"obstacles[{c}] ({obstacles.kind_of(c)})"
 
 
 def _smoothness(result: Result, scenario: Scenario) -> dict[str, Any]:
@@ -111,10 +127,11 @@ def format_summary(s: Summary) -> str:
     for i, r in enumerate(s.max_speed_ratio):
         lines.append(f"{i:<6d} {r:.6f}{'  OVER LIMIT' if r > 1.0 + 1e-9 else ''}")
     lines.append("")
-    clear = (f"{s.min_obstacle_clearance:.4f} m" if np.isfinite(s.min_obstacle_clearance)
-             else "no obstacles")
+    clear = (f"{s.min_obstacle_clearance:.4f} m to {s.closest_obstacle}"
+             if np.isfinite(s.min_obstacle_clearance) else "no obstacles")
     lines += [
         f"min unit-unit distance     {s.min_unit_distance:.4f} m",
+        f"obstacles                  {s.obstacles}",
         f"min obstacle clearance     {clear}",
         f"line of sight at the end   {'yes' if s.line_of_sight else 'NO'}",
         f"speed-correction iters     mean {s.iterations_mean:.2f}, max {s.iterations_max}, "
