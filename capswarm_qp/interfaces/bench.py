@@ -194,8 +194,10 @@ def run_bench(
     seed: int = 0,
     gap: bool = True,
     progress: Callable[[str], None] | None = None,
+    scenarios: Sequence[Scenario] | None = None,
 ) -> dict[str, Any]:
-    """Run the benchmark; returns the JSON-ready results."""
+    """Run the benchmark; returns the JSON-ready results. ``scenarios`` (e.g. loaded from
+    files) replace the random scenarios of ``sizes``."""
     if steps < 1 or warmup < 0:
         raise OptionError("--steps must be >= 1 and --warmup >= 0")
     for b in backends:
@@ -212,21 +214,28 @@ def run_bench(
     t_start = time.time()
     with threadpool_limits(1):  # one BLAS thread: 2-thread p90s are 50-100x worse here
         blas = _blas()
-        runs = _run_all(sizes, configs, steps, warmup, seed, gap, progress)
+        runs = _run_all(sizes, configs, steps, warmup, seed, gap, progress, scenarios)
+    if scenarios is not None:
+        sizes = [(sc.n_units, sc.n_objectives) for sc in scenarios]
     results = _results(runs, sizes, steps, warmup, seed, t_start)
     results["machine"]["blas"] = blas
     return results
 
 
 def _run_all(sizes: Sequence[tuple[int, int]], configs: list[tuple[str, str, str]], steps: int,
-             warmup: int, seed: int, gap: bool, progress: Callable[[str], None] | None
-             ) -> list[BenchRun]:
+             warmup: int, seed: int, gap: bool, progress: Callable[[str], None] | None,
+             given: Sequence[Scenario] | None = None) -> list[BenchRun]:
     runs = []
-    scenarios = [bench_scenario(n, m, seed) for n, m in sizes]  # fail before running
+    if given is not None:
+        scenarios = list(given)
+        sizes = [(sc.n_units, sc.n_objectives) for sc in scenarios]
+    else:
+        scenarios = [bench_scenario(n, m, seed) for n, m in sizes]  # fail before running
     for (n, m), sc in zip(sizes, scenarios, strict=True):
+        label = "random" if given is None else sc.name
         for backend, form, solver in configs:
             if progress is not None:
-                progress(f"{n}x{m} {backend} {form} {solver}")
+                progress(f"{n}x{m} {label} {backend} {form} {solver}")
             try:
                 run = run_config(sc, backend, form, solver, steps, warmup,
                                  gap_reference=gap and backend == "pinv")
@@ -238,6 +247,8 @@ def _run_all(sizes: Sequence[tuple[int, int]], configs: list[tuple[str, str, str
                                task_residual_max=float("nan"), max_speed_excess=0.0,
                                min_distance_margin=float("nan"), success_rate=0.0,
                                fallbacks=0, stages={}, error=str(exc))
+            run.extra["scenario"] = label
+            run.extra["obstacles"] = sc.obstacles.describe()
             runs.append(run)
     return runs
 
@@ -276,6 +287,8 @@ def markdown_table(results: dict[str, Any]) -> str:
             lines.append(f"| {r['n']} | {r['m']} | {r['backend']} | {r['formulation']} | "
                          f"{r['solver']} | skipped: {r['error']} |" + " |" * (ncols - 6))
             continue
+        extra = r.get("extra", {})
+        where = f"{extra.get('scenario', 'random')} ({extra.get('obstacles', '-')})"
         gap = ("-" if r["optimality_gap_mean"] is None else
                f"{r['optimality_gap_mean']:.2e} / {r['optimality_gap_max']:.2e} "
                f"({r['gap_steps']} steps)")
@@ -287,7 +300,8 @@ def markdown_table(results: dict[str, Any]) -> str:
             f" | {_fmt(r['max_speed_excess'], '.1e')} | "
             f"{_fmt(r['min_distance_margin'], '.3f')} | {r['success_rate']:.2f} | "
             f"{r['fallbacks']} | {gap} | {100 * r.get('sign_changes', 0.0):.2f} % | "
-            f"{_fmt(r.get('accel_p99'), '.3g')} / {_fmt(r.get('accel_max'), '.3g')} |")
+            f"{_fmt(r.get('accel_p99'), '.3g')} / {_fmt(r.get('accel_max'), '.3g')} | "
+            f"{where} |")
     m = results["machine"]
     lines.append("")
     lines.append(f"{results['date']}; {m['platform']}, {m['cpus']} CPUs; BLAS: {m['blas']}; "

@@ -69,6 +69,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--no-gap", action="store_true",
                    help="skip the pinv optimality gap (one exact solve per pinv step)")
     b.add_argument("--out", default="bench", help="output folder (default: bench)")
+    b.add_argument("--scenarios", default="", help="comma-separated scenario files to run "
+                   "instead of the random scenarios of --sizes")
     b.add_argument("--no-progress", action="store_true")
     chk = sub.add_parser("check", help="validate a scenario file and print what it holds")
     chk.add_argument("scenario", help="scenario TOML file")
@@ -173,6 +175,10 @@ def _bench(args: argparse.Namespace) -> int:
 
         for s in solvers:  # fail before running anything
             make_chain(QPOptions(solver=s), 1)
+    given = ([load_scenario(f) for f in args.scenarios.split(",") if f]
+             if args.scenarios else None)  # bad files fail before anything runs
+    if given:
+        sizes = [(sc.n_units, sc.n_objectives) for sc in given]
     out = _output_folder(Path(args.out), "--out")  # before the benchmark, not after it
     n_cfg = len(sizes) * (("pinv" in backends) + ("qp" in backends) * len(solvers) * len(forms))
     bar = tqdm(total=n_cfg, disable=args.no_progress, unit="run", leave=False)
@@ -183,7 +189,8 @@ def _bench(args: argparse.Namespace) -> int:
 
     try:
         results = run_bench(sizes, backends, solvers, forms, args.steps, args.warmup,
-                            args.seed, gap=not args.no_gap, progress=progress)
+                            args.seed, gap=not args.no_gap, progress=progress,
+                            scenarios=given or None)
     finally:
         bar.close()
     paths = write_outputs(results, out)
