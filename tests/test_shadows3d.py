@@ -124,3 +124,20 @@ def test_units_starting_in_a_box_shadow_leave_it(backend: str) -> None:
     assert float(res.obstacle_clearance(sc.obstacles).min()) > float(sc.radius.max())
     final = line_of_sight(res.positions[-1], O, sc.obstacles)
     assert final.any()
+
+
+@pytest.mark.parametrize("backend", ["pinv", "qp"])
+def test_a_unit_behind_a_low_wall_climbs_over_it(backend: str) -> None:
+    """A long low wall (1.2 m high, 12 m long) between a unit and its objective: the
+    nearer shadow edge is the top, and the unit rises over the wall to see it."""
+    P = np.array([[3.0, 0.2, 0.8]])
+    O = np.array([[-3.0, 0.0, 0.8]])
+    sc = scenario([{"type": "box", "center": [0.0, 0.0, 0.6], "size": [0.4, 12.0, 1.2]}],
+                  P, O, sim={"duration": 10.0})
+    res = cq.simulate(sc, backend)
+    times = leave_times(res, sc)
+    assert times[(0, 0)] < 8.0, times
+    k = int(np.searchsorted(res.t, times[(0, 0)]))
+    assert res.positions[k, 0, 2] > 1.2  # it sees the objective over the top
+    assert abs(res.positions[k, 0, 1]) < 6.0  # not around an end of the wall
+    assert float(res.obstacle_clearance(sc.obstacles).min()) > float(sc.radius.max())
