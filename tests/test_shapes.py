@@ -215,3 +215,18 @@ def test_shapes_round_trip_and_old_cylinders_unchanged(rng: np.random.Generator)
                                             "radius": 0.5}
     assert repr(sc.obstacles) == ("Obstacles(2 sphere, 2 box, 2 capsule, 2 cylinder, "
                                   "1 cylinder)")
+
+
+
+def test_shape_kernels_broadcast_over_leading_axes(rng: np.random.Generator) -> None:
+    """A batch of swarms ``(b, n, 3)`` gets ``(b, n, c)`` from every shape set."""
+    sc = obstacles_of(random_tables(rng, 3))
+    P = rng.uniform(-4, 4, (600, 3))
+    d, n = sc.obstacles.surface_distance(P)
+    for group, cols in zip(sc.obstacles.groups, sc.obstacles.columns, strict=True):
+        d3, n3 = group.surface_distance(P.reshape(3, 200, 3))
+        np.testing.assert_array_equal(d3.reshape(600, -1), d[:, cols])
+        np.testing.assert_array_equal(n3.reshape(600, -1, 3), n[:, cols])
+        blocked = group.blocks_segment(P.reshape(3, 200, 3), P[::-1].reshape(3, 200, 3))
+        np.testing.assert_array_equal(blocked.reshape(600, -1),
+                                      sc.obstacles.blocks_segment(P, P[::-1])[:, cols])

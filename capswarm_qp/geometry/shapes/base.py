@@ -15,7 +15,15 @@ everything an obstacle does, behind one interface:
 - **schema**: parsing one ``[[obstacles]]`` table and writing it back.
 
 Adding a shape is one file with a subclass and a :func:`register` call; the loader picks
-the parser by the table's ``type`` key.
+the parser by the table's ``type`` key (and :meth:`ObstacleShape.resolve`, when one key
+covers several sets: ``cylinder`` with a height is :class:`FiniteCylinders`).
+
+Shipped: ``vertical_cylinder.py`` (the paper's, unbounded), ``primitives.py`` (sphere,
+box, capsule, finite cylinder: closed forms, on ``posed.py`` and ``kernels.py``),
+``mesh.py`` (triangle meshes: python-fcl BVH). Their shadow models are eq. (8) for the
+cylinder and the angular box of ``angular.py`` for the others. Kernels broadcast over
+leading axes of the points (``(..., 3)`` -> ``(..., c)``), so a batch of swarms can be
+queried at once.
 """
 
 from __future__ import annotations
