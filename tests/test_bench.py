@@ -47,3 +47,24 @@ def test_bench_smoke(tmp_path: Path) -> None:
 def test_parse_sizes_rejects(bad: str) -> None:
     with pytest.raises(OptionError):
         parse_sizes(bad)
+
+
+def test_bench_runs_scenario_files(tmp_path: Path) -> None:
+    scenarios = Path(__file__).resolve().parent.parent / "scenarios"
+    files = f"{scenarios / 'orchard.toml'},{scenarios / 'site_mesh.toml'}"
+    out = tmp_path / "bench"
+    p = subprocess.run([sys.executable, "-m", "capswarm_qp", "bench", "--scenarios", files,
+                        "--steps", "5", "--warmup", "1", "--no-gap", "--out", str(out),
+                        "--no-progress"], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    runs = json.loads((out / "results.json").read_text())["runs"]
+    assert [(r["extra"]["scenario"], r["backend"]) for r in runs] == [
+        ("orchard", "pinv"), ("orchard", "qp"), ("site_mesh", "pinv"), ("site_mesh", "qp")]
+    assert {(r["n"], r["m"]) for r in runs} == {(8, 4), (6, 2)}
+    table = (out / "results.md").read_text()
+    assert "| orchard (9 sphere, 10 capsule) |" in table and "| site_mesh (2 mesh) |" in table
+    bad = subprocess.run([sys.executable, "-m", "capswarm_qp", "bench", "--scenarios",
+                          str(tmp_path / "missing.toml"), "--out", str(out / "x")],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "missing.toml: file not found" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1 and not (out / "x").exists()
