@@ -69,6 +69,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--no-gap", action="store_true",
                    help="skip the pinv optimality gap (one exact solve per pinv step)")
     b.add_argument("--out", default="bench", help="output folder (default: bench)")
+    b.add_argument("--scenarios", default="", help="comma-separated scenario files to run "
+                   "instead of the random scenarios of --sizes")
     b.add_argument("--batch", default=None, metavar="B1,B2,...",
                    help="batched stepping instead: cost per run-step of simulate_batch "
                         "(pinv) for these batch sizes, e.g. 1,4,16,64,256,1024")
@@ -157,7 +159,8 @@ def _dispatch(args: argparse.Namespace) -> int:
 def _check(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     print(f"{args.scenario}: ok: {sc.name}: {sc.n_units} units, {sc.n_objectives} objectives, "
-          f"{sc.obstacles.count} obstacles, dt {sc.dt} s, duration {sc.duration} s")
+          f"{sc.obstacles.count} obstacles ({sc.obstacles.describe()}), dt {sc.dt} s, "
+          f"duration {sc.duration} s")
     if sc.modalities is not None:
         mdl = sc.modalities.model
         carried = ", ".join(f"{name} ({int(mdl.carries[mu].sum())} units)"
@@ -187,6 +190,10 @@ def _bench(args: argparse.Namespace) -> int:
 
         for s in solvers:  # fail before running anything
             make_chain(QPOptions(solver=s), 1)
+    given = ([load_scenario(f) for f in args.scenarios.split(",") if f]
+             if args.scenarios else None)  # bad files fail before anything runs
+    if given:
+        sizes = [(sc.n_units, sc.n_objectives) for sc in given]
     out = _output_folder(Path(args.out), "--out")  # before the benchmark, not after it
     n_cfg = len(sizes) * (("pinv" in backends) + ("qp" in backends) * len(solvers) * len(forms))
     bar = tqdm(total=n_cfg, disable=args.no_progress, unit="run", leave=False)
@@ -197,7 +204,8 @@ def _bench(args: argparse.Namespace) -> int:
 
     try:
         results = run_bench(sizes, backends, solvers, forms, args.steps, args.warmup,
-                            args.seed, gap=not args.no_gap, progress=progress)
+                            args.seed, gap=not args.no_gap, progress=progress,
+                            scenarios=given or None)
     finally:
         bar.close()
     paths = write_outputs(results, out)

@@ -15,7 +15,15 @@ everything an obstacle does, behind one interface:
 - **schema**: parsing one ``[[obstacles]]`` table and writing it back.
 
 Adding a shape is one file with a subclass and a :func:`register` call; the loader picks
-the parser by the table's ``type`` key.
+the parser by the table's ``type`` key (and :meth:`ObstacleShape.resolve`, when one key
+covers several sets: ``cylinder`` with a height is :class:`FiniteCylinders`).
+
+Shipped: ``vertical_cylinder.py`` (the paper's, unbounded), ``primitives.py`` (sphere,
+box, capsule, finite cylinder: closed forms, on ``posed.py`` and ``kernels.py``),
+``mesh.py`` (triangle meshes: python-fcl BVH). Their shadow models are eq. (8) for the
+cylinder and the angular box of ``angular.py`` for the others. Kernels broadcast over
+leading axes of the points (``(..., 3)`` -> ``(..., c)``), so a batch of swarms can be
+queried at once.
 """
 
 from __future__ import annotations
@@ -55,6 +63,12 @@ class ObstacleShape(ABC):
 
     # -- schema ------------------------------------------------------------------
     @classmethod
+    def resolve(cls, table: dict[str, Any]) -> type[ObstacleShape]:
+        """The class that reads ``table`` (one ``type`` may cover several shape sets,
+        e.g. ``cylinder`` with or without a height); default: this one."""
+        return cls
+
+    @classmethod
     @abstractmethod
     def parse(cls, reader: DocumentReader, table: dict[str, Any], path: str
               ) -> dict[str, Any]:
@@ -76,12 +90,17 @@ class ObstacleShape(ABC):
 
     # -- distances ---------------------------------------------------------------
     @abstractmethod
-    def surface_distance(self, points: NDArray[np.float64]
+    def surface_distance(self, points: NDArray[np.float64], within: float | None = None
                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Signed distance to each member's surface and the outward unit normal.
 
+        Exact at every point (closed forms) or at least wherever it is below ``within``
+        [m] (a shape that needs a per-point query, e.g. a mesh, may return any value
+        >= ``within`` from a bounding volume beyond it, with that volume's normal).
+
         Args:
             points: ``(n, 3)`` [m].
+            within: The range that matters to the caller (None: everywhere).
 
         Returns:
             ``(d, normal)``: ``(n, c)`` [m], negative inside, and ``(n, c, 3)``.
