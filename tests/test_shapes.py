@@ -124,14 +124,16 @@ def test_segment_tests_match_dense_sampling(rng: np.random.Generator) -> None:
     assert np.all(obs.blocks_segment(a, b, 0.3) >= obs.blocks_segment(a, b, 0.0))
 
 
+@pytest.mark.parametrize("law", ["paper", "smooth"])
 @pytest.mark.parametrize("z", [1.0, 5000.3, 12000.0, -7500.0])
-def test_unbounded_cylinder_constrains_at_every_altitude(z: float) -> None:
+def test_unbounded_cylinder_constrains_at_every_altitude(z: float, law: str) -> None:
     """Issue 16 item 1: qp + distance rows, K_N = 0 (nothing but the rows keeps the unit
-    off the cylinder), the paper's law (no rate limit); main: gap -0.60 m at z = 5000.3 m
-    (and at 12000, -7500), 0.05 m at z = 1."""
+    off the cylinder); the paper's law (no rate limit): before, gap -0.60 m at z = 5000.3 m
+    (and at 12000, -7500), 0.05 m at z = 1; the smooth law (rate limits): before, -0.60 m
+    at every altitude (the task bought the rows' slack: ``backends/qp/safety_first.py``)."""
     sc = cq.scenario_from_dict(make_doc(
         np.array([[-3.0, 0.0, z]]), np.array([[3.0, 0.0, z]]), [0.9],
-        defaults={"radius": 0.1}, controller={"K_N": 0.0, "law": "paper"},
+        defaults={"radius": 0.1}, controller={"K_N": 0.0, "law": law},
         sim={"duration": 12.0},
         obstacles=[{"type": "cylinder", "center": [0.0, 0.0], "radius": 0.5}]))
     res = cq.simulate(sc, backend="qp")

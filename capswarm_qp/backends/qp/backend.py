@@ -37,6 +37,7 @@ from .formulations import FORMULATIONS, QPFormulation
 from .program import Program
 from .residuals import QPSolution, check
 from .row_fallback import keep_rows
+from .safety_first import least_relaxation
 from .solvers import Declined, SolverAdapter, make_chain
 
 
@@ -129,6 +130,7 @@ class QPBackend:
 
         self._inside_balls = False
         try:
+            rows = least_relaxation(self._solve, problem, rows, opts, sol)
             answer = self.formulation.solve(self._solve, problem, rows, sol, self._last)
         except SolveFailure:
             return self._fallback(problem, sol, rows)
