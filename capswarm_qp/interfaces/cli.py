@@ -24,6 +24,7 @@ from ..errors import CapswarmError, OptionError, one_line
 from ..interrupts import deferred_signals, exit_code, signal_name, signals_as_interrupts
 from ..scenario.loader import load_scenario
 from ..scenario.names import default_folder
+from ..sim.plants import plant_names
 from ..sim.result import Result
 
 EXIT_INPUT = 2
@@ -53,6 +54,9 @@ def _parser() -> argparse.ArgumentParser:
                      metavar="FILE", help="also write an animation (.gif, or .mp4 with "
                      "ffmpeg); a bare name goes into the output folder (default: "
                      "animation.gif)")
+    run.add_argument("--plant", default=None, choices=plant_names(),
+                     help="unit dynamics (default: the scenario's [dynamics] model); "
+                          "crazyflow needs the 'quadrotor' extra")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     sub.add_parser("solvers", help="list the solvers usable with --backend qp")
     sub.add_parser("settings", help="print every setting: default, unit, bounds, meaning")
@@ -214,7 +218,7 @@ def _run(args: argparse.Namespace) -> int:
     # bad options, run lengths and sizes, and a dt or plant with which the distance rows
     # cannot hold fail before anything is written
     dt, _, _ = run_length(sc, args.duration, args.dt)
-    Controller(sc, args.backend, dt=dt, plant=plant_model(None, sc, dt), **options)
+    Controller(sc, args.backend, dt=dt, plant=plant_model(args.plant, sc, dt), **options)
     out = _output_folder(Path(args.out) if args.out else default_folder(sc.name), "--out")
     movie = _animation_target(args.animate, out)
     bar = tqdm(total=1, disable=args.no_progress, unit="step", desc=sc.name, leave=False)
@@ -226,7 +230,7 @@ def _run(args: argparse.Namespace) -> int:
 
     try:
         result = simulate(sc, args.backend, duration=args.duration, dt=args.dt,
-                          progress=progress, **options)
+                          progress=progress, plant=args.plant, **options)
     except SimulationInterrupted as exc:
         # saved first: closing the bar can fail on a closed terminal (SIGHUP); a second
         # Ctrl-C during the save is held back
@@ -251,7 +255,7 @@ def _run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise OptionError(f"--out {out}: cannot write the figures ({exc.strerror})") from None
     print(f"{sc.name}: {result.n_steps} steps of {result.meta['dt']} s with backend "
-          f"{args.backend}")
+          f"{args.backend} on plant {result.meta['plant']}")
     print(format_summary(summarize(result, sc)))
     print(f"\nresult written to {out}/ (result.npz, meta.json"
           + (", " + ", ".join(str(p.relative_to(out)) if p.parent == out else str(p)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -38,6 +38,8 @@ class Summary:
             the commands).
         tracking_rms: RMS of |v_plant - command| over the run [m/s] (None: ideal).
         plant_name: The plant that ran.
+        plant_info: Figures the plant measured itself (crazyflow: ``min_altitude`` [m]
+            above its floor, ``max_tilt_deg``, the world's ``shift`` [m]).
     """
 
     final_V: NDArray[np.float64]
@@ -56,6 +58,7 @@ class Summary:
     plant: Smoothness | None = None
     tracking_rms: float | None = None
     plant_name: str = "single_integrator"
+    plant_info: dict[str, float] = field(default_factory=dict)
 
 
 def summarize(result: Result, scenario: Scenario) -> Summary:
@@ -88,7 +91,8 @@ def summarize(result: Result, scenario: Scenario) -> Summary:
 def _smoothness(result: Result, scenario: Scenario) -> dict[str, Any]:
     dt = float(result.meta.get("dt", scenario.dt))
     name = str(result.meta.get("plant", "single_integrator"))
-    out: dict[str, Any] = {"commands": smoothness(result.velocities, dt), "plant_name": name}
+    out: dict[str, Any] = {"commands": smoothness(result.velocities, dt), "plant_name": name,
+                           "plant_info": dict(result.meta.get("plant_info") or {})}
     pv = result.plant_velocities
     if pv is not None and name != "single_integrator":
         out["plant"] = smoothness(pv, dt)
@@ -126,7 +130,11 @@ def format_summary(s: Summary) -> str:
             lines.append(f"{label + ':':<26} sign changes {100 * sm.sign_changes:.2f} %, "
                          f"acceleration p99 {sm.accel_p99:.3g} / max {sm.accel_max:.3g} "
                          f"m/s^2, jerk p99 {sm.jerk_p99:.3g} m/s^3")
-    if s.plant_name != "single_integrator":
-        rms = "" if s.tracking_rms is None else f", tracking error RMS {s.tracking_rms:.3g} m/s"
-        lines.append(f"plant                      {s.plant_name}{rms}")
+    rms = "" if s.tracking_rms is None else f", tracking error RMS {s.tracking_rms:.3g} m/s"
+    lines.append(f"plant                      {s.plant_name}{rms}")
+    info = s.plant_info
+    if "min_altitude" in info:
+        lines.append(f"{'':<27}lowest unit {info['min_altitude']:.3f} m above the floor, "
+                     f"largest tilt {info['max_tilt_deg']:.1f} deg (world raised "
+                     f"{info['shift']:.2f} m)")
     return "\n".join(lines)

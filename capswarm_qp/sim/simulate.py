@@ -74,7 +74,9 @@ def simulate(
         progress: Called as ``progress(steps_done, steps_total)`` now and then.
         plant: The units' dynamics: a name (``single_integrator``, ``first_order``,
             ``double_integrator``, ``crazyflow``) or a :class:`~capswarm_qp.sim.plants.Plant`;
-            default: the scenario's ``[dynamics] model``.
+            default: the scenario's ``[dynamics] model``. A plant built from a name is
+            closed when the run ends (also when it is interrupted); a plant passed in is
+            reset to the start and left open (close it, or use it in a ``with`` block).
         **options: Backend options (overrides of the ``[controller]`` settings).
 
     Returns:
@@ -88,11 +90,12 @@ def simulate(
     """
     dt, duration, steps = run_length(scenario, duration, dt)
     units = make_plant(plant, scenario, dt)
-    try:  # a plant may hold a child process (crazyflow): always released
+    try:  # a plant built here may hold a child process (crazyflow): always released
         ctrl = Controller(scenario, backend, dt=dt, plant=units.model(), **options)
         return _closed_loop(ctrl, units, steps, dt, duration, backend, options, progress)
     finally:
-        units.close()
+        if units is not plant:  # a plant passed in is the caller's to close (or reuse)
+            units.close()
 
 
 def _closed_loop(ctrl: Controller, units: Plant, steps: int, dt: float, duration: float,
@@ -201,7 +204,7 @@ def _finish(ctrl: Controller, units: Plant, t: np.ndarray, pos: np.ndarray, vel:
     meta = {
         "scenario": sc.to_dict(), "backend": backend, "options": options, "dt": dt,
         "duration": duration, "steps": done, "complete": complete, "versions": versions(),
-        "plant": units.name,
+        "plant": units.name, "plant_info": units.info(),
     }
     coverage, desired = cov[: done + 1].copy(), des[: done + 1].copy()
     if sc.modalities is not None:  # task rows (T+1, P) -> (T+1, m, K), NaN where not asked

@@ -73,12 +73,15 @@ class StepContext:
                                        NDArray[np.float64]]] = {}
 
     def repulsion_slope(self, movers: float) -> float | None:
-        """The one-step cap of a repulsion field [1/m^3]: eta / (c dt K_R) with c =
-        ``movers`` (2 for a unit pair, 1 against a fixed body) and eta = ``ONE_STEP_ETA``;
-        None under the paper's law."""
+        """The one-step cap of a repulsion field [1/m^3]: eta / (c H K_R) with c =
+        ``movers`` (2 for a unit pair, 1 against a fixed body), eta = ``ONE_STEP_ETA`` and
+        H the plant's response horizon (dt; dt + 4 tau for a lagging plant:
+        :meth:`~capswarm_qp.step.plant_model.PlantModel.response_horizon`); None under the
+        paper's law."""
         if not self.one_step or self.gain <= 0.0:
             return None
-        return ONE_STEP_ETA / (movers * self.dt * self.gain)
+        horizon = self.dt if self.plant is None else self.plant.response_horizon
+        return ONE_STEP_ETA / (movers * horizon * self.gain)
 
     @property
     def obstacle_geometry(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:

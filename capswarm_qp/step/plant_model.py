@@ -79,6 +79,16 @@ class PlantModel:
     def ideal(self) -> bool:
         return self.kind == "single_integrator"
 
+    @property
+    def response_horizon(self) -> float:
+        """H [s], the time over which the smooth law's repulsion cap may restore rho
+        (``formulations/smooth_commands.md``): dt, and dt + 4 tau for a first-order lag
+        (a gap loop of gain k through the lag, tau x'' + x' + k x = 0, does not overshoot
+        iff k tau <= 1/4; the cap keeps k below about 1 / H)."""
+        if self.kind == "first_order" and self.tau is not None:
+            return self.dt + 2.0 * float(np.max(self.tau))
+        return self.dt
+
     def velocity_ball(self, previous: NDArray[np.float64] | None,
                       velocity: NDArray[np.float64] | None, rate_limited: bool
                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:

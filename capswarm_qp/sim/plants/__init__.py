@@ -15,6 +15,11 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from ...scenario.record import Scenario
 
 
+def plant_names() -> list[str]:
+    """Every plant name: the registered ones and the optional ``crazyflow``."""
+    return [*PLANTS, "crazyflow"]
+
+
 def plant_class(name: str | None, scenario: Scenario) -> type[Plant]:
     """The plant class of ``name`` (default: the scenario's ``[dynamics] model``).
 
@@ -28,7 +33,7 @@ def plant_class(name: str | None, scenario: Scenario) -> type[Plant]:
         return CrazyflowPlant
     if name not in PLANTS:
         raise OptionError(f"unknown plant {name!r} (expected one of: "
-                          f"{', '.join([*PLANTS, 'crazyflow'])})")
+                          f"{', '.join(plant_names())})")
     return PLANTS[name]
 
 
@@ -44,15 +49,19 @@ def make_plant(plant: str | Plant | None, scenario: Scenario, dt: float) -> Plan
     """A plant by name (default: the scenario's ``[dynamics] model``) or as given.
 
     Raises:
-        OptionError: an unknown name, or a plant built for another time step.
+        OptionError: an unknown name, or a plant built for another time step or number
+            of units.
     """
     if isinstance(plant, Plant):
         if abs(plant.dt - dt) > 1e-12 * dt:
             raise OptionError(f"plant {plant.name!r} was built for dt = {plant.dt} s, the run "
                               f"uses dt = {dt} s")
+        if plant.scenario.n_units != scenario.n_units:
+            raise OptionError(f"plant {plant.name!r} was built for {plant.scenario.n_units} "
+                              f"units, the scenario has {scenario.n_units}")
         return plant
     return plant_class(plant, scenario)(scenario, dt)
 
 
 __all__ = ["PLANTS", "DoubleIntegrator", "FirstOrder", "Plant", "SingleIntegrator",
-           "make_plant", "plant_class", "plant_model", "register_plant"]
+           "make_plant", "plant_class", "plant_names", "plant_model", "register_plant"]

@@ -66,8 +66,19 @@ class Plant(ABC):
         return PlantModel(kind, float(dt), scenario.max_acceleration, scenario.max_speed,
                           scenario.tau if kind == "first_order" else None)
 
+    def info(self) -> dict[str, float]:
+        """Figures of the run the plant measured itself (in the result's
+        ``meta["plant_info"]``); none by default."""
+        return {}
+
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release resources (simulator processes); a no-op by default."""
+
+    def __enter__(self) -> Plant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 #: Plant types by name.

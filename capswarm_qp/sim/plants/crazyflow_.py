@@ -1,27 +1,247 @@
-"""The crazyflow quadrotor simulator as a plant (optional dependency; in progress)."""
+"""The crazyflow quadrotor simulator as a plant (optional extra ``quadrotor``).
+
+Formulation document: ``formulations/plants.md`` (section *crazyflow*). Each unit is a
+Crazyflie ``cf2x_L250`` (system-identified model, thrust-to-weight about 1.5, motor lag) in
+crazyflow 0.4.0 with first-principles dynamics at 500 Hz and the firmware's Mellinger state
+controller at 100 Hz. The simulator runs in a child process (``_crazyflow_worker.py``,
+pickled requests over pipes): crazyflow must be imported before scipy and sets
+``SCIPY_ARRAY_API=1``, which must not reach this process's scipy.
+
+Setpoints per control step dt (a multiple of the state controller's 0.01 s): velocity u
+(the command) and a position p_sp that integrates u but is kept within
+:data:`LEASH` of the measured position,
+
+    p_sp <- p + clip(p_sp + dt u - p, LEASH)   (radially),
+
+so that the firmware's position loop removes the drift of its mass mismatch without
+running away after a lag. The world is shifted up by :attr:`CrazyflowPlant.shift` (the
+simulator's floor is z = 0); positions and velocities are reported in the scenario's
+frame. The rotors start stopped: every unit hovers :data:`HOVER_SECONDS` at its start
+before t = 0. Contacts are not simulated: collisions are judged from the positions.
+"""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, ClassVar
+import os
+import pickle
+import shutil
+import subprocess
+import sys
+import tempfile
+import weakref
+from importlib import metadata, util
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ...errors import OptionError
+from ...errors import CapswarmError, OptionError
+from ...step.plant_model import PlantModel
 from .base import Plant
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ...scenario.record import Scenario
 
+#: The pinned simulator version (its constructor changed between releases).
+VERSION = "0.4.0"
+#: Install hint of every "not installed" error.
+EXTRA = "pip install 'capswarm-qp[quadrotor]'"
+DRONE = "cf2x_L250"
+#: Physics and state-controller rates [Hz].
+FREQ, STATE_FREQ = 500, 100
+#: Largest distance of the position setpoint from the measured position [m].
+LEASH = 0.05
+#: Hover before t = 0 (the rotors start at 0 rpm) [s].
+HOVER_SECONDS = 3.0
+#: Height of the lowest start or objective above the simulator's floor [m].
+ALTITUDE = 1.0
+#: Measured velocity time constant of the closed loop (firmware + leashed setpoints) [s]:
+#: the controller's first-order model (``formulations/plants.md``).
+TAU = 0.2
+#: Most units one simulator flies (about 0.15 s per simulated second at 50).
+MAX_UNITS = 200
+_WORKER = Path(__file__).with_name("_crazyflow_worker.py")
+
+
+def check_installed() -> None:
+    """Raises OptionError (naming the extra) unless crazyflow ``VERSION`` is installed."""
+    if util.find_spec("crazyflow") is None:
+        raise OptionError(f"plant 'crazyflow' needs the crazyflow simulator: {EXTRA}")
+    found = metadata.version("crazyflow")
+    if found != VERSION:
+        raise OptionError(f"plant 'crazyflow' needs crazyflow=={VERSION}, found {found}: "
+                          f"{EXTRA}")
+
+
+def check_run(scenario: Scenario, dt: float) -> None:
+    """Raises OptionError for a run the simulator cannot honour (size, dt)."""
+    n = scenario.n_units
+    if n > MAX_UNITS:
+        raise OptionError(f"plant 'crazyflow' flies at most {MAX_UNITS} units, the scenario "
+                          f"has {n}")
+    ticks = dt * STATE_FREQ
+    if ticks < 1.0 - 1e-9 or abs(ticks - round(ticks)) > 1e-9 * ticks:
+        raise OptionError(f"plant 'crazyflow' needs dt a whole multiple of its state "
+                          f"controller's {1.0 / STATE_FREQ:g} s, got dt = {dt:g} s")
+
+
+def tilt(quat: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Angle between each body's z axis and the world's z axis [rad]; ``quat`` (n, 4) is
+    [x, y, z, w]: cos(tilt) = 1 - 2 (x^2 + y^2) for a unit quaternion."""
+    q = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+    return np.arccos(np.clip(1.0 - 2.0 * (q[:, 0] ** 2 + q[:, 1] ** 2), -1.0, 1.0))
+
+
+class _Worker:
+    """The child process and its pipes; :meth:`close` always ends it."""
+
+    def __init__(self) -> None:
+        self.log: IO[bytes] = tempfile.TemporaryFile()
+        env = {**os.environ, "SCIPY_ARRAY_API": "1", "JAX_PLATFORMS": "cpu"}
+        # its own working folder: MuJoCo writes MUJOCO_LOG.TXT into it on warnings
+        self.home = tempfile.mkdtemp(prefix="capswarm-crazyflow-")
+        self.proc = subprocess.Popen([sys.executable, str(_WORKER)], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, stderr=self.log, env=env,
+                                     cwd=self.home)
+        self._finalizer = weakref.finalize(self, _end, self.proc, self.log, self.home)
+
+    def ask(self, *msg: Any) -> tuple[Any, ...]:
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        try:
+            pickle.dump(msg, self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            self.proc.stdin.flush()
+            reply: tuple[Any, ...] = pickle.load(self.proc.stdout)
+        except (EOFError, OSError, pickle.UnpicklingError):
+            raise CapswarmError(f"the crazyflow simulator stopped: {self.tail()}") from None
+        if reply[0] == "error":
+            raise CapswarmError(f"crazyflow simulator: {reply[1]}")
+        return reply
+
+    def tail(self) -> str:
+        """The last line the child wrote to its error stream."""
+        self.log.seek(0)
+        lines = [ln for ln in self.log.read().decode(errors="replace").splitlines() if ln]
+        return lines[-1] if lines else f"exit code {self.proc.poll()}"
+
+    def close(self) -> None:
+        self._finalizer()
+
+
+def _end(proc: subprocess.Popen[bytes], log: IO[bytes], home: str) -> None:
+    try:
+        if proc.poll() is None and proc.stdin is not None:
+            pickle.dump(("close",), proc.stdin)
+            proc.stdin.close()
+            proc.wait(timeout=5.0)
+    except (OSError, ValueError, subprocess.TimeoutExpired):
+        pass
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+    for stream in (proc.stdout, log):
+        if stream is not None:
+            stream.close()
+    shutil.rmtree(home, ignore_errors=True)
+
 
 class CrazyflowPlant(Plant):
-    """Crazyflie cf2x_L250 models in crazyflow 0.4.0 (see ``formulations/plants.md``)."""
+    """Crazyflie cf2x_L250 quadrotors in crazyflow 0.4.0 (see the module docstring).
+
+    Attributes:
+        shift: Height added to every z in the simulator [m].
+        min_altitude: Lowest unit height above the simulator's floor since the start [m].
+        max_tilt: Largest tilt of any unit since the start [rad].
+        attitudes: The units' quaternions ``(n, 4)`` [x, y, z, w] at the last sample.
+
+    Raises:
+        OptionError: crazyflow is not installed, or the run is too large or its dt is not
+            a multiple of 0.01 s.
+    """
 
     name: ClassVar[str] = "crazyflow"
-    model_kind: ClassVar[str] = "double_integrator"
+    model_kind: ClassVar[str] = "first_order"
 
     def __init__(self, scenario: Scenario, dt: float) -> None:
-        raise OptionError("plant 'crazyflow' is not available in this build")
+        check_installed()
+        check_run(scenario, dt)
+        super().__init__(scenario, dt)
+        lowest = min(float(scenario.initial_positions[:, 2].min()),
+                     float(scenario.objective_positions[:, 2].min()))
+        self.shift = max(0.0, ALTITUDE - lowest)
+        self.min_altitude = np.inf
+        self.max_tilt = 0.0
+        self.attitudes = np.tile([0.0, 0.0, 0.0, 1.0], (scenario.n_units, 1))
+        self._setpoint = self.positions.copy()
+        self._worker: _Worker | None = _Worker()
+        try:
+            self._worker.ask("start", scenario.n_units, DRONE, FREQ, STATE_FREQ)
+        except BaseException:
+            self.close()
+            raise
+        self._placed = False  # the first reset (or step) places and hovers the units
 
-    def step(self, command: NDArray[np.float64]) -> None:  # pragma: no cover
-        raise OptionError("plant 'crazyflow' is not available in this build")
+    @classmethod
+    def controller_model(cls, scenario: Scenario, dt: float) -> PlantModel:
+        """A first-order velocity lag with the measured :data:`TAU` and the scenario's
+        a_max (``formulations/plants.md``): the braking barrier accounts for the lag.
+
+        Raises:
+            OptionError: as the constructor (checked without starting the simulator).
+        """
+        check_installed()
+        check_run(scenario, dt)
+        return PlantModel("first_order", float(dt), scenario.max_acceleration,
+                          scenario.max_speed, np.full(scenario.n_units, TAU))
+
+    def _worker_or_fail(self) -> _Worker:
+        if self._worker is None:
+            raise CapswarmError("the crazyflow plant was closed")
+        return self._worker
+
+    def _record(self, reply: tuple[Any, ...]) -> None:
+        _, pos, vel, quat = reply
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+            raise CapswarmError("crazyflow simulator: non-finite unit state")
+        self.positions = pos - np.array([0.0, 0.0, self.shift])
+        self.velocities = vel
+        self.attitudes = quat
+        self.min_altitude = min(self.min_altitude, float(pos[:, 2].min()))
+        self.max_tilt = max(self.max_tilt, float(tilt(quat).max()))
+
+    def reset(self, positions: NDArray[np.float64],
+              velocities: NDArray[np.float64] | None = None) -> None:
+        """Place the units at ``positions`` (n, 3) [m] and hover there for
+        :data:`HOVER_SECONDS` (the units start at rest: ``velocities`` must be None or 0)."""
+        if velocities is not None and np.any(np.asarray(velocities) != 0.0):
+            raise OptionError("plant 'crazyflow' starts its units at rest (hovering)")
+        target = np.array(positions, dtype=float) + np.array([0.0, 0.0, self.shift])
+        if np.any(target[:, 2] <= 0.0):
+            raise OptionError("plant 'crazyflow': a start below the simulator's floor")
+        self.min_altitude, self.max_tilt = np.inf, 0.0  # counted from t = 0
+        self._record(self._worker_or_fail().ask("hover", target, HOVER_SECONDS))
+        self._setpoint = target
+        self._placed = True
+
+    def step(self, command: NDArray[np.float64]) -> None:
+        if not self._placed:
+            self.reset(self.positions)
+        u = np.asarray(command, dtype=float)
+        measured = self.positions + np.array([0.0, 0.0, self.shift])
+        ahead = self._setpoint + self.dt * u - measured
+        norm = np.sqrt(np.einsum("na,na->n", ahead, ahead))
+        self._setpoint = measured + ahead * (LEASH / np.maximum(norm, LEASH))[:, None]
+        steps = int(round(self.dt * FREQ))
+        self._record(self._worker_or_fail().ask("step", self._setpoint, u, steps))
+
+    def info(self) -> dict[str, float]:
+        """Figures of the flight since t = 0: lowest height above the floor [m], largest
+        tilt [deg], the world's shift [m]."""
+        return {"min_altitude": self.min_altitude, "max_tilt_deg": float(np.degrees(
+            self.max_tilt)), "shift": self.shift}
+
+    def close(self) -> None:
+        """End the simulator process (idempotent)."""
+        worker, self._worker = self._worker, None
+        if worker is not None:
+            worker.close()

@@ -1,0 +1,232 @@
+"""The crazyflow quadrotor plant (issue 11, item 4): Crazyflie models in the closed loop.
+
+Each simulator start costs ~15-20 s (imports and JIT), so one plant per swarm size is
+shared by the module (``simulate`` resets a plant it is given and leaves it open). The
+default suite flies Example 3a (qp) and the 20-unit random scenario (pinv) for 20 s and
+checks the honesty of the controller's first-order model on a braking manoeuvre; the
+full 60 s acceptance runs, both scenarios and both backends, are marked slow (figures in
+``formulations/plants.md``).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import psutil
+import pytest
+
+import capswarm_qp as cq
+from capswarm_qp.errors import OptionError
+from capswarm_qp.interfaces.cli import main
+from capswarm_qp.interfaces.report import format_summary, summarize
+from capswarm_qp.sim.plants import crazyflow_
+from capswarm_qp.sim.plants.crazyflow_ import TAU, CrazyflowPlant
+from capswarm_qp.sim.simulate import SimulationInterrupted
+
+#: This process's SCIPY_ARRAY_API before any simulator ran.
+_SCIPY_FLAG = os.environ.get("SCIPY_ARRAY_API")
+
+
+def _workers() -> list[psutil.Process]:
+    """Simulator processes this test process started and that still run."""
+    return [p for p in psutil.Process().children(recursive=True)
+            if p.is_running() and p.status() != psutil.STATUS_ZOMBIE
+            and any("_crazyflow_worker" in part for part in p.cmdline())]
+
+
+@pytest.fixture(scope="module")
+def example_3a() -> cq.Scenario:
+    return cq.load_scenario(Path(__file__).resolve().parent.parent / "scenarios"
+                            / "example_3a.toml")
+
+
+@pytest.fixture(scope="module")
+def random_20() -> cq.Scenario:
+    return cq.random_scenario(20, 4, 2, seed=0)
+
+
+@pytest.fixture(scope="module")
+def quad_4(example_3a: cq.Scenario) -> Iterator[CrazyflowPlant]:
+    with CrazyflowPlant(example_3a, example_3a.dt) as plant:
+        yield plant
+    assert plant._worker is None
+
+
+@pytest.fixture(scope="module")
+def quad_20(random_20: cq.Scenario) -> Iterator[CrazyflowPlant]:
+    with CrazyflowPlant(random_20, random_20.dt) as plant:
+        yield plant
+
+
+def flight(sc: cq.Scenario, backend: str, plant: CrazyflowPlant, duration: float
+           ) -> dict[str, Any]:
+    """Fly ``sc`` on ``plant`` and on the ideal plant; the acceptance figures."""
+    ideal = cq.simulate(sc, backend, duration=duration)
+    res = cq.simulate(sc, backend, duration=duration, plant=plant)
+    s, si = summarize(res, sc), summarize(ideal, sc)
+    r = np.broadcast_to(sc.radius, (sc.n_units,))
+    gap = np.inf  # smallest surface gap between a body and an obstacle [m]
+    if sc.obstacles.count:
+        d, _ = sc.obstacles.surface_distance(res.positions.reshape(-1, 3))
+        gap = float((d.reshape(res.positions.shape[0], sc.n_units, -1)
+                     - r[None, :, None]).min())
+    return {"res": res, "summary": s, "min_altitude": res.meta["plant_info"]["min_altitude"],
+            "max_tilt_deg": res.meta["plant_info"]["max_tilt_deg"],
+            "min_centre": s.min_unit_distance, "two_radii": 2.0 * float(r.max()),
+            "min_obstacle_gap": gap, "tracking_rms": s.tracking_rms,
+            "dV": float(np.abs(s.final_V - si.final_V).max())}
+
+
+def check_flight(f: dict[str, Any]) -> None:
+    """Issue 11's quadrotor acceptance on one flight."""
+    assert f["min_altitude"] > 0.05  # above the simulator's floor: nobody fell
+    assert f["max_tilt_deg"] < 45.0  # nobody tumbled
+    assert f["min_centre"] >= f["two_radii"]  # no two bodies overlapped
+    assert f["min_obstacle_gap"] > 0.0  # no obstacle penetration
+    assert f["tracking_rms"] is not None and 0.0 < f["tracking_rms"] < 0.1
+    assert f["dV"] <= 1e-3  # V as the ideal run's
+    res = f["res"]
+    assert np.all(np.isfinite(res.positions)) and res.meta["plant"] == "crazyflow"
+
+
+# ----------------------------------------------------------------- no simulator needed
+
+
+def test_missing_simulator_names_the_extra(monkeypatch: pytest.MonkeyPatch,
+                                           example_3a: cq.Scenario) -> None:
+    monkeypatch.setattr(crazyflow_.util, "find_spec", lambda name: None)
+    for build in (lambda: CrazyflowPlant(example_3a, 0.01),
+                  lambda: cq.simulate(example_3a, plant="crazyflow", duration=0.1)):
+        with pytest.raises(OptionError, match=r"capswarm-qp\[quadrotor\]"):
+            build()
+    monkeypatch.setattr(crazyflow_.metadata, "version", lambda name: "0.3.0")
+    monkeypatch.setattr(crazyflow_.util, "find_spec", lambda name: object())
+    with pytest.raises(OptionError, match=r"crazyflow==0\.4\.0, found 0\.3\.0"):
+        CrazyflowPlant(example_3a, 0.01)
+
+
+@pytest.mark.parametrize("dt", [0.005, 0.015, 0.001])
+def test_step_the_firmware_cannot_honour_is_refused(dt: float,
+                                                     example_3a: cq.Scenario) -> None:
+    with pytest.raises(OptionError, match="multiple of its state controller's 0.01 s"):
+        CrazyflowPlant(example_3a, dt)
+    assert not _workers()  # refused before a simulator started
+
+
+def test_swarm_too_large_is_refused(monkeypatch: pytest.MonkeyPatch,
+                                    example_3a: cq.Scenario) -> None:
+    monkeypatch.setattr(crazyflow_, "MAX_UNITS", 3)
+    with pytest.raises(OptionError, match="at most 3 units, the scenario has 4"):
+        cq.simulate(example_3a, plant="crazyflow", duration=0.1)
+
+
+def test_command_line_refuses_before_writing(tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
+    code = main(["run", "scenarios/example_3a.toml", "--plant", "crazyflow", "--dt", "0.005",
+                 "--out", str(out), "--no-progress"])
+    assert code == 2 and not out.exists() and not _workers()
+    assert "dt a whole multiple" in capsys.readouterr().err
+
+
+def test_tilt_of_known_attitudes() -> None:
+    half = np.radians(30.0) / 2.0  # 30 deg about x, then 90 deg about z (tilt unchanged)
+    quats = np.array([[0.0, 0.0, 0.0, 1.0], [np.sin(half), 0.0, 0.0, np.cos(half)],
+                      [0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)],
+                      [0.0, 2.0, 0.0, 0.0]])  # 180 deg about y, not normalised
+    np.testing.assert_allclose(np.degrees(crazyflow_.tilt(quats)), [0.0, 30.0, 0.0, 180.0],
+                               atol=1e-9)
+
+
+# ----------------------------------------------------------------- on the simulator
+
+
+def test_simulator_leaves_this_process_alone(quad_4: CrazyflowPlant) -> None:
+    """crazyflow and jax run in the child: neither is imported here and this process's
+    environment (SCIPY_ARRAY_API, which crazyflow sets) is as it was."""
+    quad_4.reset(quad_4.scenario.initial_positions)
+    quad_4.step(np.zeros((quad_4.scenario.n_units, 3)))
+    assert "crazyflow" not in sys.modules and "jax" not in sys.modules
+    assert os.environ.get("SCIPY_ARRAY_API") == _SCIPY_FLAG
+    assert len(_workers()) >= 1
+
+
+def test_braking_is_within_the_controllers_model(quad_4: CrazyflowPlant) -> None:
+    """A unit cruising at 0.5 m/s along x brakes with its command ramped down at a_max:
+    the distance it still covers is at most what the controller's first-order model
+    (tau = TAU, exact discretisation, from the plant's velocity when braking starts)
+    predicts, and the velocity follows the command (peak within 30 %)."""
+    sc, dt = quad_4.scenario, quad_4.dt
+    a, v = 2.0, 0.5
+    ramp = np.minimum(np.arange(1, 301) * a * dt, v)
+    speed = np.concatenate([ramp, ramp[::-1] - ramp[0], np.zeros(200)])
+    quad_4.reset(sc.initial_positions)
+    peak = 0.0
+    for k, s in enumerate(speed):
+        if k == 300:  # braking starts: the model takes over from here
+            start, vel = quad_4.positions.copy(), quad_4.velocities.copy()
+        u = np.zeros((sc.n_units, 3))
+        u[:, 0] = s
+        quad_4.step(u)
+        peak = max(peak, float(quad_4.velocities[:, 0].max()))
+    plant_distance = quad_4.positions[:, 0] - start[:, 0]
+    beta = np.exp(-dt / TAU)
+    pos = np.zeros(sc.n_units)
+    vx = vel[:, 0]
+    for s in speed[300:]:  # v+ = u + (v - u) beta, p+ = p + dt u + (v - u) tau (1 - beta)
+        pos = pos + dt * s + (vx - s) * TAU * (1.0 - beta)
+        vx = s + (vx - s) * beta
+    assert np.all(plant_distance <= pos + 1e-3), (plant_distance, pos)
+    assert np.all(plant_distance > 0.5 * pos)  # a real braking distance was measured
+    assert 0.9 * v < peak < 1.3 * v
+    assert np.degrees(quad_4.max_tilt) < 30.0 and quad_4.min_altitude > 0.5
+
+
+def test_example_3a_flies_on_crazyflies(quad_4: CrazyflowPlant,
+                                        example_3a: cq.Scenario) -> None:
+    f = flight(example_3a, "qp", quad_4, 20.0)
+    check_flight(f)
+    text = format_summary(f["summary"])
+    assert "plant                      crazyflow, tracking error RMS" in text
+    assert "lowest unit" in text and "largest tilt" in text
+
+
+def test_random_20_flies_on_crazyflies(quad_20: CrazyflowPlant,
+                                       random_20: cq.Scenario) -> None:
+    check_flight(flight(random_20, "pinv", quad_20, 20.0))
+
+
+def test_interrupted_run_ends_the_simulator(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                            example_3a: cq.Scenario) -> None:
+    """Ctrl-C mid-run: the run stops after the current step and the simulator process
+    that ``simulate`` started is gone; it left nothing in the working folder (MuJoCo
+    writes MUJOCO_LOG.TXT into its own)."""
+    before = {p.pid for p in _workers()}
+    monkeypatch.chdir(tmp_path)
+
+    def progress(done: int, total: int) -> None:
+        if done >= 20:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    with pytest.raises(SimulationInterrupted) as info:
+        cq.simulate(example_3a, duration=1.0, plant="crazyflow", progress=progress)
+    assert info.value.result.meta["plant"] == "crazyflow"
+    assert {p.pid for p in _workers()} <= before
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["pinv", "qp"])
+@pytest.mark.parametrize("name", ["example_3a", "random_20"])
+def test_acceptance_60_s(name: str, backend: str, request: pytest.FixtureRequest) -> None:
+    plant: CrazyflowPlant = request.getfixturevalue("quad_4" if name == "example_3a"
+                                                    else "quad_20")
+    sc: cq.Scenario = request.getfixturevalue(name)
+    check_flight(flight(sc, backend, plant, 60.0))
+
