@@ -2,7 +2,7 @@
 
 Each simulator start costs ~15-20 s (imports and JIT), so one plant per swarm size is
 shared by the module (``simulate`` resets a plant it is given and leaves it open). The
-default suite flies Example 3a (qp) and the 20-unit random scenario (pinv) for 20 s and
+default suite flies Example 3a (qp, 20 s) and the 20-unit random scenario (pinv, 30 s) and
 checks the honesty of the controller's first-order model on a braking manoeuvre; the
 full 60 s acceptance runs, both scenarios and both backends, are marked slow (figures in
 ``formulations/plants.md``).
@@ -85,6 +85,7 @@ def flight(sc: cq.Scenario, backend: str, plant: CrazyflowPlant, duration: float
 
 def check_flight(f: dict[str, Any]) -> None:
     """Issue 11's quadrotor acceptance on one flight."""
+    print({k: v for k, v in f.items() if k not in ("res", "summary")})
     assert f["min_altitude"] > 0.05  # above the simulator's floor: nobody fell
     assert f["max_tilt_deg"] < 45.0  # nobody tumbled
     assert f["min_centre"] >= f["two_radii"]  # no two bodies overlapped
@@ -133,6 +134,23 @@ def test_command_line_refuses_before_writing(tmp_path: Path,
                  "--out", str(out), "--no-progress"])
     assert code == 2 and not out.exists() and not _workers()
     assert "dt a whole multiple" in capsys.readouterr().err
+
+
+def test_repulsion_cap_spans_the_quadrotors_response(example_3a: cq.Scenario) -> None:
+    """The controller's model: first-order lag TAU, and the smooth law's repulsion cap
+    over dt + 2 TAU instead of one step (``formulations/plants.md``)."""
+    from capswarm_qp.step.context import ONE_STEP_ETA, StepContext
+
+    model = CrazyflowPlant.controller_model(example_3a, 0.01)
+    assert model.kind == "first_order" and np.all(model.tau == TAU)
+    assert model.response_horizon == pytest.approx(0.01 + 2 * TAU)
+    ideal = cq.sim.plants.plant_model("single_integrator", example_3a, 0.01)
+    assert ideal.response_horizon == 0.01
+    for plant, horizon in ((model, 0.01 + 2 * TAU), (ideal, 0.01)):
+        ctx = StepContext(example_3a.initial_positions, 0.0, example_3a,
+                          example_3a.controller, None, dt=0.01, gain=1000.0, one_step=True,
+                          plant=plant)
+        assert ctx.repulsion_slope(2.0) == pytest.approx(ONE_STEP_ETA / (2 * horizon * 1000))
 
 
 def test_tilt_of_known_attitudes() -> None:
@@ -199,7 +217,7 @@ def test_example_3a_flies_on_crazyflies(quad_4: CrazyflowPlant,
 
 def test_random_20_flies_on_crazyflies(quad_20: CrazyflowPlant,
                                        random_20: cq.Scenario) -> None:
-    check_flight(flight(random_20, "pinv", quad_20, 20.0))
+    check_flight(flight(random_20, "pinv", quad_20, 30.0))
 
 
 def test_interrupted_run_ends_the_simulator(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,

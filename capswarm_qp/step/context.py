@@ -75,9 +75,9 @@ class StepContext:
     def repulsion_slope(self, movers: float) -> float | None:
         """The one-step cap of a repulsion field [1/m^3]: eta / (c H K_R) with c =
         ``movers`` (2 for a unit pair, 1 against a fixed body), eta = ``ONE_STEP_ETA`` and
-        H the plant's response horizon (dt; dt + 4 tau for a lagging plant:
-        :meth:`~capswarm_qp.step.plant_model.PlantModel.response_horizon`); None under the
-        paper's law."""
+        H the plant's response horizon (dt, or the plant's own, e.g. dt + 2 tau for the
+        crazyflow quadrotors: :attr:`~capswarm_qp.step.plant_model.PlantModel.
+        response_horizon`); None under the paper's law."""
         if not self.one_step or self.gain <= 0.0:
             return None
         horizon = self.dt if self.plant is None else self.plant.response_horizon

@@ -67,6 +67,10 @@ class PlantModel:
         max_acceleration: a_max per unit ``(n,)`` [m/s^2].
         max_speed: Speed limits ``(n,)`` [m/s].
         tau: Velocity time constants ``(n,)`` [s] (first_order), else None.
+        horizon: The plant's response horizon H [s] for the repulsion cap (None: dt). A
+            vehicle whose velocity loop lags and overshoots (the crazyflow quadrotors:
+            H = dt + 2 tau) needs the cap's gap-loop gain k below about 1 / H: through a
+            lag tau, tau x'' + x' + k x = 0 has damping 1 / (2 sqrt(k tau)) >= 0.71.
     """
 
     kind: str
@@ -74,6 +78,7 @@ class PlantModel:
     max_acceleration: NDArray[np.float64]
     max_speed: NDArray[np.float64]
     tau: NDArray[np.float64] | None = None
+    horizon: float | None = None
 
     @property
     def ideal(self) -> bool:
@@ -82,12 +87,9 @@ class PlantModel:
     @property
     def response_horizon(self) -> float:
         """H [s], the time over which the smooth law's repulsion cap may restore rho
-        (``formulations/smooth_commands.md``): dt, and dt + 4 tau for a first-order lag
-        (a gap loop of gain k through the lag, tau x'' + x' + k x = 0, does not overshoot
-        iff k tau <= 1/4; the cap keeps k below about 1 / H)."""
-        if self.kind == "first_order" and self.tau is not None:
-            return self.dt + 2.0 * float(np.max(self.tau))
-        return self.dt
+        (``formulations/smooth_commands.md``): :attr:`horizon` when the plant gives one,
+        else dt (the one-step cap)."""
+        return self.dt if self.horizon is None else self.horizon
 
     def velocity_ball(self, previous: NDArray[np.float64] | None,
                       velocity: NDArray[np.float64] | None, rate_limited: bool

@@ -184,7 +184,9 @@ class CrazyflowPlant(Plant):
     @classmethod
     def controller_model(cls, scenario: Scenario, dt: float) -> PlantModel:
         """A first-order velocity lag with the measured :data:`TAU` and the scenario's
-        a_max (``formulations/plants.md``): the braking barrier accounts for the lag.
+        a_max (``formulations/plants.md``): the braking barrier accounts for the lag; the
+        repulsion cap of the smooth law acts over the horizon dt + 2 TAU (with dt alone
+        the units' velocity loops, which lag and overshoot, oscillate against it).
 
         Raises:
             OptionError: as the constructor (checked without starting the simulator).
@@ -192,7 +194,8 @@ class CrazyflowPlant(Plant):
         check_installed()
         check_run(scenario, dt)
         return PlantModel("first_order", float(dt), scenario.max_acceleration,
-                          scenario.max_speed, np.full(scenario.n_units, TAU))
+                          scenario.max_speed, np.full(scenario.n_units, TAU),
+                          horizon=float(dt) + 2.0 * TAU)
 
     def _worker_or_fail(self) -> _Worker:
         if self._worker is None:
