@@ -25,6 +25,7 @@ import capswarm_qp as cq
 from capswarm_qp.errors import OptionError
 from capswarm_qp.interfaces.cli import main
 from capswarm_qp.interfaces.report import format_summary, summarize
+from capswarm_qp.settings import DynamicsSettings
 from capswarm_qp.sim.plants import crazyflow_
 from capswarm_qp.sim.plants.crazyflow_ import TAU, CrazyflowPlant
 from capswarm_qp.sim.simulate import SimulationInterrupted
@@ -153,6 +154,17 @@ def test_repulsion_cap_spans_the_quadrotors_response(example_3a: cq.Scenario) ->
         assert ctx.repulsion_slope(2.0) == pytest.approx(ONE_STEP_ETA / (2 * horizon * 1000))
 
 
+def test_scenario_file_selects_the_quadrotors(tmp_path: Path) -> None:
+    text = (Path(__file__).resolve().parent.parent / "scenarios" / "example_3a.toml"
+            ).read_text()
+    path = tmp_path / "quad.toml"
+    path.write_text(text + '\n[dynamics]\nmodel = "crazyflow"\n')
+    sc = cq.load_scenario(path)
+    assert sc.dynamics.model == "crazyflow"
+    assert cq.sim.plants.plant_class(None, sc) is CrazyflowPlant
+    assert cq.sim.plants.plant_model(None, sc, 0.01).horizon == pytest.approx(0.01 + 2 * TAU)
+
+
 def test_tilt_of_known_attitudes() -> None:
     half = np.radians(30.0) / 2.0  # 30 deg about x, then 90 deg about z (tilt unchanged)
     quats = np.array([[0.0, 0.0, 0.0, 1.0], [np.sin(half), 0.0, 0.0, np.cos(half)],
@@ -222,18 +234,20 @@ def test_random_20_flies_on_crazyflies(quad_20: CrazyflowPlant,
 
 def test_interrupted_run_ends_the_simulator(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
                                             example_3a: cq.Scenario) -> None:
-    """Ctrl-C mid-run: the run stops after the current step and the simulator process
-    that ``simulate`` started is gone; it left nothing in the working folder (MuJoCo
-    writes MUJOCO_LOG.TXT into its own)."""
+    """Ctrl-C mid-run of a scenario whose ``[dynamics] model`` is crazyflow: the run
+    stops after the current step and the simulator process that ``simulate`` started is
+    gone; it left nothing in the working folder (MuJoCo writes MUJOCO_LOG.TXT into its
+    own)."""
     before = {p.pid for p in _workers()}
     monkeypatch.chdir(tmp_path)
+    sc = example_3a.replace(dynamics=DynamicsSettings(model="crazyflow"))
 
     def progress(done: int, total: int) -> None:
         if done >= 20:
             os.kill(os.getpid(), signal.SIGINT)
 
     with pytest.raises(SimulationInterrupted) as info:
-        cq.simulate(example_3a, duration=1.0, plant="crazyflow", progress=progress)
+        cq.simulate(sc, duration=1.0, progress=progress)
     assert info.value.result.meta["plant"] == "crazyflow"
     assert {p.pid for p in _workers()} <= before
     assert list(tmp_path.iterdir()) == []
