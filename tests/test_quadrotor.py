@@ -2,10 +2,9 @@
 
 Each simulator start costs ~15-20 s (imports and JIT), so one plant per swarm size is
 shared by the module (``simulate`` resets a plant it is given and leaves it open). The
-default suite flies Example 3a (qp, 20 s) and the 20-unit random scenario (pinv, 30 s) and
-checks the honesty of the controller's first-order model on a braking manoeuvre; the
-full 60 s acceptance runs, both scenarios and both backends, are marked slow (figures in
-``formulations/plants.md``).
+acceptance runs (60 s of Example 3a and of the 20-unit random scenario, both backends,
+about 2 minutes together) are part of the default suite; figures in
+``formulations/plants.md``.
 """
 
 from __future__ import annotations
@@ -22,7 +21,7 @@ import psutil
 import pytest
 
 import capswarm_qp as cq
-from capswarm_qp.errors import OptionError
+from capswarm_qp.errors import CapswarmError, OptionError
 from capswarm_qp.interfaces.cli import main
 from capswarm_qp.interfaces.report import format_summary, summarize
 from capswarm_qp.settings import DynamicsSettings
@@ -218,20 +217,6 @@ def test_braking_is_within_the_controllers_model(quad_4: CrazyflowPlant) -> None
     assert np.degrees(quad_4.max_tilt) < 30.0 and quad_4.min_altitude > 0.5
 
 
-def test_example_3a_flies_on_crazyflies(quad_4: CrazyflowPlant,
-                                        example_3a: cq.Scenario) -> None:
-    f = flight(example_3a, "qp", quad_4, 20.0)
-    check_flight(f)
-    text = format_summary(f["summary"])
-    assert "plant                      crazyflow, tracking error RMS" in text
-    assert "lowest unit" in text and "largest tilt" in text
-
-
-def test_random_20_flies_on_crazyflies(quad_20: CrazyflowPlant,
-                                       random_20: cq.Scenario) -> None:
-    check_flight(flight(random_20, "pinv", quad_20, 30.0))
-
-
 def test_interrupted_run_ends_the_simulator(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
                                             example_3a: cq.Scenario) -> None:
     """Ctrl-C mid-run of a scenario whose ``[dynamics] model`` is crazyflow: the run
@@ -253,12 +238,35 @@ def test_interrupted_run_ends_the_simulator(monkeypatch: pytest.MonkeyPatch, tmp
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.slow
+def test_simulator_that_died_is_reported(example_3a: cq.Scenario) -> None:
+    """The child killed mid-run: the next step raises a CapswarmError saying so (the
+    command line prints it as one line), and close() still succeeds."""
+    plant = CrazyflowPlant(example_3a, 0.01)
+    try:
+        plant.step(np.zeros((4, 3)))
+        assert plant._worker is not None
+        plant._worker.proc.kill()
+        plant._worker.proc.wait()
+        with pytest.raises(CapswarmError, match="the crazyflow simulator stopped"):
+            plant.step(np.zeros((4, 3)))
+    finally:
+        plant.close()
+    assert plant._worker is None
+    plant.close()  # idempotent
+    with pytest.raises(CapswarmError, match="was closed"):
+        plant.step(np.zeros((4, 3)))
+
+
 @pytest.mark.parametrize("backend", ["pinv", "qp"])
 @pytest.mark.parametrize("name", ["example_3a", "random_20"])
 def test_acceptance_60_s(name: str, backend: str, request: pytest.FixtureRequest) -> None:
+    """Issue 11's quadrotor acceptance: 60 s of Example 3a and of the 20-unit random
+    scenario on crazyflow, both backends (20-45 s each)."""
     plant: CrazyflowPlant = request.getfixturevalue("quad_4" if name == "example_3a"
                                                     else "quad_20")
     sc: cq.Scenario = request.getfixturevalue(name)
-    check_flight(flight(sc, backend, plant, 60.0))
-
+    f = flight(sc, backend, plant, 60.0)
+    check_flight(f)
+    text = format_summary(f["summary"])
+    assert "plant                      crazyflow, tracking error RMS" in text
+    assert "lowest unit" in text and "largest tilt" in text
