@@ -177,11 +177,12 @@ def test_tilt_of_known_attitudes() -> None:
 
 
 def test_simulator_leaves_this_process_alone(quad_4: CrazyflowPlant) -> None:
-    """crazyflow and jax run in the child: neither is imported here and this process's
-    environment (SCIPY_ARRAY_API, which crazyflow sets) is as it was."""
+    """crazyflow runs in the child: it is not imported here and this process's
+    environment (SCIPY_ARRAY_API, which crazyflow sets) is as it was (jax is not checked:
+    other packages of the suite may import it)."""
     quad_4.reset(quad_4.scenario.initial_positions)
     quad_4.step(np.zeros((quad_4.scenario.n_units, 3)))
-    assert "crazyflow" not in sys.modules and "jax" not in sys.modules
+    assert "crazyflow" not in sys.modules
     assert os.environ.get("SCIPY_ARRAY_API") == _SCIPY_FLAG
     assert len(_workers()) >= 1
 
