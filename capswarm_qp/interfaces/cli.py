@@ -73,6 +73,16 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--no-gap", action="store_true",
                    help="skip the pinv optimality gap (one exact solve per pinv step)")
     b.add_argument("--out", default="bench", help="output folder (default: bench)")
+    b.add_argument("--scenarios", default="", help="comma-separated scenario files to run "
+                   "instead of the random scenarios of --sizes")
+    b.add_argument("--batch", default=None, metavar="B1,B2,...",
+                   help="batched stepping instead: cost per run-step of simulate_batch "
+                        "(pinv) for these batch sizes, e.g. 1,4,16,64,256,1024")
+    b.add_argument("--law", default=None, choices=("smooth", "paper"),
+                   help="with --batch: the controller law (default: the scenarios')")
+    b.add_argument("--max-iterations", type=int, default=None,
+                   help="with --batch: cap of the speed correction (default: the "
+                        "scenarios')")
     b.add_argument("--no-progress", action="store_true")
     chk = sub.add_parser("check", help="validate a scenario file and print what it holds")
     chk.add_argument("scenario", help="scenario TOML file")
@@ -153,7 +163,8 @@ def _dispatch(args: argparse.Namespace) -> int:
 def _check(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     print(f"{args.scenario}: ok: {sc.name}: {sc.n_units} units, {sc.n_objectives} objectives, "
-          f"{sc.obstacles.count} obstacles, dt {sc.dt} s, duration {sc.duration} s")
+          f"{sc.obstacles.count} obstacles ({sc.obstacles.describe()}), dt {sc.dt} s, "
+          f"duration {sc.duration} s")
     if sc.modalities is not None:
         mdl = sc.modalities.model
         carried = ", ".join(f"{name} ({int(mdl.carries[mu].sum())} units)"
@@ -168,6 +179,8 @@ def _bench(args: argparse.Namespace) -> int:
     from .bench import markdown_table, parse_sizes, run_bench, write_outputs
 
     sizes = parse_sizes(args.sizes)
+    if args.batch is not None:
+        return _bench_batch(args, sizes)
     backends = [b for b in args.backends.split(",") if b]
     solvers = [s for s in args.solvers.split(",") if s]
     forms = [f for f in args.formulations.split(",") if f]
@@ -181,6 +194,10 @@ def _bench(args: argparse.Namespace) -> int:
 
         for s in solvers:  # fail before running anything
             make_chain(QPOptions(solver=s), 1)
+    given = ([load_scenario(f) for f in args.scenarios.split(",") if f]
+             if args.scenarios else None)  # bad files fail before anything runs
+    if given:
+        sizes = [(sc.n_units, sc.n_objectives) for sc in given]
     out = _output_folder(Path(args.out), "--out")  # before the benchmark, not after it
     n_cfg = len(sizes) * (("pinv" in backends) + ("qp" in backends) * len(solvers) * len(forms))
     bar = tqdm(total=n_cfg, disable=args.no_progress, unit="run", leave=False)
@@ -191,11 +208,35 @@ def _bench(args: argparse.Namespace) -> int:
 
     try:
         results = run_bench(sizes, backends, solvers, forms, args.steps, args.warmup,
-                            args.seed, gap=not args.no_gap, progress=progress)
+                            args.seed, gap=not args.no_gap, progress=progress,
+                            scenarios=given or None)
     finally:
         bar.close()
     paths = write_outputs(results, out)
     print(markdown_table(results))
+    print("written: " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def _bench_batch(args: argparse.Namespace, sizes: list[tuple[int, int]]) -> int:
+    from .bench_batch import (
+        batch_markdown,
+        parse_batches,
+        run_batch_bench,
+        write_batch_outputs,
+    )
+
+    batches = parse_batches(args.batch)
+    out = _output_folder(Path(args.out), "--out")
+    options: dict[str, object] = {}
+    if args.law is not None:
+        options["law"] = args.law
+    if args.max_iterations is not None:
+        options["max_iterations"] = args.max_iterations
+    results = run_batch_bench(sizes, batches, args.steps, args.seed, options=options,
+                              progress=None if args.no_progress else print)
+    paths = write_batch_outputs(results, out)
+    print(batch_markdown(results))
     print("written: " + ", ".join(str(p) for p in paths))
     return 0
 
