@@ -40,7 +40,8 @@ def _warm_process(duration: float) -> None:
 
 
 def _run_part(duration: float, count: int) -> int:
-    return len(run_chunk(plan_for(duration, count).runs))
+    # one run at a time (run_chunk of several runs steps them as one batch)
+    return sum(len(run_chunk([spec])) for spec in plan_for(duration, count).runs)
 
 
 def ceiling(duration: float, runs: int, workers: int) -> float:
@@ -57,7 +58,8 @@ def ceiling(duration: float, runs: int, workers: int) -> float:
 def measure(duration: float, runs: int, workers: int, chunk: int = 1) -> dict[str, float]:
     plan = plan_for(duration, runs)
     t0 = time.perf_counter()
-    loop = run_chunk(plan.runs)
+    # a plain loop, one run at a time (run_chunk of several runs steps them as one batch)
+    loop = [out for spec in plan.runs for out in run_chunk([spec])]
     loop_wall = time.perf_counter() - t0
     assert all(o.row["status"] == "ok" for o in loop)
     procs = ceiling(duration, runs, workers)
