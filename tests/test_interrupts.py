@@ -29,7 +29,14 @@ def test_termination_signals_save_a_partial_result(scenarios_dir: Path, tmp_path
                              str(scenarios_dir / "example_3b.toml"), "--out", str(out),
                              "--no-progress", "--duration", "600"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(3.0)
+    # the signal must land once the run steps, not while the interpreter still imports
+    # (a fixed 3 s sleep failed once on a loaded machine): the output folder is made just
+    # before the closed loop starts
+    deadline = time.monotonic() + 90.0
+    while not out.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert out.exists(), proc.communicate()[1]
+    time.sleep(2.0)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + sig, err
