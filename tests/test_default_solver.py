@@ -46,7 +46,7 @@ def test_steps_outside_dual_newton_go_to_clarabel(infeasible_family: testing.Fam
     assert np.any(prob.rows.bound > 0)
     sol = cq.Controller(sc, "qp", closed_form_shortcut=False).solve(prob)
     assert sol.solver == "clarabel"
-    assert any("rows inside d_safe need slacks" in e for e in sol.events)
+    assert any("rows the limits cannot meet for sure need slacks" in e for e in sol.events)
 
 
 def test_the_default_chain_honours_time_limit_and_tolerance(example: Any) -> None:

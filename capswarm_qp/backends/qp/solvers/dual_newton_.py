@@ -45,7 +45,7 @@ class DualNewtonAdapter(SolverAdapter):
     def accepts(self, prog: Program) -> str | None:
         why = super().accepts(prog)
         if why is None and prog.ns:
-            why = "rows inside d_safe need slacks"
+            why = "rows the limits cannot meet for sure need slacks"
         if why is None and prog.after_stage1:
             why = "stage 2 after stage 1 goes to a solver with a residual cone"
         if why is None and not self._models(prog):
