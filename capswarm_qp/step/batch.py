@@ -36,6 +36,7 @@ from ..settings import ControllerSettings, repulsion_gain, shadow_blend
 from .context import ONE_STEP_ETA
 from .fields.repulsion import pair_repulsion, point_repulsion, surface_repulsion
 from .problem import StepProblem
+from .secondary import secondary_velocity
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ..scenario.record import Scenario
@@ -167,12 +168,8 @@ class BatchBuilder:
         v_other, in_shadow = None, self._no_shadow
         if self.shadows is not None:
             v_other, in_shadow = self.shadows.field(positions)
-        if self.paper_sum:
-            u_avoid = self.K_N * v_avoid
-            u = self.K_N * (v_avoid if v_other is None else v_avoid + v_other)
-        else:
-            u_avoid = self.K_R * v_avoid
-            u = u_avoid if v_other is None else u_avoid + self._shadow_push(v_other)
+        u_avoid, u = secondary_velocity(v_avoid, v_other, self.paper_sum, self.K_N, self.K_R,
+                                        self.max_speed if self.clip_shadow else None)
 
         clearance = cov.dist.min(axis=-2)
         if geometry is not None:
@@ -188,16 +185,6 @@ class BatchBuilder:
             time=float(time), positions=positions, J=cov.J.reshape(B, m, 3 * n), V=cov.V,
             desired=self.desired, task=task, u=u, u_avoid=u_avoid, max_speed=self.max_speed,
             clearance=clearance, f=cov.f, in_shadow=in_shadow, rate=rate)
-
-    def _shadow_push(self, v_other: NDArray[np.float64]) -> NDArray[np.float64]:
-        """K_N times the shadow field, each unit's push radially clipped to its speed
-        limit under the smooth law."""
-        push = self.K_N * v_other
-        if not self.clip_shadow:
-            return push
-        norm = np.sqrt(np.einsum("bna,bna->bn", push, push))
-        scale: NDArray[np.float64] = self.max_speed / np.maximum(norm, self.max_speed)
-        return push * scale[..., None]
 
 
 def take(problem: StepProblem, index: NDArray[np.intp]) -> StepProblem:

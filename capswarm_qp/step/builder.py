@@ -31,6 +31,7 @@ from .fields import FIELDS, SecondaryField
 from .limits import LIMITS, Limit
 from .plant_model import PlantModel
 from .problem import StepProblem
+from .secondary import secondary_velocity
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ..scenario.record import Scenario
@@ -125,12 +126,9 @@ class StepBuilder:
                 v_other = v if v_other is None else v_other + v
         if v_avoid is None:
             v_avoid = np.zeros((n, 3))
-        if self.paper_sum:
-            u_avoid = settings.K_N * v_avoid
-            u = settings.K_N * (v_avoid if v_other is None else v_avoid + v_other)
-        else:
-            u_avoid = self.K_R * v_avoid
-            u = u_avoid if v_other is None else u_avoid + self._shadow_push(v_other)
+        u_avoid, u = secondary_velocity(
+            v_avoid, v_other, self.paper_sum, settings.K_N, self.K_R,
+            self.scenario.max_speed if self.clip_shadow else None)
 
         limits: dict[str, Any] = {lim.target: lim.compute(ctx) for lim in self.limits}
         return StepProblem(
@@ -139,17 +137,6 @@ class StepBuilder:
             clearance=self.clearance(ctx), f=cov.f,
             in_shadow=ctx.outputs.get("in_shadow", self._no_shadow), **limits,
         )
-
-    def _shadow_push(self, v_other: NDArray[np.float64]) -> NDArray[np.float64]:
-        """K_N times the non-avoidance fields, each unit's push radially clipped to its
-        speed limit under the smooth law (no unit can fly it faster anyway)."""
-        push = self.settings.K_N * v_other
-        if not self.clip_shadow:
-            return push
-        norm = np.sqrt(np.einsum("na,na->n", push, push))
-        vmax = self.scenario.max_speed
-        scale: NDArray[np.float64] = vmax / np.maximum(norm, vmax)
-        return push * scale[:, None]
 
     def clearance(self, ctx: StepContext) -> NDArray[np.float64]:
         """Per unit, the smallest centre distance to an objective or to another unit
