@@ -19,7 +19,6 @@ exactly the relaxation they cannot avoid. Rows with nothing to relax cost nothin
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -31,11 +30,7 @@ from ...settings import QPOptions
 from ...step.problem import StepProblem
 from ..solution import StepSolution
 from .assembly import assemble
-from .program import Program
-from .residuals import QPSolution
-from .solvers import SolverAdapter
-
-Chain = Callable[[Callable[[SolverAdapter], Program], StepSolution, None], QPSolution]
+from .formulations.base import Chain
 
 #: slack left above the least relaxation [m/s]: the solvers' feasibility tolerance
 MARGIN = 1e-7
