@@ -249,7 +249,7 @@ def test_sweep_chunk_batches_runs_of_one_shape(tmp_path: Any, scenarios_dir: Any
 
     monkeypatch.setattr(batch_module, "_run_batch", counted)
     batched = run_chunk(specs)
-    assert sizes == [4]  # the pinv runs as one batch, the qp runs one by one
+    assert sizes == [4, 4]  # the pinv runs as one batch, the qp runs as another
     alone = [run_one(s) for s in specs]
     for a, b in zip(batched, alone, strict=True):
         assert a.row.keys() == b.row.keys()

@@ -29,10 +29,12 @@ from typing import Any
 import numpy as np
 
 from ..backends.pinv import BatchSolution, solve_pinv_batch
+from ..backends.qp.batch import BatchQP
+from ..backends.qp.batch import batchable as qp_batchable
 from ..backends.solution import DIAGNOSTIC_FIELDS
 from ..enums import Backend, Stage
 from ..scenario.record import Scenario
-from ..settings import ControllerSettings
+from ..settings import ControllerSettings, QPOptions
 from ..step.batch import BatchBuilder, batch_key, take
 from .controller import split_options
 from .result import Result
@@ -73,9 +75,8 @@ def simulate_batch(scenarios: Sequence[Scenario], backend: str = "pinv", *,
     plans = []
     for sc in scenarios:  # checks every scenario before running any
         step_dt, length, steps = run_length(sc, duration, dt)
-        settings, _ = split_options(backend, options, sc.controller)
-        key = (batch_key(sc, settings, step_dt, steps, sc.dynamics.model)
-               if backend == Backend.PINV else None)
+        settings, own = split_options(backend, options, sc.controller)
+        key = _key(sc, settings, own, backend, step_dt, steps)
         plans.append((key, settings, step_dt, length, steps))
     results: list[Result | None] = [None] * len(scenarios)
     groups: dict[Any, list[int]] = {}
@@ -97,6 +98,17 @@ def simulate_batch(scenarios: Sequence[Scenario], backend: str = "pinv", *,
                 results[i] = res
     assert all(r is not None for r in results)
     return [r for r in results if r is not None]
+
+
+def _key(sc: Scenario, settings: ControllerSettings, own: Any, backend: str, dt: float,
+         steps: int) -> tuple[Any, ...] | None:
+    """The batch key of a run (None: it runs alone): the shape's, and for the qp
+    backend its options (batched only when :func:`~capswarm_qp.backends.qp.batch.
+    batchable`)."""
+    if backend == Backend.QP and not qp_batchable(own):
+        return None
+    key = batch_key(sc, settings, dt, steps, sc.dynamics.model)
+    return None if key is None else (backend, own, *key)
 
 
 def _solve(problem: Any, settings: ControllerSettings, step: int,
@@ -127,6 +139,13 @@ def _solve(problem: Any, settings: ControllerSettings, step: int,
     return sol
 
 
+def _pinv_fields(sol: BatchSolution) -> dict[str, np.ndarray]:
+    """The per-step diagnostics ``(B,)`` of a pinv batch step."""
+    return {"iterations": sol.iterations, "converged": sol.converged,
+            "task_residual": sol.task_residual, "null_ratio": sol.null_ratio,
+            "promoted": sol.promoted.sum(axis=1), "rank": sol.rank, "clipped": sol.clipped}
+
+
 def _run_batch(scenarios: list[Scenario], settings: list[ControllerSettings], dt: float,
                duration: float, steps: int, backend: str, options: dict[str, Any]
                ) -> list[Result]:
@@ -134,6 +153,11 @@ def _run_batch(scenarios: list[Scenario], settings: list[ControllerSettings], dt
     builder = BatchBuilder(scenarios, settings, dt)
     B, n, m = builder.B, builder.n, builder.m
     shared = settings[0]
+    qp = None
+    if backend == Backend.QP:
+        opts = split_options(backend, options, scenarios[0].controller)[1]
+        assert isinstance(opts, QPOptions)
+        qp = BatchQP(scenarios, settings, opts, builder, dt)
     t: np.ndarray = dt * np.arange(steps + 1)
     pos = np.empty((B, steps + 1, n, 3))
     vel = np.empty((B, steps, n, 3))
@@ -151,26 +175,25 @@ def _run_batch(scenarios: list[Scenario], settings: list[ControllerSettings], dt
         t0 = _clock()
         problem = builder.build(q, t[s], reference)
         t1 = _clock()
-        sol = _solve(problem, shared, s, faults)
+        if qp is not None:
+            qdot, fields = qp.step(problem, v_now, reference, s, faults)
+        else:
+            sol = _solve(problem, shared, s, faults)
+            qdot, fields = sol.qdot, _pinv_fields(sol)
         t2 = _clock()
         pos[:, s] = q
         plant_vel[:, s] = v_now
-        vel[:, s] = sol.qdot
+        vel[:, s] = qdot
         cov[:, s] = problem.V
         des[:, s] = problem.desired
-        diag["iterations"][:, s] = sol.iterations
-        diag["converged"][:, s] = sol.converged
-        diag["task_residual"][:, s] = sol.task_residual
-        diag["null_ratio"][:, s] = sol.null_ratio
-        diag["promoted"][:, s] = sol.promoted.sum(axis=1)
-        diag["rank"][:, s] = sol.rank
-        diag["clipped"][:, s] = sol.clipped
+        for name, value in fields.items():
+            diag[name][:, s] = value
         diag["build_time"][:, s] = (t1 - t0) / B
         diag["solve_time"][:, s] = (t2 - t1) / B
         if shared.rate_limited:
-            reference = sol.qdot
-        q = q + dt * sol.qdot
-        v_now = np.array(sol.qdot, dtype=float)
+            reference = qdot
+        q = q + dt * qdot
+        v_now = np.array(qdot, dtype=float)
     pos[:, steps] = q
     plant_vel[:, steps] = v_now
     cov[:, steps] = builder.coverage_of(q)
