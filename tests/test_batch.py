@@ -8,53 +8,12 @@ from typing import Any
 
 import numpy as np
 import pytest
+from cases import assert_same, varied
 
 import capswarm_qp as cq
 from capswarm_qp.backends.row_space import RowSpace
 from capswarm_qp.sim import batch as batch_module
 from capswarm_qp.step.batch import BatchBuilder
-
-#: Per-step diagnostics compared exactly (integers, flags, stage codes).
-EXACT = ("iterations", "converged", "promoted", "rank", "clipped", "stage", "rows",
-         "relaxed", "fallbacks")
-#: Per-step diagnostics compared to 1e-12.
-CLOSE = ("task_residual", "null_ratio", "max_relaxation")
-
-
-def varied(kind: str, seed: int, duration: float = 0.3) -> cq.Scenario:
-    """A random scenario of one of the acceptance shapes, with its gains, ranges,
-    capability parameters and limits drawn per seed (all values differ per swarm)."""
-    rng = np.random.default_rng(1000 + seed)
-    controller = {"K": float(rng.uniform(0.1, 0.5)), "K_N": float(rng.uniform(300, 1500)),
-                  "rho": float(rng.uniform(0.3, 0.7)),
-                  "objective_rho": float(rng.uniform(0.2, 0.6))}
-    n, m, c = {"free": (4, 2, 0), "cylinder": (4, 2, 1), "large": (20, 4, 0)}[kind]
-    tables: dict[str, Any] = {"sim": {"duration": duration}, "controller": controller,
-                              "capability": {"M": float(rng.choice([2.0, 3.0]))}}
-    if kind == "cylinder":
-        tables["controller"]["obstacle_rho"] = float(rng.uniform(0.3, 0.8))
-        tables["shadows"] = {"enabled": True}
-    sc = cq.random_scenario(n, m, c, seed=seed, **tables)
-    speed = sc.max_speed * (0.25 if kind == "large" else 1.0)  # binding limits
-    return sc.replace(G=rng.uniform(1.0, 1.3, n), A=rng.uniform(0.2, 0.4, n),
-                      k=rng.uniform(0.8, 1.2, n), max_speed=speed,
-                      max_acceleration=rng.uniform(1.5, 3.0, n))
-
-
-def assert_same(batched: cq.Result, alone: cq.Result) -> None:
-    for name in ("positions", "velocities", "coverage", "desired", "plant_velocities"):
-        a, b = getattr(batched, name), getattr(alone, name)
-        assert a.shape == b.shape, name
-        assert float(np.abs(a - b).max(initial=0.0)) <= 1e-12, name
-    np.testing.assert_array_equal(batched.t, alone.t)
-    for name in EXACT:
-        np.testing.assert_array_equal(batched.diagnostics[name], alone.diagnostics[name],
-                                      err_msg=name)
-    for name in CLOSE:
-        np.testing.assert_allclose(batched.diagnostics[name], alone.diagnostics[name],
-                                   rtol=0, atol=1e-12, err_msg=name)
-    assert batched.meta["scenario"] == alone.meta["scenario"]
-    assert batched.meta["steps"] == alone.meta["steps"]
 
 
 @pytest.mark.parametrize("kind", ["free", "cylinder", "large"])

@@ -42,7 +42,7 @@ from ...errors import CapswarmError
 from ...settings import ControllerSettings, QPOptions
 from ...step.builder import StepBuilder
 from ...step.limits.distance import DistanceLimit
-from ...step.plant_model import PlantModel
+from ...step.plant_model import PlantModel, invert_staircase
 from ...step.problem import StepProblem
 from ..balls import VelocitySets
 from ..row_space import RowSpace
@@ -106,6 +106,12 @@ class BatchQP:
         self.detection = np.zeros(B)
         self.radius = np.zeros((B, n))
         self.objective_radius = np.zeros(B)
+        self.d_safe, self.gamma = np.zeros(B), np.zeros(B)
+        #: the rows' braking barrier (rate limits on the ideal plant) and each unit's
+        #: speed lost per braking step a_max dt [m/s] (inf: none)
+        self.braking = self._plant(0).braking(builder.rate_limited)
+        self.step_loss = (builder.rate_radius if self.braking
+                          else np.full((B, n), np.inf))
         if self.rows:
             for b, (sc, st) in enumerate(zip(self.scenarios, self.settings, strict=True)):
                 limit = DistanceLimit.create(sc, st, True, self._plant(b))
@@ -114,35 +120,66 @@ class BatchQP:
                 self.detection[b] = model.detection
                 self.radius[b] = model.radius
                 self.objective_radius[b] = model.objective_radius
+                self.d_safe[b], self.gamma[b] = model.d_safe, model.gamma
 
     def _plant(self, b: int) -> PlantModel:
         sc = self.scenarios[b]
         return PlantModel("single_integrator", self.dt, sc.max_acceleration, sc.max_speed)
 
     def near_rows(self, positions: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """Swarms that may have distance rows at ``positions`` ``(B, n, 3)`` [m]: a unit
-        pair, unit-objective or unit-obstacle gap below the detection range (a superset
-        of the swarms the single step gives rows, which prunes some) ``(B,)``."""
+        """Swarms that may have distance rows at ``positions`` ``(B, n, 3)`` [m] ``(B,)``:
+        a unit pair, unit-objective or unit-obstacle gap below the detection range whose
+        row can bind under the speed limits (the test of
+        :meth:`~capswarm_qp.geometry.distance.DistanceModel.rows`, with the bound of the
+        ideal plant, either the paper's -gamma (d - d_safe) or the braking barrier under
+        rate limits; with a margin of :data:`ROW_MARGIN`: a superset of the swarms the
+        single step gives rows, which its own step builder then finds exactly)."""
         bd = self.builder
-        B = bd.B
-        near = np.zeros(B, dtype=bool)
+        near = np.zeros(bd.B, dtype=bool)
         if not self.rows:
             return near
-        reach = (self.detection + ROW_MARGIN)[:, None]
-        r = self.radius
+        r, vmax = self.radius, bd.max_speed
         if bd.n > 1:
             p0, p1 = bd.pairs[:, 0], bd.pairs[:, 1]
             diff = positions[:, p0] - positions[:, p1]
             gap = np.sqrt(np.einsum("bpa,bpa->bp", diff, diff)) - r[:, p0] - r[:, p1]
-            near |= (gap < reach).any(axis=1)
+            near |= self._binds(gap, vmax[:, p0] + vmax[:, p1],
+                                self.step_loss[:, p0] + self.step_loss[:, p1])
         diff = positions[:, None, :, :] - bd.objectives[:, :, None, :]
         gap = (np.sqrt(np.einsum("bmna,bmna->bmn", diff, diff)) - r[:, None, :]
                - self.objective_radius[:, None, None])
-        near |= (gap < reach[:, :, None]).any(axis=(1, 2))
+        near |= self._binds(gap.reshape(bd.B, -1),
+                            np.broadcast_to(vmax[:, None, :], gap.shape).reshape(bd.B, -1),
+                            np.broadcast_to(self.step_loss[:, None, :],
+                                            gap.shape).reshape(bd.B, -1))
         if bd.cylinders is not None:
-            d, _ = bd.cylinders.surface_distance(positions)
-            near |= (d - r[:, :, None] < reach[:, :, None]).any(axis=(1, 2))
+            d, _ = bd.cylinders.surface_distance(positions)  # (B, n, c)
+            gap = d - r[:, :, None]
+            near |= self._binds(gap.reshape(bd.B, -1),
+                                np.broadcast_to(vmax[:, :, None], gap.shape).reshape(bd.B, -1),
+                                np.broadcast_to(self.step_loss[:, :, None],
+                                                gap.shape).reshape(bd.B, -1))
         return near
+
+    def _binds(self, gap: NDArray[np.float64], reach: NDArray[np.float64],
+               q: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Per swarm, whether a pair with surface gap ``gap`` ``(B, k)`` [m] may have a
+        row: gap below the detection range and the row's approach limit U* below the
+        speed ``reach`` ``(B, k)`` the pair can close at (``q``: the speed the pair's
+        command loses per braking step [m/s])."""
+        inside = gap < (self.detection + ROW_MARGIN)[:, None]
+        if not inside.any():
+            return np.zeros(gap.shape[0], dtype=bool)
+        g = gap - self.d_safe[:, None]
+        gamma = self.gamma[:, None]
+        if self.braking:
+            G = g / self.dt
+            with np.errstate(invalid="ignore"):
+                limit = np.where(G <= 0.0, G, invert_staircase(G, q))
+            limit = np.where(g < 0.0, gamma * g, limit)
+        else:
+            limit = gamma * g
+        return np.asarray((inside & (limit < reach + ROW_MARGIN)).any(axis=1), dtype=bool)
 
     def step(self, problem: StepProblem, velocity: NDArray[np.float64],
              reference: NDArray[np.float64], step: int, faults: list[list[dict[str, Any]]]
