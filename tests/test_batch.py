@@ -228,13 +228,16 @@ def test_bench_batch_smoke(tmp_path: Any) -> None:
 
     out = tmp_path / "bench"
     p = subprocess.run([sys.executable, "-m", "capswarm_qp", "bench", "--sizes", "4x2",
+                        "--backends", "pinv,qp",
                         "--batch", "1,3", "--steps", "3", "--out", str(out), "--no-progress"],
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     res = json.loads((out / "batch.json").read_text())
-    assert [(r["n"], r["m"], r["B"]) for r in res["rows"]] == [(4, 2, 1), (4, 2, 3)]
+    assert [(r["backend"], r["n"], r["m"], r["B"]) for r in res["rows"]] == [
+        ("pinv", 4, 2, 1), ("pinv", 4, 2, 3), ("qp", 4, 2, 1), ("qp", 4, 2, 3)]
     assert all(r["us_per_run_step"] > 0 and r["batches"] == [r["B"]] for r in res["rows"])
-    assert "| 4 | 2 | 3 |" in (out / "batch.md").read_text()
+    assert sum(res["rows"][3]["stage_shares"].values()) == pytest.approx(1.0)
+    assert "| 4 | 2 | 3 | qp |" in (out / "batch.md").read_text()
     bad = subprocess.run([sys.executable, "-m", "capswarm_qp", "bench", "--batch", "0,x",
                           "--out", str(out)], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2

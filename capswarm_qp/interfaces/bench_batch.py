@@ -3,11 +3,15 @@
 For every size (n, m) and batch size B, the B scenarios ``bench_scenario(n, m, seed + b)``
 (the benchmark's own random scenarios, one seed per swarm: every value differs) run
 ``steps`` closed-loop steps through :func:`~capswarm_qp.sim.batch.simulate_batch` with
-the pinv backend; the figure is the best of ``repeat`` wall times divided by B x steps
-(whole closed loop: build, solve, integration, results). The first ``min(B, alone)`` of
+each backend (pinv; qp with its default options: the closed form and dual-newton
+batched, the steps that need Clarabel or distance rows on each swarm's own backend); the
+figure is the best of ``repeat`` wall times divided by B x steps (whole closed loop:
+build, solve, integration, results). The first ``min(B, alone)`` of
 the same scenarios run one by one through :func:`~capswarm_qp.simulate` give the
 reference cost per run-step. The speed correction's iteration counts are reported with
-it: a batch step lasts as long as its slowest swarm's correction loop.
+it: a batch step lasts as long as its slowest swarm's correction loop; for qp also the
+share of run-steps that were the closed form, batched dual-newton answers, and anything
+else (the per-swarm path).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from ..atomic import write_atomic
+from ..enums import Stage
 from ..errors import OptionError
 from ..sim.batch import simulate_batch
 from ..sim.simulate import simulate, versions
@@ -44,7 +49,8 @@ def parse_batches(text: str) -> list[int]:
 def run_batch_bench(sizes: Sequence[tuple[int, int]], batches: Sequence[int], steps: int = 50,
                     seed: int = 0, repeat: int = 3, alone: int = 16,
                     options: dict[str, Any] | None = None,
-                    progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+                    progress: Callable[[str], None] | None = None,
+                    backends: Sequence[str] = ("pinv",)) -> dict[str, Any]:
     """The batch benchmark; JSON-ready results (times in us per run-step)."""
     from threadpoolctl import threadpool_limits
 
@@ -56,50 +62,71 @@ def run_batch_bench(sizes: Sequence[tuple[int, int]], batches: Sequence[int], st
         blas = _blas()
         for n, m in sizes:
             pool = [bench_scenario(n, m, seed + b) for b in range(max(batches))]
-            duration = steps * pool[0].dt
-            for B in batches:
-                if progress is not None:
-                    progress(f"{n}x{m} B={B}")
-                ref_count = min(alone, B)
-                single = np.inf
-                for _ in range(repeat):
-                    t0 = time.perf_counter()
-                    for sc in pool[:ref_count]:
-                        simulate(sc, duration=duration, **options)
-                    single = min(single, time.perf_counter() - t0)
-                single_us = single / (ref_count * steps) * 1e6
-                best = np.inf
-                results: list[Any] = []
-                for _ in range(repeat):
-                    t0 = time.perf_counter()
-                    results = simulate_batch(pool[:B], duration=duration, **options)
-                    best = min(best, time.perf_counter() - t0)
-                it = np.array([r.diagnostics["iterations"] for r in results])
-                rows.append({"n": n, "m": m, "B": B, "steps": steps,
-                             "us_per_run_step": best / (B * steps) * 1e6,
-                             "one_by_one_us_per_run_step": single_us,
-                             "iterations_mean": float(it.mean()),
-                             "slowest_swarm_iterations_mean": float(it.max(axis=0).mean()),
-                             "batches": sorted({int(r.meta.get("batch", 1))
-                                                for r in results})})
+            for backend in backends:
+                for B in batches:
+                    if progress is not None:
+                        progress(f"{backend} {n}x{m} B={B}")
+                    rows.append(_measure(pool, backend, B, steps, repeat, alone, options))
     return {"format": "capswarm-qp-bench-batch/1",
             "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "blas": blas,
             "versions": versions(), "options": options,
             "settings": {"sizes": [list(s) for s in sizes], "batches": list(batches),
+                         "backends": list(backends),
                          "steps": steps, "seed": seed, "repeat": repeat}, "rows": rows}
+
+
+def _measure(pool: list[Any], backend: str, B: int, steps: int, repeat: int, alone: int,
+             options: dict[str, Any]) -> dict[str, Any]:
+    """One row of the curve: B runs of ``pool`` batched, the first min(B, alone) one by
+    one."""
+    n, m = pool[0].n_units, pool[0].n_objectives
+    duration = steps * pool[0].dt
+    ref_count = min(alone, B)
+    single = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for sc in pool[:ref_count]:
+            simulate(sc, backend, duration=duration, **options)
+        single = min(single, time.perf_counter() - t0)
+    best = np.inf
+    results: list[Any] = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        results = simulate_batch(pool[:B], backend, duration=duration, **options)
+        best = min(best, time.perf_counter() - t0)
+    it = np.array([r.diagnostics["iterations"] for r in results])
+    stage = np.array([r.diagnostics["stage"] for r in results])
+    rows_in = np.array([r.diagnostics["rows"] for r in results]) > 0
+    closed = (stage == Stage.CLOSED_FORM.code) & ~rows_in
+    newton = (stage == Stage.STAGE2.code) & ~rows_in
+    return {"backend": backend, "n": n, "m": m, "B": B, "steps": steps,
+            "us_per_run_step": best / (B * steps) * 1e6,
+            "one_by_one_us_per_run_step": single / (ref_count * steps) * 1e6,
+            "iterations_mean": float(it.mean()),
+            "slowest_swarm_iterations_mean": float(it.max(axis=0).mean()),
+            "stage_shares": ({"closed_form": float(closed.mean()),
+                              "dual_newton": float(newton.mean()),
+                              "own_backend": float(1.0 - closed.mean() - newton.mean())}
+                             if backend == "qp" else {"pinv": 1.0}),
+            "batches": sorted({int(r.meta.get("batch", 1)) for r in results})}
 
 
 def batch_markdown(results: dict[str, Any]) -> str:
     """The curve as a markdown table."""
-    lines = ["| n | m | B | us per run-step (batched) | us per run-step (one by one, "
-             "first min(B, 16)) | speed-up | iterations per step (mean / slowest swarm) |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| n | m | B | backend | us per run-step (batched) | us per run-step (one by "
+             "one, first min(B, 16)) | speed-up | iterations per step (mean / slowest "
+             "swarm) | qp steps: closed form / dual-newton / own backend |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in results["rows"]:
-        lines.append(f"| {r['n']} | {r['m']} | {r['B']} | {r['us_per_run_step']:.1f} | "
+        sh = r.get("stage_shares", {})
+        shares = (f"{sh['closed_form']:.0%} / {sh['dual_newton']:.0%} / "
+                  f"{sh['own_backend']:.0%}" if "closed_form" in sh else "-")
+        lines.append(f"| {r['n']} | {r['m']} | {r['B']} | {r.get('backend', 'pinv')} | "
+                     f"{r['us_per_run_step']:.1f} | "
                      f"{r['one_by_one_us_per_run_step']:.1f} | "
                      f"{r['one_by_one_us_per_run_step'] / r['us_per_run_step']:.1f}x | "
                      f"{r['iterations_mean']:.1f} / "
-                     f"{r['slowest_swarm_iterations_mean']:.1f} |")
+                     f"{r['slowest_swarm_iterations_mean']:.1f} | {shares} |")
     s = results["settings"]
     lines.append("")
     lines.append(f"{results['date']}; {s['steps']} steps, best of {s['repeat']}, seed "

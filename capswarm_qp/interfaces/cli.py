@@ -77,7 +77,8 @@ def _parser() -> argparse.ArgumentParser:
                    "instead of the random scenarios of --sizes")
     b.add_argument("--batch", default=None, metavar="B1,B2,...",
                    help="batched stepping instead: cost per run-step of simulate_batch "
-                        "(pinv) for these batch sizes, e.g. 1,4,16,64,256,1024")
+                        "(each of --backends) for these batch sizes, e.g. "
+                        "1,4,16,64,256,1024")
     b.add_argument("--law", default=None, choices=("smooth", "paper"),
                    help="with --batch: the controller law (default: the scenarios')")
     b.add_argument("--max-iterations", type=int, default=None,
@@ -233,8 +234,13 @@ def _bench_batch(args: argparse.Namespace, sizes: list[tuple[int, int]]) -> int:
         options["law"] = args.law
     if args.max_iterations is not None:
         options["max_iterations"] = args.max_iterations
+    backends = [b for b in args.backends.split(",") if b]
+    for backend in backends:
+        if backend not in ("pinv", "qp"):
+            raise OptionError(f"--backends: unknown backend {backend!r} (expected pinv, qp)")
     results = run_batch_bench(sizes, batches, args.steps, args.seed, options=options,
-                              progress=None if args.no_progress else print)
+                              progress=None if args.no_progress else print,
+                              backends=backends)
     paths = write_batch_outputs(results, out)
     print(batch_markdown(results))
     print("written: " + ", ".join(str(p) for p in paths))
