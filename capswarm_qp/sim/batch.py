@@ -4,12 +4,17 @@ Scenarios that share a shape (:func:`~capswarm_qp.step.batch.batch_key`: number 
 units, objectives and cylinders, structural settings, dt and run length) are stepped
 together: one :class:`~capswarm_qp.step.batch.BatchBuilder` step and one
 :func:`~capswarm_qp.backends.pinv.solve_pinv_batch` solve per time step for the whole
-batch, then the ideal single integrator p+ = p + dt qdot for every swarm. Each returned
+batch (backend ``"pinv"``), or one :class:`~capswarm_qp.backends.qp.batch.BatchQP` step
+(backend ``"qp"`` with the strict formulation, dual-newton first and no time limit: the
+closed-form shortcut and the batched dual Newton method for all swarms, each swarm's own
+:class:`~capswarm_qp.backends.qp.backend.QPBackend` for a step that needs distance rows
+or Clarabel; ``formulations/dual_newton.md``, "In a batch"), then the ideal single
+integrator p+ = p + dt qdot for every swarm. Each returned
 :class:`Result` equals what :func:`~capswarm_qp.simulate` gives for that scenario alone
 (trajectories, coverage, per-step diagnostics; ``build_time`` and ``solve_time`` are the
 batch's wall times divided by B). Scenarios that cannot be batched (another backend,
-plant or obstacle shape, modalities, time-varying desired values) run one by one through
-:func:`~capswarm_qp.simulate`.
+plant or obstacle shape, modalities, time-varying desired values, other qp options) run one
+by one through :func:`~capswarm_qp.simulate`.
 
 A step whose batched solve raises is solved swarm by swarm; a swarm whose own solve
 raises holds position for that step (zero command, ``converged`` False) and the fault is
@@ -60,7 +65,9 @@ def simulate_batch(scenarios: Sequence[Scenario], backend: str = "pinv", *,
 
     Args:
         scenarios: The scenarios (any mix of shapes).
-        backend: ``"pinv"`` is batched; ``"qp"`` runs one by one (not batched yet).
+        backend: ``"pinv"``, or ``"qp"`` (batched with the strict formulation,
+            dual-newton first in the chain and no time limit, the defaults; other qp
+            options run one by one).
         duration, dt: Overrides for every scenario (as :func:`~capswarm_qp.simulate`).
         max_bytes: Working-memory budget of one batch [bytes]; larger groups are split.
         **options: Backend options, the same for every scenario.
