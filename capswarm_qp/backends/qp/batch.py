@@ -41,13 +41,15 @@ from ...enums import Formulation, Stage
 from ...errors import CapswarmError
 from ...settings import ControllerSettings, QPOptions
 from ...step.builder import StepBuilder
-from ...step.limits.distance import DistanceLimit
-from ...step.plant_model import PlantModel, invert_staircase
+from ...step.plant_model import PlantModel
 from ...step.problem import StepProblem
 from ..balls import VelocitySets
 from ..row_space import RowSpace
 from ._newton_standin import solve_dual_newton_batch
 from .backend import QPBackend
+from .batch_rows import RowScreen
+from .dual_newton import DualNewtonResult
+from .program import Program
 from .solvers import canonical_name
 from .solvers.dual_newton_ import DualNewtonAdapter
 
@@ -58,12 +60,26 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
 #: Errors of a step's numerics that isolate one swarm instead of ending the batch.
 STEP_ERRORS = (np.linalg.LinAlgError, FloatingPointError, ValueError, ArithmeticError,
                CapswarmError)
-#: Margin of the test for distance rows [m]: a swarm with a gap below detection + this
-#: may have rows (they are then found by its own step builder, exactly).
-ROW_MARGIN = 1e-9
 #: The per-step diagnostics a batched qp step fills, keyed as ``DIAGNOSTIC_FIELDS``.
 FIELDS = ("iterations", "converged", "task_residual", "null_ratio", "promoted", "rank",
           "clipped", "stage", "rows", "relaxed", "max_relaxation", "fallbacks")
+
+
+class HandedOver(DualNewtonAdapter):
+    """dual-newton in a swarm's own backend: the step's Newton solve without rows is the
+    answer the batched kernel already gave for that swarm (:attr:`answer`, used once),
+    so that a refused answer is not computed twice."""
+
+    def __init__(self, opts: QPOptions, n: int) -> None:
+        super().__init__(opts, n)
+        self.answer: DualNewtonResult | None = None
+
+    def _projection(self, prog: Program, sets: VelocitySets | None, deadline: float | None
+                    ) -> DualNewtonResult:
+        answer, self.answer = self.answer, None
+        if answer is not None and not prog.after_stage1 and prog.R is None:
+            return answer
+        return super()._projection(prog, sets, deadline)
 
 
 def batchable(opts: QPOptions) -> bool:
@@ -102,84 +118,14 @@ class BatchQP:
         self.last = np.zeros((B, 3 * n))
         self.has_last = np.zeros(B, dtype=bool)
         self._alone: dict[int, tuple[StepBuilder, QPBackend]] = {}
+        #: the batched kernel's refused answers of this step, by swarm
+        self._answers: dict[int, DualNewtonResult] = {}
         self.rows = bool(opts.distance_constraints)
-        self.detection = np.zeros(B)
-        self.radius = np.zeros((B, n))
-        self.objective_radius = np.zeros(B)
-        self.d_safe, self.gamma = np.zeros(B), np.zeros(B)
-        #: the rows' braking barrier (rate limits on the ideal plant) and each unit's
-        #: speed lost per braking step a_max dt [m/s] (inf: none)
-        self.braking = self._plant(0).braking(builder.rate_limited)
-        self.step_loss = (builder.rate_radius if self.braking
-                          else np.full((B, n), np.inf))
-        if self.rows:
-            for b, (sc, st) in enumerate(zip(self.scenarios, self.settings, strict=True)):
-                limit = DistanceLimit.create(sc, st, True, self._plant(b))
-                assert limit is not None
-                model = limit.model
-                self.detection[b] = model.detection
-                self.radius[b] = model.radius
-                self.objective_radius[b] = model.objective_radius
-                self.d_safe[b], self.gamma[b] = model.d_safe, model.gamma
+        self.screen = RowScreen(self.scenarios, self.settings, builder, dt, self.rows)
 
     def _plant(self, b: int) -> PlantModel:
         sc = self.scenarios[b]
         return PlantModel("single_integrator", self.dt, sc.max_acceleration, sc.max_speed)
-
-    def near_rows(self, positions: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """Swarms that may have distance rows at ``positions`` ``(B, n, 3)`` [m] ``(B,)``:
-        a unit pair, unit-objective or unit-obstacle gap below the detection range whose
-        row can bind under the speed limits (the test of
-        :meth:`~capswarm_qp.geometry.distance.DistanceModel.rows`, with the bound of the
-        ideal plant, either the paper's -gamma (d - d_safe) or the braking barrier under
-        rate limits; with a margin of :data:`ROW_MARGIN`: a superset of the swarms the
-        single step gives rows, which its own step builder then finds exactly)."""
-        bd = self.builder
-        near = np.zeros(bd.B, dtype=bool)
-        if not self.rows:
-            return near
-        r, vmax = self.radius, bd.max_speed
-        if bd.n > 1:
-            p0, p1 = bd.pairs[:, 0], bd.pairs[:, 1]
-            diff = positions[:, p0] - positions[:, p1]
-            gap = np.sqrt(np.einsum("bpa,bpa->bp", diff, diff)) - r[:, p0] - r[:, p1]
-            near |= self._binds(gap, vmax[:, p0] + vmax[:, p1],
-                                self.step_loss[:, p0] + self.step_loss[:, p1])
-        diff = positions[:, None, :, :] - bd.objectives[:, :, None, :]
-        gap = (np.sqrt(np.einsum("bmna,bmna->bmn", diff, diff)) - r[:, None, :]
-               - self.objective_radius[:, None, None])
-        near |= self._binds(gap.reshape(bd.B, -1),
-                            np.broadcast_to(vmax[:, None, :], gap.shape).reshape(bd.B, -1),
-                            np.broadcast_to(self.step_loss[:, None, :],
-                                            gap.shape).reshape(bd.B, -1))
-        if bd.cylinders is not None:
-            d, _ = bd.cylinders.surface_distance(positions)  # (B, n, c)
-            gap = d - r[:, :, None]
-            near |= self._binds(gap.reshape(bd.B, -1),
-                                np.broadcast_to(vmax[:, :, None], gap.shape).reshape(bd.B, -1),
-                                np.broadcast_to(self.step_loss[:, :, None],
-                                                gap.shape).reshape(bd.B, -1))
-        return near
-
-    def _binds(self, gap: NDArray[np.float64], reach: NDArray[np.float64],
-               q: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """Per swarm, whether a pair with surface gap ``gap`` ``(B, k)`` [m] may have a
-        row: gap below the detection range and the row's approach limit U* below the
-        speed ``reach`` ``(B, k)`` the pair can close at (``q``: the speed the pair's
-        command loses per braking step [m/s])."""
-        inside = gap < (self.detection + ROW_MARGIN)[:, None]
-        if not inside.any():
-            return np.zeros(gap.shape[0], dtype=bool)
-        g = gap - self.d_safe[:, None]
-        gamma = self.gamma[:, None]
-        if self.braking:
-            G = g / self.dt
-            with np.errstate(invalid="ignore"):
-                limit = np.where(G <= 0.0, G, invert_staircase(G, q))
-            limit = np.where(g < 0.0, gamma * g, limit)
-        else:
-            limit = gamma * g
-        return np.asarray((inside & (limit < reach + ROW_MARGIN)).any(axis=1), dtype=bool)
 
     def step(self, problem: StepProblem, velocity: NDArray[np.float64],
              reference: NDArray[np.float64], step: int, faults: list[list[dict[str, Any]]]
@@ -205,7 +151,7 @@ class BatchQP:
             "rows": np.zeros(B, dtype=np.int32), "relaxed": np.zeros(B, dtype=np.int32),
             "max_relaxation": np.zeros(B), "fallbacks": np.zeros(B, dtype=np.int8)}
         qdot = np.zeros((B, n, 3))
-        alone = self.near_rows(problem.positions)
+        alone = self.screen.near(problem.positions)
         sets = problem.sets
         if self.opts.closed_form_shortcut:
             cf = (rs.pinv(task) + Nu if m else u.copy()).reshape(B, n, 3)
@@ -237,25 +183,30 @@ class BatchQP:
         out = np.zeros(B, dtype=bool)
         J, task, u = problem.J[rest], problem.task[rest], problem.u[rest]
         sets = _take_sets(problem.sets, rest)
+        faulty = None
         try:
             res = solve_dual_newton_batch(J, task, u, sets, lam0=self.lam[rest])
             x, lam, it = res.x, res.lam, res.iterations
-            ok = res.converged & ~res.infeasible
-        except STEP_ERRORS as exc:  # isolate the swarm(s) that raise alone
+            conv, infeasible, residual = res.converged, res.infeasible, res.residual
+        except STEP_ERRORS:  # isolate the swarm(s) that raise alone
             x, lam = np.zeros((rest.size, n, 3)), np.zeros((rest.size, problem.m))
-            it, ok = np.zeros(rest.size, dtype=np.intp), np.zeros(rest.size, dtype=bool)
+            it, residual = np.zeros(rest.size, dtype=np.intp), np.zeros(rest.size)
+            conv, infeasible = np.zeros(rest.size, dtype=bool), np.zeros(rest.size, dtype=bool)
+            faulty = np.zeros(rest.size, dtype=bool)
             for k, b in enumerate(rest):  # only after a fault
                 one = np.array([k])
                 try:
                     r1 = solve_dual_newton_batch(J[one], task[one], u[one],
                                                  _take_sets(sets, one), lam0=self.lam[[b]])
-                except STEP_ERRORS as exc1:
+                except STEP_ERRORS as exc:
                     faults[b].append({"step": step, "time": problem.time,
-                                      "error": f"{type(exc1).__name__}: {exc1}"})
+                                      "error": f"{type(exc).__name__}: {exc}"})
+                    faulty[k] = True
                     continue
                 x[k], lam[k], it[k] = r1.x[0], r1.lam[0], r1.iterations[0]
-                ok[k] = bool(r1.converged[0] and not r1.infeasible[0])
-            del exc
+                conv[k], infeasible[k] = r1.converged[0], r1.infeasible[0]
+                residual[k] = r1.residual[0]
+        ok = conv & ~infeasible
         flat = x.reshape(rest.size, 3 * n)
         ok &= np.isfinite(flat).all(axis=1)
         # residuals.check of the stage-2 program (no rows, no slacks, z = x)
@@ -273,16 +224,23 @@ class BatchQP:
         self.lam[good] = lam[ok]
         self.last[good] = flat[ok]
         self.has_last[good] = True
-        out[rest[~ok]] = True
+        refused = np.flatnonzero(~ok)
+        out[rest[refused]] = True
+        for j in refused:  # the exception path: hand the answers over
+            if faulty is None or not faulty[j]:
+                self._answers[int(rest[j])] = DualNewtonResult(
+                    x=x[j], lam=lam[j], iterations=int(it[j]), converged=bool(conv[j]),
+                    infeasible=bool(infeasible[j]), residual=float(residual[j]))
         return out
 
     def _own(self, b: int) -> tuple[StepBuilder, QPBackend]:
         """Swarm b's own step builder and backend (made on first use)."""
         if b not in self._alone:
             sc, st = self.scenarios[b], self.settings[b]
+            backend = QPBackend(sc.n_units, st, self.opts)
+            backend.chain[0] = HandedOver(self.opts, sc.n_units)
             self._alone[b] = (StepBuilder(sc, st, distance_rows=self.rows, dt=self.dt,
-                                          plant=self._plant(b)),
-                              QPBackend(sc.n_units, st, self.opts))
+                                          plant=self._plant(b)), backend)
         return self._alone[b]
 
     def _solve_alone(self, b: int, problem: StepProblem, velocity: NDArray[np.float64],
@@ -293,13 +251,15 @@ class BatchQP:
         start handed over and taken back."""
         builder, backend = self._own(b)
         adapter = backend.chain[0]
-        assert isinstance(adapter, DualNewtonAdapter)
+        assert isinstance(adapter, HandedOver)
+        adapter.answer = self._answers.pop(b, None)
         adapter._lam = self.lam[b].copy()
         backend._last = self.last[b].copy() if self.has_last[b] else None
         try:
             one = builder.build(problem.positions[b], problem.time, reference[b], velocity[b])
             sol = backend.solve(one)
         except STEP_ERRORS as exc:
+            adapter.answer = None
             faults[b].append({"step": step, "time": problem.time,
                               "error": f"{type(exc).__name__}: {exc}"})
             qdot[b] = 0.0
@@ -310,6 +270,7 @@ class BatchQP:
             self.lam[b] = 0.0
             self.has_last[b] = False
             return
+        adapter.answer = None  # unused when the swarm's own closed form was taken
         self.lam[b] = 0.0 if adapter._lam is None else adapter._lam
         self.has_last[b] = backend._last is not None
         if backend._last is not None:

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from ....enums import ProgramKind
 from ....errors import SolveFailure
 from ....settings import QPOptions
+from ...balls import VelocitySets
 from ..dual_newton import DualNewtonResult, solve_dual_newton, solve_dual_newton_rows
 from ..program import Program
 from ..residuals import QPSolution
@@ -64,6 +65,13 @@ class DualNewtonAdapter(SolverAdapter):
     def reset(self) -> None:
         self._lam = None
 
+    def _projection(self, prog: Program, sets: VelocitySets | None, deadline: float | None
+                    ) -> DualNewtonResult:
+        """The Newton solve of a program without rows (a hook: a batched step hands over
+        the answer it already has, ``backends/qp/batch.py``)."""
+        return solve_dual_newton(prog.J, prog.task, prog.u, prog.vmax, lam0=self._lam,
+                                 weight=prog.weight, sets=sets, deadline=deadline)
+
     def solve(self, prog: Program, x0: NDArray[np.float64] | None) -> QPSolution:
         weight = prog.weight
         sets = prog.sets if prog.rate_center is not None else None
@@ -86,9 +94,7 @@ class DualNewtonAdapter(SolverAdapter):
                               f"active ({rr.outer} rounds)")
                 res.lam = res.lam[: prog.J.shape[0]]
             else:
-                res = solve_dual_newton(prog.J, prog.task, prog.u, prog.vmax,
-                                        lam0=self._lam, weight=weight, sets=sets,
-                                        deadline=deadline)
+                res = self._projection(prog, sets, deadline)
         except SolveFailure:
             raise
         except Exception as exc:  # never let a numerical failure escape the step
