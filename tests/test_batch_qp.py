@@ -186,3 +186,29 @@ def test_failing_swarm_holds_position_and_others_go_on(
                                   np.broadcast_to(res.positions[20], (11, 20, 3)))
     assert not res.diagnostics["converged"][20:].any()
     assert (res.diagnostics["stage"][20:] == Stage.FALLBACK_STOP.code).all()
+
+
+@pytest.mark.parametrize("law", ["smooth", "paper"])  # braking barrier / paper's row
+def test_row_screen_finds_every_swarm_with_rows(law: str, rng: np.random.Generator) -> None:
+    from capswarm_qp.backends.qp.batch_rows import RowScreen
+    from capswarm_qp.step.batch import BatchBuilder
+    from capswarm_qp.step.builder import StepBuilder
+
+    scenarios = [qp_varied("cylinder", seed) for seed in range(40)]
+    settings = [sc.controller.updated(law=law) for sc in scenarios]
+    builder = BatchBuilder(scenarios, settings, 0.01)
+    screen = RowScreen(scenarios, settings, builder, 0.01, True)
+    # states from spread out to packed: units around the objectives and the cylinder
+    q = builder.initial.copy()
+    q[:, :, :2] = (builder.objectives[:, :1, :2]
+                   + rng.normal(size=(40, 4, 2)) * np.geomspace(0.05, 3.0, 40)[:, None, None])
+    velocity = rng.normal(size=q.shape) * 0.3
+    near = screen.near(q)
+    alone = np.zeros(40, dtype=bool)
+    for b, (sc, st) in enumerate(zip(scenarios, settings, strict=True)):
+        single = StepBuilder(sc, st, distance_rows=True, dt=0.01)
+        rows = single.build(q[b], 0.0, velocity[b], velocity[b]).rows
+        assert rows is not None
+        alone[b] = rows.count > 0
+    np.testing.assert_array_equal(near, alone)  # a superset, and here not a wider one
+    assert 5 <= alone.sum() <= 35
