@@ -212,3 +212,27 @@ def test_row_screen_finds_every_swarm_with_rows(law: str, rng: np.random.Generat
         alone[b] = rows.count > 0
     np.testing.assert_array_equal(near, alone)  # a superset, and here not a wider one
     assert 5 <= alone.sum() <= 35
+
+
+def test_batched_set_tests_decide_as_the_single_ones(rng: np.random.Generator) -> None:
+    from capswarm_qp.backends.balls import VelocitySets
+    from capswarm_qp.backends.qp.closed_form import meets_constraints
+    from capswarm_qp.geometry.distance import DistanceRows
+
+    B, n = 200, 5
+    radius = rng.uniform(0.5, 1.5, (B, n))
+    center = rng.normal(size=(B, n, 3)) * 0.2
+    rate = rng.uniform(0.2, 0.5, (B, n))
+    for sets in (VelocitySets(radius), VelocitySets(radius, center, rate)):
+        spread = rng.uniform(0.02, 0.4, (B, 1, 1))
+        x = (0.0 if sets.center is None else center) + rng.normal(size=(B, n, 3)) * spread
+        x[3, 2, 1] = np.nan
+        batched = qp_batch.meets_sets(x, sets)
+        excess = qp_batch._excess(x, sets)
+        for b in range(B):
+            one = (VelocitySets(radius[b]) if sets.center is None
+                   else VelocitySets(radius[b], center[b], rate[b]))
+            assert batched[b] == meets_constraints(x[b], one, DistanceRows.empty())
+            if b != 3:
+                assert excess[b] == pytest.approx(one.excess(x[b]), abs=1e-15)
+        assert 20 < batched.sum() < B - 20  # both answers occur
