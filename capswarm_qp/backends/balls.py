@@ -83,18 +83,23 @@ def _norm(v: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False
             ) -> Projection:
-    """Project velocities ``y`` ``(n, 3)`` [m/s] onto the sets (closed form)."""
+    """Project velocities ``y`` ``(n, 3)`` [m/s] onto the sets (closed form).
+
+    Every case is evaluated for every unit and the right one selected (no index sets):
+    a few dozen array operations whatever the number of units, the hot kernel of the
+    speed corrections and of the dual Newton method."""
     r = sets.radius
     ny = _norm(y)
     k = r / np.maximum(ny, r)  # 1 inside the speed ball
     x = y * k[:, None]
+    speed = ny > r
+    case = np.where(speed, SPEED, INSIDE).astype(np.int8)
     n = y.shape[0]
-    case = np.where(ny > r, SPEED, INSIDE).astype(np.int8)
-    a = np.zeros((n, 3)) if jacobian else np.empty((0, 3))
-    b = np.zeros((n, 3)) if jacobian else np.empty((0, 3))
     if jacobian:
-        on = case == SPEED
-        a[on] = y[on] / ny[on, None]
+        a = np.divide(y, ny[:, None], out=np.zeros((n, 3)), where=speed[:, None])
+        b = np.zeros((n, 3))
+    else:
+        a = b = np.empty((0, 3))
     if not sets.rate_limited:
         return Projection(x, case, k, a, b)
     assert sets.center is not None and sets.rate is not None
@@ -104,45 +109,39 @@ def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False
     outside = (_norm(x - c) > s) & meet
     if not outside.any():
         return Projection(x, case, k, a, b)
-    # the projection onto the rate ball, where the speed-ball projection leaves it
-    idx = np.flatnonzero(outside)
-    yi, ci, si, ri = y[idx], c[idx], s[idx], r[idx]
-    w = yi - ci
-    nw = _norm(w)
-    kw = si / np.maximum(nw, si)
-    p2 = ci + w * kw[:, None]
-    in_speed = _norm(p2) <= ri * (1.0 + 1e-12)
-    inside_rate = nw <= si  # y itself inside the rate ball (then outside the speed ball)
-    rate_case = in_speed & ~inside_rate
-    j = idx[rate_case]
-    x[j] = p2[rate_case]
-    case[j] = RATE
-    k[j] = kw[rate_case]
-    if jacobian:
-        a[j] = w[rate_case] / nw[rate_case, None]
-        b[j] = 0.0
-    # the circle where both spheres meet
-    circ = ~rate_case
-    if circ.any():
-        ii = idx[circ]
-        yc, cc, sc_, rc = y[ii], c[ii], s[ii], r[ii]
-        ncc = nc[ii]
-        e = cc / np.maximum(ncc, 1e-300)[:, None]
-        h = (rc * rc - sc_ * sc_ + ncc * ncc) / (2.0 * np.maximum(ncc, 1e-300))
-        rho = np.sqrt(np.maximum(rc * rc - h * h, 0.0))
-        perp = yc - np.einsum("na,na->n", yc, e)[:, None] * e
-        npp = _norm(perp)
-        t = perp / np.maximum(npp, 1e-300)[:, None]
-        on_axis = npp <= 1e-15
-        if on_axis.any():  # y on the axis: any direction perpendicular to e
-            ea = e[on_axis]
-            fallback = np.cross(ea, np.where(np.abs(ea[:, :1]) < 0.9, [[1.0, 0.0, 0.0]],
-                                             [[0.0, 1.0, 0.0]]))
-            t[on_axis] = fallback / _norm(fallback)[:, None]
-        x[ii] = h[:, None] * e + rho[:, None] * t
-        case[ii] = CIRCLE
-        k[ii] = rho / np.maximum(npp, 1e-300)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # the projection onto the rate ball, where the speed-ball projection leaves it
+        w = y - c
+        nw = _norm(w)
+        kw = s / np.maximum(nw, s)
+        p2 = c + w * kw[:, None]
+        in_speed = _norm(p2) <= r * (1.0 + 1e-12)
+        inside_rate = nw <= s  # y itself inside the rate ball (then outside the speed ball)
+        rate_case = outside & in_speed & ~inside_rate
+        circ = outside & ~rate_case
+        x = np.where(rate_case[:, None], p2, x)
+        case[rate_case] = RATE
+        k = np.where(rate_case, kw, k)
         if jacobian:
-            a[ii] = e
-            b[ii] = t
+            a = np.where(rate_case[:, None], w / nw[:, None], a)
+        if circ.any():  # the circle where both spheres meet
+            ncc = np.maximum(nc, 1e-300)
+            e = c / ncc[:, None]
+            h = (r * r - s * s + nc * nc) / (2.0 * ncc)
+            rho = np.sqrt(np.maximum(r * r - h * h, 0.0))
+            perp = y - np.einsum("na,na->n", y, e)[:, None] * e
+            npp = _norm(perp)
+            t = perp / np.maximum(npp, 1e-300)[:, None]
+            on_axis = circ & (npp <= 1e-15)
+            if on_axis.any():  # y on the axis: any direction perpendicular to e
+                ea = e[on_axis]
+                fallback = np.cross(ea, np.where(np.abs(ea[:, :1]) < 0.9, [[1.0, 0.0, 0.0]],
+                                                 [[0.0, 1.0, 0.0]]))
+                t[on_axis] = fallback / _norm(fallback)[:, None]
+            x = np.where(circ[:, None], h[:, None] * e + rho[:, None] * t, x)
+            case[circ] = CIRCLE
+            k = np.where(circ, rho / np.maximum(npp, 1e-300), k)
+            if jacobian:
+                a = np.where(circ[:, None], e, a)
+                b = np.where(circ[:, None], t, b)
     return Projection(x, case, k, a, b)

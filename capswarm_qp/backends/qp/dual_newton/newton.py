@@ -22,18 +22,20 @@ J x - lam/(2w) - task and Hessian -(1/2) J D J^T - I/(2w): always solvable.
 Line search: on the directional derivative phi'(s) = grad(lam + s d) . d, which is
 monotone (g is concave), not Armijo on g (which stalls by round-off once the gradient
 is ~1e-9). A small relative ridge keeps J D J^T invertible when many units are clipped.
+
+The iteration itself is :func:`.batch.solve_dual_newton_batch` (one set of kernels for
+one swarm and for many); :func:`solve_dual_newton` is its batch of one.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ...balls import CIRCLE, INSIDE, VelocitySets, project
+from ...balls import VelocitySets
+from .batch import solve_dual_newton_batch
 
 
 @dataclass
@@ -55,31 +57,6 @@ class DualNewtonResult:
     converged: bool
     infeasible: bool
     residual: float
-
-
-def _primal(J: NDArray[np.float64], u3: NDArray[np.float64], r: NDArray[np.float64],
-            lam: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray]:
-    y = u3 - 0.5 * (J.T @ lam).reshape(-1, 3)
-    ny = np.sqrt(np.einsum("na,na->n", y, y))
-    c = r / np.maximum(ny, r)  # 1 inside, r/|y| when clipped
-    return y * c[:, None], y, ny
-
-
-def _hessian_sets(J: NDArray[np.float64], J3: NDArray[np.float64], proj: Any
-                  ) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
-    """J D J^T for D = k (I - a a^T - b b^T) per unit (balls.py): J diag(k) J^T minus the
-    rank-one terms of the units on a sphere or on the circle; and the non-inside units."""
-    k = proj.k
-    M = (J * np.repeat(k, 3)[None, :]) @ J.T
-    active = np.flatnonzero(proj.case != INSIDE)
-    if active.size:
-        Wa = np.einsum("mka,ka->mk", J3[:, active, :], proj.a[active])
-        M -= (Wa * k[active]) @ Wa.T
-        circle = np.flatnonzero(proj.case == CIRCLE)
-        if circle.size:
-            Wb = np.einsum("mka,ka->mk", J3[:, circle, :], proj.b[circle])
-            M -= (Wb * k[circle]) @ Wb.T
-    return M, active
 
 
 def solve_dual_newton(
@@ -118,94 +95,17 @@ def solve_dual_newton(
     """
     m = J.shape[0]
     u3 = np.asarray(u, dtype=float).reshape(-1, 3)
-    lam = np.zeros(m) if lam0 is None or lam0.shape != (m,) else lam0.astype(float).copy()
-    scale = tol * max(1.0, float(np.abs(task).max(initial=0.0)))
-    reg = np.zeros(m)
-    if weight is not None:
-        reg[: m if weighted_rows is None else weighted_rows] = 1.0 / (2.0 * weight)
-    J3 = J.reshape(m, -1, 3)
-    rate = sets is not None and sets.rate_limited
-
-    def grad_at(l: NDArray[np.float64]) -> tuple[NDArray, NDArray, Any]:
-        aux: Any
-        with np.errstate(over="ignore", invalid="ignore"):
-            if rate:
-                assert sets is not None
-                proj = project(u3 - 0.5 * (J.T @ l).reshape(-1, 3), sets, jacobian=True)
-                x, aux = proj.x, proj
-            else:
-                x, y, ny = _primal(J, u3, r, l)
-                aux = (y, ny)
-            g = J @ x.reshape(-1) - task - reg * l
-        return g, x, aux
-
-    g, x, aux = grad_at(lam)
-    history: list[tuple[float, float]] = []
-    infeasible = False
-    it = 0
-    while it < max_iter:
-        gnorm = float(np.abs(g).max(initial=0.0))
-        if gnorm <= scale or (deadline is not None and time.perf_counter() > deadline):
-            break
-        # generalised Hessian (negated): (1/2) J D J^T + reg I
-        if rate:
-            M, clipped = _hessian_sets(J, J3, aux)
-        else:
-            y, ny = aux
-            c = r / np.maximum(ny, r)
-            M = (J * np.repeat(c, 3)[None, :]) @ J.T
-            clipped = np.flatnonzero(ny > r)
-            if clipped.size:
-                yhat = y[clipped] / ny[clipped, None]
-                W = np.einsum("mka,ka->mk", J3[:, clipped, :], yhat)
-                M -= (W * c[clipped]) @ W.T
-        H = 0.5 * M
-        # the ridge only where J D J^T can turn singular (clipped units); with none clipped
-        # the step is exactly eq. 9's
-        H[np.diag_indices(m)] += reg + (ridge * max(float(np.trace(H)) / max(m, 1), 1e-300)
-                                        if clipped.size else 0.0)
-        try:
-            d = np.linalg.solve(H, g)
-        except np.linalg.LinAlgError:
-            d = np.linalg.lstsq(H, g, rcond=None)[0]
-        # line search on phi'(s) = grad(lam + s d) . d  (decreasing in s, phi'(0) > 0)
-        g1, x1, aux1 = grad_at(lam + d)
-        s = 1.0
-        slope0 = float(g @ d)
-        if float(g1 @ d) < -1e-9 * abs(slope0):  # the full step overshoots (not round-off)
-            lo, hi, dlo, dhi = 0.0, 1.0, slope0, float(g1 @ d)
-            for _ in range(30):
-                s = hi - dhi * (hi - lo) / (dhi - dlo) if dhi != dlo else 0.5 * (lo + hi)
-                if not (lo < s < hi):
-                    s = 0.5 * (lo + hi)
-                gs, xs, auxs = grad_at(lam + s * d)
-                ds = float(gs @ d)
-                if abs(ds) <= 1e-3 * abs(slope0):
-                    break
-                if ds > 0:
-                    lo, dlo = s, ds
-                else:
-                    hi, dhi = s, ds
-            g1, x1, aux1 = gs, xs, auxs
-        lam_new = lam + s * d
-        it += 1
-        if not (np.all(np.isfinite(lam_new)) and np.all(np.isfinite(g1))
-                and float(np.abs(lam_new).max()) < 1e15):
-            # the multipliers ran away: for the strict dual this is the signature of an
-            # unattainable task (the dual is unbounded); keep the last finite iterate
-            infeasible = weight is None
-            break
-        lam = lam_new
-        g, x, aux = g1, x1, aux1
-        if weight is None or weighted_rows is not None:
-            # an unattainable task: the multipliers grow without the residual falling
-            history.append((float(np.linalg.norm(lam)), float(np.linalg.norm(g))))
-            if len(history) >= 6:
-                (l0, r0), (l1, r1) = history[-6], history[-1]
-                if l1 > 4.0 * max(l0, 1e-300) and r1 > 0.5 * r0:
-                    infeasible = True
-                    break
-    gnorm = float(np.abs(g).max(initial=0.0))
-    res = float(np.linalg.norm(J @ x.reshape(-1) - task))
-    return DualNewtonResult(x=x, lam=lam, iterations=it, converged=gnorm <= scale,
-                            infeasible=infeasible, residual=res)
+    if sets is None:
+        sets = VelocitySets(np.asarray(r, dtype=float))
+    batched = VelocitySets(sets.radius[None],
+                           None if sets.center is None else sets.center[None],
+                           None if sets.rate is None else sets.rate[None])
+    warm = None if lam0 is None or lam0.shape != (m,) else lam0[None]
+    res = solve_dual_newton_batch(J[None], np.asarray(task, dtype=float)[None], u3[None],
+                                  batched, lam0=warm, weight=weight, tol=tol,
+                                  max_iter=max_iter, ridge=ridge,
+                                  weighted_rows=weighted_rows, deadline=deadline)
+    return DualNewtonResult(x=res.x[0], lam=res.lam[0], iterations=int(res.iterations[0]),
+                            converged=bool(res.converged[0]),
+                            infeasible=bool(res.infeasible[0]),
+                            residual=float(res.residual[0]))
