@@ -66,9 +66,10 @@ def test_batch_equals_one_by_one(kind: str) -> None:
         assert_same(res, cq.simulate(sc))
     iterations = np.array([r.diagnostics["iterations"] for r in results])
     # the cases exercise what they claim: speed corrections of different lengths within
-    # one step, and (with the cylinder) shadows that push units
+    # one step (the default nearest-command correction takes 1-6 Newton steps: at least
+    # three different counts), and (with the cylinder) shadows that push units
     assert (iterations > 0).mean() > 0.1
-    assert len(set(iterations[:, 10].tolist())) > 3
+    assert len(set(iterations[:, 10].tolist())) >= 3
     if kind == "cylinder":
         builder = BatchBuilder(scenarios, [sc.controller for sc in scenarios], 0.01)
         shadowed = np.zeros(64, dtype=bool)
@@ -153,11 +154,11 @@ def test_failing_swarm_is_isolated(monkeypatch: pytest.MonkeyPatch) -> None:
     real = batch_module.solve_pinv_batch
     calls = {"batched": 0}
 
-    def faulty(problem: Any, settings: Any) -> Any:
+    def faulty(problem: Any, settings: Any, lam0: Any = None) -> Any:
         if problem.time >= 0.2 and bool(np.any(problem.max_speed[:, 0] == marker)):
             raise np.linalg.LinAlgError("injected fault")
         calls["batched"] += 1
-        return real(problem, settings)
+        return real(problem, settings, lam0)
 
     monkeypatch.setattr(batch_module, "solve_pinv_batch", faulty)
     results = cq.simulate_batch(scenarios)
@@ -185,7 +186,7 @@ def test_degenerate_swarm_holds_position_and_others_go_on() -> None:
     q[1, 0, 0] = np.nan  # a degenerate state: non-finite position of one unit
     with np.errstate(invalid="ignore"):
         problem = builder.build(q, 0.0, np.zeros_like(q))
-    sol = batch_module._solve(problem, builder.settings, 0, [[], [], []])
+    sol = batch_module._solve(problem, builder.settings, 0, [[], [], []], None)
     assert sol.finite.tolist() == [True, False, True]
     np.testing.assert_array_equal(sol.qdot[1], 0.0)
     alone = BatchBuilder(scenarios[2:], [scenarios[2].controller], 0.01)

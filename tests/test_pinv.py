@@ -108,7 +108,7 @@ def test_speed_correction_cap_then_radial_clip() -> None:
     P = np.array([[1.0, 4.0, 1.0], [2.0, 5.0, 2.0], [3.0, 6.0, 3.0], [4.0, 7.0, 4.0]])
     O = np.array([[1.0, 0.0, 0.0], [4.0, -2.0, 4.0]])
     sc = cq.scenario_from_dict(make_doc(P, O, [3.0, 3.0], defaults={"max_speed": 0.01}))
-    sol = cq.Controller(sc, max_iterations=3).step_full(P, 0.0)
+    sol = cq.Controller(sc, max_iterations=3, speed_correction="alternating").step_full(P, 0.0)
     assert sol.iterations == 3 and not sol.converged and sol.clipped
     assert np.all(np.linalg.norm(sol.qdot, axis=1) <= 0.01 * (1 + 1e-12))
 

@@ -13,11 +13,26 @@ The correction loop is an alternating projection between the affine set
 limits the balls become their intersections with the rate balls (the same loop, the
 closed-form projection of :mod:`capswarm_qp.backends.balls`;
 ``formulations/smooth_commands.md``).
+
+The smooth law's correction (``speed_correction = "nearest"``, ``formulations/pinv.md``
+section "The nearest command") replaces the loop by the point that the loop only
+approaches, slowly: the command within the sets nearest eq. 9's that keeps the task,
+
+    min |x - qdot^d|^2 + w dist(x, {J x = task})^2   s.t.  x_i in B_i (n R_i),
+
+solved by the semismooth Newton method on the m-dimensional dual
+(:func:`~capswarm_qp.backends.qp.dual_newton.solve_dual_newton_batch`): first with
+w = infinity (the exact projection onto the task's affine set and the limits, the
+qp backend's strict program without rows); where the two do not meet (the strict dual
+is unbounded: the ramp-up from rest under rate limits), with w = NEAREST_WEIGHT in the
+penalty's scale-free form R = J J^T / (2 w): the command within the limits nearest the
+task's affine set.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,6 +49,19 @@ from .solution import StepSolution
 #: the task cannot be met inside the sets, and the final projection makes the command
 #: feasible anyway.
 STAGNATION = 1e-6
+#: Newton step cap of the nearest-command correction's exact projection (it converges in
+#: a handful of steps, one or two from the previous step's multipliers).
+NEAREST_STRICT_ITER = 20
+#: w of the penalised command given where the task's affine set misses the sets: the
+#: command within the sets nearest the affine set (to about 1/w relative), ties broken
+#: toward eq. 9's. Larger w sends the multipliers toward w times the gap, where the
+#: dual is nearly flat and the line search needs many more evaluations [-].
+NEAREST_WEIGHT = 1e4
+#: Newton step cap of the penalised command.
+NEAREST_MAX_ITER = 60
+#: A penalised command within this relative task residual of the affine set is polished
+#: by the exact projection (the task may be attainable again) [-].
+POLISH = 1e-3
 
 
 def clip_speeds(
@@ -179,9 +207,105 @@ def _correct(qdot: NDArray[np.float64], sets: VelocitySets, row_space: RowSpace,
 
 
 @dataclass
+class WarmStart:
+    """What the nearest-command correction of a step hands to the next one, per swarm:
+    its multipliers ``lam`` ``(B, m)`` (zero where no correction ran) and ``penalised``
+    ``(B,)``, whether its command was the penalised one (the task's affine set missed
+    the sets: the next step then tries the penalised program first)."""
+
+    lam: NDArray[np.float64]
+    penalised: NDArray[np.bool_]
+
+    def take(self, index: NDArray[np.intp]) -> WarmStart:
+        return WarmStart(self.lam[index], self.penalised[index])
+
+
+def _nearest(qdot: NDArray[np.float64], sets: VelocitySets, row_space: RowSpace,
+             settings: ControllerSettings, n: int, warm: WarmStart | None
+             ) -> tuple[NDArray[np.intp], NDArray[np.bool_], NDArray[np.bool_], WarmStart]:
+    """The nearest-command correction of every swarm of a batch, in place on ``qdot``
+    ``(B, 3n)`` (the module docstring): only the swarms with a unit beyond its sets by
+    more than ``speed_tolerance`` are solved, all together. Returns Newton steps,
+    convergence, which swarms were solved and the next step's warm start.
+
+    The affine set kept is {J x = J qdot^d} (the loop's), which is {J x = task} wherever
+    J has full row rank and the task's attainable part where it has not (eq. 9's
+    truncated pseudoinverse). A swarm whose previous command was exact starts with the
+    exact projection (from the previous multipliers) and falls back to the penalised
+    program when the strict dual is unbounded or its cap is reached; one whose previous
+    command was penalised starts with the penalised program and polishes with the exact
+    projection when its answer (nearly) meets the affine set. ``converged`` is False
+    where the command is the penalised one (the task cannot be kept inside the sets)."""
+    B, m = qdot.shape[0], row_space.J.shape[1]
+    iterations = np.zeros(B, dtype=np.intp)
+    converged = np.ones(B, dtype=bool)
+    solved = np.zeros(B, dtype=bool)
+    nxt = WarmStart(np.zeros((B, m)), np.zeros(B, dtype=bool))
+    q3 = qdot.reshape(B, n, 3)
+    over = np.flatnonzero(_outside(q3, sets, settings.speed_tolerance).any(axis=1))
+    if over.size == 0:
+        return iterations, converged, solved, nxt
+    J = row_space.J[over]
+    x0 = q3[over]
+    target = (J @ qdot[over][..., None])[..., 0]
+    sub = _subsets(sets, over)
+    lam0 = np.zeros((over.size, m)) if warm is None else warm.lam[over]
+    first_pen = (np.zeros(over.size, dtype=bool) if warm is None
+                 else warm.penalised[over])
+    lam = lam0.copy()
+    x = x0.copy()
+    its = np.zeros(over.size, dtype=np.intp)
+    exact = np.zeros(over.size, dtype=bool)
+
+    # the qp package imports this module (its last fallback is this law): import late
+    from .qp.dual_newton.batch import solve_dual_newton_batch
+
+    def run(idx: NDArray[np.intp], start: NDArray[np.float64] | None, **kw: Any) -> Any:
+        res = solve_dual_newton_batch(J[idx], target[idx], x0[idx], _subsets(sub, idx),
+                                      lam0=start, **kw)
+        its[idx] += res.iterations
+        return res
+
+    def strict(idx: NDArray[np.intp], start: NDArray[np.float64]) -> None:
+        res = run(idx, start, max_iter=NEAREST_STRICT_ITER)
+        ok = res.converged
+        lam[idx[ok]], x[idx[ok]], exact[idx[ok]] = res.lam[ok], res.x[ok], True
+
+    def penalised(idx: NDArray[np.intp], start: NDArray[np.float64] | None) -> Any:
+        res = run(idx, start, metric_weight=NEAREST_WEIGHT, max_iter=NEAREST_MAX_ITER)
+        lam[idx], x[idx] = res.lam, res.x
+        return res
+
+    # exact first where the previous command was exact ...
+    a = np.flatnonzero(~first_pen)
+    if a.size:
+        strict(a, lam0[a])
+        miss = a[~exact[a]]
+        if miss.size:
+            penalised(miss, None)
+    # ... penalised first where it was penalised, then the exact projection where the
+    # penalised answer (nearly) meets the affine set
+    b = np.flatnonzero(first_pen)
+    if b.size:
+        res = penalised(b, lam0[b])
+        scale = POLISH * np.maximum(1.0, np.abs(target[b]).max(axis=1))
+        close = b[res.residual <= scale]
+        if close.size:
+            strict(close, lam[close])
+    qdot[over] = x.reshape(over.size, 3 * n)
+    iterations[over] = its
+    converged[over] = exact
+    solved[over] = True
+    nxt.lam[over] = lam
+    nxt.penalised[over] = ~exact
+    return iterations, converged, solved, nxt
+
+
+@dataclass
 class BatchSolution:
     """The law's answer for a batch of B swarms (one :class:`StepSolution` each, as
-    arrays): ``qdot`` ``(B, n, 3)``, ``promoted`` ``(B, n)`` mask, the rest ``(B,)``."""
+    arrays): ``qdot`` ``(B, n, 3)``, ``promoted`` ``(B, n)`` mask, the rest ``(B,)``;
+    ``warm``: the nearest-command correction's warm start for the next step."""
 
     qdot: NDArray[np.float64]
     iterations: NDArray[np.intp]
@@ -193,6 +317,7 @@ class BatchSolution:
     cholesky: NDArray[np.bool_]
     clipped: NDArray[np.bool_]
     finite: NDArray[np.bool_]
+    warm: WarmStart | None = None
 
     def solution(self, b: int) -> StepSolution:
         """Swarm ``b``'s :class:`StepSolution`."""
@@ -228,11 +353,13 @@ def _batch_of_one(problem: StepProblem) -> StepProblem:
                        problem.clearance[None], problem.f, problem.in_shadow, rate=rate)
 
 
-def solve_pinv_batch(problem: StepProblem, settings: ControllerSettings) -> BatchSolution:
+def solve_pinv_batch(problem: StepProblem, settings: ControllerSettings,
+                     warm: WarmStart | None = None) -> BatchSolution:
     """The law for a batch: ``problem`` with a leading axis of B swarms sharing the
     solver settings. Each swarm iterates its speed correction until it converges (or
     stagnates, or reaches the cap); the finished ones are left out of later iterations,
-    so that every swarm gets exactly what it gets alone."""
+    so that every swarm gets exactly what it gets alone. ``warm``: the previous step's
+    :attr:`BatchSolution.warm` (the nearest-command correction's warm start), or None."""
     n, m = problem.n, problem.m
     J, task = problem.J, problem.task
     B = J.shape[0]
@@ -266,9 +393,20 @@ def solve_pinv_batch(problem: StepProblem, settings: ControllerSettings) -> Batc
             u3[swarms] = np.where(mask, x_p, u3[swarms])
 
     qdot = row_space_eff.pinv(task_eff) + row_space_eff.project(u) if m else u
-    iterations, converged = _correct(qdot, sets, row_space_eff, settings, n)
+    solved = np.zeros(B, dtype=bool)  # commands that are projections onto the sets
+    nxt: WarmStart | None = None
+    if settings.correction == "nearest" and m:
+        iterations, converged, solved, nxt = _nearest(qdot, sets, row_space_eff, settings,
+                                                      n, warm)
+    else:
+        iterations, converged = _correct(qdot, sets, row_space_eff, settings, n)
 
     q3, over = clip_sets(qdot.reshape(B, n, 3), sets)
+    if solved.any():
+        # the nearest command lies in its sets by construction (the closed-form
+        # projection): projecting it again would only move it by round-off
+        q3 = np.where(solved[:, None, None], qdot.reshape(B, n, 3), q3)
+        over &= ~solved[:, None]
     if m:
         r = (J @ q3.reshape(B, 3 * n, 1))[..., 0] - task
         residual = np.sqrt(np.einsum("bm,bm->b", r, r))
@@ -280,6 +418,7 @@ def solve_pinv_batch(problem: StepProblem, settings: ControllerSettings) -> Batc
         q3 = np.where(finite[:, None, None], q3, 0.0)
         converged &= finite
     return BatchSolution(qdot=q3, iterations=iterations, converged=converged,
+                         warm=nxt,
                          task_residual=residual, null_ratio=null_ratio, promoted=promoted,
                          rank=np.asarray(row_space.ranks), cholesky=row_space.cholesky,
                          clipped=np.asarray(over.any(axis=1)), finite=finite)
@@ -291,6 +430,15 @@ class PinvBackend:
     def __init__(self, n: int, settings: ControllerSettings, options: object = None) -> None:
         self.n = n
         self.settings = settings
+        self._warm: WarmStart | None = None
+
+    def reset(self) -> None:
+        """Forget the warm start of the nearest-command correction."""
+        self._warm = None
 
     def solve(self, problem: StepProblem) -> StepSolution:
-        return solve_pinv(problem, self.settings)
+        """One step; the nearest-command correction starts from the previous step's
+        :class:`WarmStart` (the same as :func:`~capswarm_qp.simulate_batch`'s)."""
+        sol = solve_pinv_batch(_batch_of_one(problem), self.settings, self._warm)
+        self._warm = sol.warm
+        return sol.solution(0)

@@ -43,7 +43,8 @@ class ControllerSettings(SettingsGroup):
                                          none_means="same as rho")
     objective_rho: float = setting(None, "m", "range of objective repulsion",
                                           low=0.0, low_open=True, none_means="same as rho")
-    max_iterations: int = setting(500, "-", "cap of the speed-correction loop", low=0)
+    max_iterations: int = setting(500, "-", "cap of the speed-correction loop (the paper's "
+                                  "alternating correction)", low=0)
     speed_tolerance: float = setting(1e-6, "-", "relative speed excess accepted as "
                                      "converged", low=0.0, high=1.0, high_open=True)
     promote: bool = setting(True, "", "avoidance may be promoted to the primary task")
@@ -61,6 +62,12 @@ class ControllerSettings(SettingsGroup):
     rate_limit: bool | None = setting(None, "", "limit each command's change to "
                                       "max_acceleration * dt",
                                       none_means="paper: false; smooth: true")
+    speed_correction: str | None = setting(
+        None, "", "how the pinv law corrects a command over its limits: 'alternating' "
+        "(the paper's iteration, Section III.B.3) or 'nearest' (the command nearest "
+        "eq. 9's within the limits, by Newton on the m-dimensional dual)",
+        choices=("alternating", "nearest"),
+        none_means="paper: alternating; smooth: nearest")
 
     def __post_init__(self) -> None:
         # None (the declared default) means "same as rho": resolved once, so the record
@@ -73,6 +80,14 @@ class ControllerSettings(SettingsGroup):
     def rate_limited(self) -> bool:
         """Whether commands are rate limited (``rate_limit``, or the law's choice)."""
         return self.law == "smooth" if self.rate_limit is None else bool(self.rate_limit)
+
+    @property
+    def correction(self) -> str:
+        """The pinv law's speed correction in force (``speed_correction``, or the law's
+        choice): ``"alternating"`` or ``"nearest"``."""
+        if self.speed_correction is not None:
+            return str(self.speed_correction)
+        return "nearest" if self.law == "smooth" else "alternating"
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ..backends.pinv import BatchSolution, solve_pinv_batch
+from ..backends.pinv import BatchSolution, WarmStart, solve_pinv_batch
 from ..backends.solution import DIAGNOSTIC_FIELDS
 from ..enums import Backend, Stage
 from ..scenario.record import Scenario
@@ -100,23 +100,27 @@ def simulate_batch(scenarios: Sequence[Scenario], backend: str = "pinv", *,
 
 
 def _solve(problem: Any, settings: ControllerSettings, step: int,
-           faults: list[list[dict[str, Any]]]) -> BatchSolution:
-    """The batch's solution; swarm by swarm when the batched solve raises."""
+           faults: list[list[dict[str, Any]]], warm: WarmStart | None) -> BatchSolution:
+    """The batch's solution; swarm by swarm when the batched solve raises (``warm``: the
+    previous step's warm start of the nearest-command correction)."""
     try:
-        return solve_pinv_batch(problem, settings)
+        return solve_pinv_batch(problem, settings, warm)
     except STEP_ERRORS:
         pass
-    B, n = problem.u.shape[0], problem.n
+    B, n, m = problem.u.shape[0], problem.n, problem.m
     sol = BatchSolution(
         qdot=np.zeros((B, n, 3)), iterations=np.zeros(B, dtype=np.intp),
         converged=np.zeros(B, dtype=bool), task_residual=np.zeros(B),
         null_ratio=np.ones(B), promoted=np.zeros((B, n), dtype=bool),
         rank=np.zeros(B, dtype=np.intp), cholesky=np.zeros(B, dtype=bool),
-        clipped=np.zeros(B, dtype=bool), finite=np.ones(B, dtype=bool))
+        clipped=np.zeros(B, dtype=bool), finite=np.ones(B, dtype=bool),
+        warm=WarmStart(np.zeros((B, m)), np.zeros(B, dtype=bool)))
+    assert sol.warm is not None
     for b in range(B):  # only after a fault: isolates the failing swarm
         index = np.array([b])
         try:
-            one = solve_pinv_batch(take(problem, index), settings)
+            one = solve_pinv_batch(take(problem, index), settings,
+                                   None if warm is None else warm.take(index))
         except STEP_ERRORS as exc:
             faults[b].append({"step": step, "time": problem.time,
                               "error": f"{type(exc).__name__}: {exc}"})
@@ -124,6 +128,8 @@ def _solve(problem: Any, settings: ControllerSettings, step: int,
         for name in ("qdot", "iterations", "converged", "task_residual", "null_ratio",
                      "promoted", "rank", "cholesky", "clipped", "finite"):
             getattr(sol, name)[b] = getattr(one, name)[0]
+        if one.warm is not None:
+            sol.warm.lam[b], sol.warm.penalised[b] = one.warm.lam[0], one.warm.penalised[0]
     return sol
 
 
@@ -147,11 +153,13 @@ def _run_batch(scenarios: list[Scenario], settings: list[ControllerSettings], dt
     q = builder.initial.copy()
     v_now = np.zeros((B, n, 3))
     reference = np.zeros((B, n, 3))  # the units start at rest: the rate limit ramps up
+    warm: WarmStart | None = None  # the correction's warm start (as PinvBackend's)
     for s in range(steps):
         t0 = _clock()
         problem = builder.build(q, t[s], reference)
         t1 = _clock()
-        sol = _solve(problem, shared, s, faults)
+        sol = _solve(problem, shared, s, faults, warm)
+        warm = sol.warm
         t2 = _clock()
         pos[:, s] = q
         plant_vel[:, s] = v_now

@@ -1,0 +1,167 @@
+"""The pinv law's nearest-command correction (``speed_correction = "nearest"``, the smooth
+law's default): the exact projection of eq. 9's command onto the task's affine set and the
+velocity sets where they meet (against Dykstra's alternating projection and Clarabel
+through cvxpy), the penalised command where they do not (against cvxpy), and the warm
+start that changes no answer."""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+
+import cvxpy as cp
+import numpy as np
+import pytest
+
+import capswarm_qp as cq
+from capswarm_qp.backends.pinv import NEAREST_WEIGHT, PinvBackend, solve_pinv
+from capswarm_qp.backends.row_space import RowSpace
+from capswarm_qp.settings import ControllerSettings
+from capswarm_qp.testing import Family, dykstra, paper_command
+
+
+def settings(sc: cq.Scenario, **changes: object) -> ControllerSettings:
+    values: dict[str, object] = {"law": "smooth", "rate_limit": False, "promote": False,
+                                 "speed_correction": "nearest", **changes}
+    return dataclasses.replace(sc.controller, **values)  # type: ignore[arg-type]
+
+
+def reference(J: np.ndarray, x0: np.ndarray, r: np.ndarray, center: np.ndarray | None,
+              rate: np.ndarray | None, weight: float | None) -> np.ndarray:
+    """min |x - x0|^2 (+ weight dist(x, {J x = J x0})^2) within the balls, by Clarabel."""
+    n = r.size
+    x = cp.Variable(3 * n)
+    X = cp.reshape(x, (n, 3), order="C")
+    cons = [cp.norm(X, 2, axis=1) <= r]
+    if center is not None and rate is not None:
+        cons.append(cp.norm(X - center, 2, axis=1) <= rate)
+    target = J @ x0
+    if weight is None:
+        cons.append(J @ x == target)
+        objective = cp.sum_squares(x - x0)
+    else:
+        # dist(x, A)^2 = |J^+ (J x - J x0)|^2
+        objective = cp.sum_squares(x - x0) + weight * cp.sum_squares(
+            np.linalg.pinv(J) @ (J @ x - target))
+    with warnings.catch_warnings():
+        # at these tolerances Clarabel sometimes reports "may be inaccurate" while
+        # agreeing to 1e-7 (looser tolerances move its answer by 1e-5: checked)
+        warnings.simplefilter("ignore", UserWarning)
+        cp.Problem(cp.Minimize(objective), cons).solve(
+            solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+    return np.asarray(x.value)
+
+
+def test_binding_limits_give_the_exact_projection(binding_family: Family) -> None:
+    worst, worst_task = 0.0, 0.0
+    for sc, prob in binding_family[:60]:
+        s = settings(sc)
+        sol = solve_pinv(prob, s)
+        x0 = paper_command(prob)
+        exact = dykstra(prob.J, prob.task, x0, prob.max_speed)
+        assert sol.converged and sol.iterations > 0
+        worst = max(worst, float(np.abs(sol.qdot.reshape(-1) - exact).max()))
+        worst_task = max(worst_task, sol.task_residual)
+        assert np.all(np.linalg.norm(sol.qdot, axis=1) <= prob.max_speed * (1 + 1e-12))
+        # the paper's loop reaches a point of the same set, never a nearer one
+        loop = solve_pinv(prob, settings(sc, speed_correction="alternating",
+                                         max_iterations=20000, speed_tolerance=1e-12))
+        assert (np.linalg.norm(sol.qdot.reshape(-1) - x0)
+                <= np.linalg.norm(loop.qdot.reshape(-1) - x0) + 1e-9)
+    assert worst <= 1e-8 and worst_task <= 1e-10
+
+
+def test_rate_limits_against_clarabel(binding_family: Family) -> None:
+    rng = np.random.default_rng(5)
+    worst, checked, penalised = 0.0, 0, 0
+    for sc, prob in binding_family[:30]:
+        n = prob.n
+        x0 = paper_command(prob)
+        # rate balls around a previous command inside the speed balls, wide enough
+        # that the task stays attainable for most problems
+        toward = x0.reshape(n, 3) / np.linalg.norm(x0.reshape(n, 3), axis=1)[:, None]
+        center = toward * (prob.max_speed * rng.uniform(0.0, 0.9, n))[:, None]
+        rate = 0.8 * prob.max_speed
+        prob.rate = (center, rate)
+        sol = solve_pinv(prob, settings(sc, rate_limit=True))
+        q = sol.qdot
+        assert np.all(np.linalg.norm(q, axis=1) <= prob.max_speed * (1 + 1e-12))
+        assert np.all(np.linalg.norm(q - center, axis=1) <= rate * (1 + 1e-12))
+        ref = reference(prob.J, x0, prob.max_speed, center, rate,
+                        None if sol.converged else NEAREST_WEIGHT)
+        worst = max(worst, float(np.abs(q.reshape(-1) - ref).max()))
+        checked += int(sol.converged)
+        penalised += int(not sol.converged)
+    assert checked >= 6 and penalised >= 3 and worst <= 1e-6
+
+
+def test_unattainable_task_gives_the_penalised_command(infeasible_family: Family) -> None:
+    worst = 0.0
+    for sc, prob in infeasible_family:
+        sol = solve_pinv(prob, settings(sc))
+        x0 = paper_command(prob)
+        assert not sol.converged  # the task cannot be kept: reported, not hidden
+        assert np.all(np.linalg.norm(sol.qdot, axis=1) <= prob.max_speed * (1 + 1e-12))
+        ref = reference(prob.J, x0, prob.max_speed, None, None, NEAREST_WEIGHT)
+        worst = max(worst, float(np.abs(sol.qdot.reshape(-1) - ref).max()
+                                 / prob.max_speed.max()))
+        # no farther from the task's affine set than the paper's loop and its clip
+        loop = solve_pinv(prob, settings(sc, speed_correction="alternating"))
+        rs = RowSpace(prob.J)
+        gap = np.linalg.norm(rs.pinv(prob.J @ (sol.qdot.reshape(-1) - x0)))
+        gap_loop = np.linalg.norm(rs.pinv(prob.J @ (loop.qdot.reshape(-1) - x0)))
+        assert gap <= gap_loop * (1 + 1e-3) + 1e-12
+    assert worst <= 1e-6
+
+
+def test_warm_start_changes_no_answer(monkeypatch: pytest.MonkeyPatch) -> None:
+    sc = cq.random_scenario(12, 3, 1, seed=4, sim={"duration": 3.0})
+    warm = cq.simulate(sc)
+    solve = PinvBackend.solve
+
+    def cold(self: PinvBackend, problem: cq.StepProblem) -> cq.StepSolution:
+        self.reset()  # forget the previous step's multipliers
+        return solve(self, problem)
+
+    monkeypatch.setattr(PinvBackend, "solve", cold)
+    alone = cq.simulate(sc)
+    np.testing.assert_allclose(warm.positions, alone.positions, rtol=0, atol=1e-9)
+    its_warm, its_cold = warm.diagnostics["iterations"], alone.diagnostics["iterations"]
+    np.testing.assert_array_equal(warm.diagnostics["converged"],
+                                  alone.diagnostics["converged"])
+    assert (its_warm > 0).mean() > 0.3  # the correction is at work in this run
+    assert its_warm.sum() < 0.8 * its_cold.sum()
+
+
+def test_dual_newton_batch_equals_each_swarm_alone() -> None:
+    """One set of kernels: every swarm of a batch gets exactly the arithmetic it gets
+    alone (strict, weighted and penalised duals, with and without rate balls)."""
+    from capswarm_qp.backends.balls import VelocitySets
+    from capswarm_qp.backends.qp.dual_newton.batch import solve_dual_newton_batch
+
+    rng = np.random.default_rng(0)
+    B, n, m = 48, 5, 3
+    J = rng.normal(size=(B, m, 3 * n))
+    x0 = rng.normal(size=(B, n, 3))
+    task = (J @ x0.reshape(B, -1, 1))[..., 0]
+    task[::5] *= 40.0  # some unattainable
+    r = rng.uniform(0.3, 1.0, (B, n))
+    c = rng.normal(size=(B, n, 3)) * 0.2
+    s = rng.uniform(0.05, 0.4, (B, n))
+    for kw in ({}, {"weight": 1e3}, {"metric_weight": 1e4}):
+        for rate in (False, True):
+            sets = VelocitySets(r, c if rate else None, s if rate else None)
+            res = solve_dual_newton_batch(J, task, x0, sets, **kw)  # type: ignore[arg-type]
+            assert len(set(res.iterations.tolist())) >= 3  # swarms leave at different steps
+            for b in range(B):
+                one = solve_dual_newton_batch(
+                    J[b:b + 1], task[b:b + 1], x0[b:b + 1],
+                    VelocitySets(r[b:b + 1], c[b:b + 1] if rate else None,
+                                 s[b:b + 1] if rate else None), **kw)  # type: ignore[arg-type]
+                np.testing.assert_array_equal(one.x[0], res.x[b])
+                np.testing.assert_array_equal(one.lam[0], res.lam[b])
+                assert one.iterations[0] == res.iterations[b]
+                assert one.converged[0] == res.converged[b]
+                assert one.infeasible[0] == res.infeasible[b]
+            if not kw:
+                assert res.infeasible.any() and res.converged.any()
