@@ -14,7 +14,7 @@ from matplotlib.patches import Polygon
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 import capswarm_qp as cq
-from capswarm_qp.interfaces.plots import figure_3d, figure_top, shadow_lines
+from capswarm_qp.interfaces.plots import figure_3d, figure_top, shadow_lines, shadow_tops
 from capswarm_qp.interfaces.report import format_summary, summarize
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
@@ -38,6 +38,40 @@ def test_figures_draw_every_shape_and_its_shadows(name: str) -> None:
     # every edge starts at the obstacle's side, seen from an objective
     for seg in edges:
         assert np.all(np.isfinite(seg)) and seg.shape == (2, 2)
+
+
+def test_shadow_tops_rise_at_each_obstacles_top_elevation() -> None:
+    """Boxes have tops: each shadow's two top edges rise from the objective at the
+    largest elevation of the box's top face seen from it (here: the top face's nearest
+    horizontal point, from the box's corners), and the 3-D figure draws them."""
+    sc = cq.load_scenario(SCENARIOS / "urban.toml")
+    tops = shadow_tops(sc)
+    O = sc.objective_positions
+    (group,) = sc.obstacles.groups
+    slopes = []
+    for j in range(sc.n_objectives):
+        for k in range(sc.obstacles.count):
+            verts = group.surface(k)[0]  # type: ignore[attr-defined]
+            roof = verts[verts[:, 2] >= verts[:, 2].max() - 1e-9]  # the 4 top corners
+            c = roof[:, :2].mean(axis=0)
+            ring = roof[np.argsort(np.arctan2(*(roof[:, :2] - c).T[::-1]))][:, :2]
+            p = O[j, :2]
+            gaps = []
+            for a, b in zip(ring, np.roll(ring, -1, axis=0), strict=True):
+                t = np.clip((p - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+                gaps.append(float(np.linalg.norm(a + t * (b - a) - p)))
+            slopes.append((roof[0, 2] - O[j, 2]) / min(gaps))
+    assert len(tops) == 2 * sc.n_objectives * sc.obstacles.count
+    for seg in tops:
+        run = float(np.hypot(*(seg[1, :2] - seg[0, :2])))
+        rise = float(seg[1, 2] - seg[0, 2]) / run
+        assert min(abs(rise - s) / s for s in slopes) <= 1e-3  # the model samples edges
+    res = cq.simulate(sc, "pinv", duration=0.1)
+    ax3 = figure_3d(res, sc).axes[0]
+    rising = [ln for ln in ax3.lines
+              if np.ptp(np.asarray(ln.get_data_3d()[2])) > 1e-6  # type: ignore[attr-defined]
+              and ln.get_linestyle() == "--"]
+    assert rising  # the top edges are drawn
 
 
 @pytest.mark.parametrize("name", list(KINDS))

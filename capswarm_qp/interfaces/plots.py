@@ -27,6 +27,36 @@ def shadow_lines(scenario: Scenario, length: float = 20.0) -> list[NDArray[np.fl
     return out
 
 
+def shadow_tops(scenario: Scenario, length: float = 20.0) -> list[NDArray[np.float64]]:
+    """The top edges of the shadows of obstacles with a finite height, as ``(2, 3)``
+    segments [m] (see :meth:`~capswarm_qp.geometry.shapes.base.ObstacleShape.
+    shadow_tops`)."""
+    out: list[NDArray[np.float64]] = []
+    for group in scenario.obstacles.groups:
+        out += group.shadow_tops(scenario.objective_positions, length)
+    return out
+
+
+def _clip_segment_3d(seg: NDArray[np.float64], lim: Any, cap: float
+                     ) -> NDArray[np.float64] | None:
+    """The part of a rising 3-D segment within the xy limits and below ``cap`` [m]
+    (None when nothing is left)."""
+    xy = _clip_segment(seg[:, :2], lim)
+    d = seg[1, :2] - seg[0, :2]
+    span = float(d @ d)
+    if span <= 0.0:
+        return None
+    t = np.clip((xy - seg[0, :2]) @ d / span, 0.0, 1.0)
+    z = seg[0, 2] + t * (seg[1, 2] - seg[0, 2])
+    if z[0] > cap:
+        return None
+    if z[1] > cap and z[1] != z[0]:
+        t1 = t[0] + (t[1] - t[0]) * (cap - z[0]) / (z[1] - z[0])
+        xy = np.array([xy[0], seg[0, :2] + t1 * d])
+        z = np.array([z[0], cap])
+    return np.column_stack([xy, z])
+
+
 #: Trajectories are drawn with at most this many samples per line (the figure does not
 #: change visibly; rendering 6,000-sample 3-D lines is slow).
 MAX_SAMPLES = 1500
@@ -56,10 +86,18 @@ def figure_3d(result: Result, scenario: Scenario) -> Figure:
     for seg in shadow_lines(scenario):
         seg = _clip_segment(seg, lim)
         ax.plot(seg[:, 0], seg[:, 1], [0.0, 0.0], "k:", lw=0.8)
+    tops = shadow_tops(scenario)
+    # the lines start at the obstacles' tops and rise: drawn up to 1.25 x the highest
+    # start (or 1.5 x the motion's height)
+    cap = max([1.5 * top] + [1.25 * float(e[0, 2]) for e in tops])
+    for edge in tops:  # a unit above these lines sees over the obstacle
+        part = _clip_segment_3d(edge, lim, cap)
+        if part is not None:
+            ax.plot(part[:, 0], part[:, 1], part[:, 2], "k--", lw=0.6, alpha=0.6)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
-    ax.set_title(f"{scenario.name}: 3-D motion (shadows at z = 0)")
+    ax.set_title(f"{scenario.name}: 3-D motion (shadows at z = 0; dashed: shadow tops)")
     ax.legend(fontsize=7, loc="upper left")
     return fig
 

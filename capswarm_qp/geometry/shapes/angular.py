@@ -194,6 +194,26 @@ class AngularShadow:
         push[sel] = (1.0 - ws) * push[sel] + ws * (depth_top[sel] ** 3)[:, None] * up
         return push
 
+    def top_edges(self, length: float) -> list[Array]:
+        """The unwidened top edges as ``(2, 3)`` segments [m] (drawing): each azimuth edge
+        raised to the top elevation eps_top, from the obstacle outward over ``length``
+        horizontal metres; only for members with a finite top and an azimuth edge."""
+        out = []
+        half = self.beta - self.widening
+        top = self.top - self.widening
+        for j in range(self.n_objectives):
+            for k in range(self.n_obstacles):
+                D, h, e_top = float(self.D[j, k]), float(half[j, k]), float(top[j, k])
+                if D <= 0.0 or h >= 0.5 * np.pi - 1e-9 or not np.isfinite(e_top):
+                    continue
+                start = D * np.cos(h)
+                for a in (self.alpha_c[j, k] - h, self.alpha_c[j, k] + h):
+                    rise = np.tan(e_top)
+                    ray = np.array([np.cos(a), np.sin(a), rise])
+                    o = self.objectives[j]
+                    out.append(np.array([o + start * ray, o + (start + length) * ray]))
+        return out
+
     def edges(self, length: float) -> list[Array]:
         """The unwidened azimuth edges as ``(2, 2)`` xy segments [m] (drawing)."""
         out = []

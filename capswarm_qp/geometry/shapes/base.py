@@ -130,6 +130,13 @@ class ObstacleShape(ABC):
                      ) -> list[NDArray[np.float64]]:
         """Unwidened shadow edges as ``(2, 2)`` xy segments [m], for drawing."""
 
+    def shadow_tops(self, objectives: NDArray[np.float64], length: float
+                    ) -> list[NDArray[np.float64]]:
+        """The top edges of the shadows of members with a finite height, as ``(2, 3)``
+        segments [m] (the two azimuth edges at the top elevation: above them a unit sees
+        over the member), for drawing; none for shapes without a top."""
+        return []
+
     # -- drawing -----------------------------------------------------------------
     @abstractmethod
     def draw_top(self, ax: Axes) -> None:

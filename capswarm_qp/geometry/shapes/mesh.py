@@ -302,6 +302,10 @@ class Meshes(ObstacleShape):
     def shadow_edges(self, objectives: Array, length: float) -> list[Array]:
         return AngularShadow(objectives, self._extents(objectives), 0.0, 0.0).edges(length)
 
+    def shadow_tops(self, objectives: Array, length: float) -> list[Array]:
+        return AngularShadow(objectives, self._extents(objectives), 0.0,
+                             0.0).top_edges(length)
+
     def draw_top(self, ax: Axes) -> None:
         from scipy.spatial import ConvexHull
 

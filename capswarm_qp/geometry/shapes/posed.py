@@ -154,6 +154,10 @@ class PosedShapes(ObstacleShape):
         return AngularShadow(objectives, self.angular_extents(objectives), 0.0,
                              0.0).edges(length)
 
+    def shadow_tops(self, objectives: Array, length: float) -> list[Array]:
+        return AngularShadow(objectives, self.angular_extents(objectives), 0.0,
+                             0.0).top_edges(length)
+
     def draw_top(self, ax: Axes) -> None:
         from scipy.spatial import ConvexHull
 
