@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from ..backends.pinv import BatchSolution, solve_pinv_batch
+from ..backends.pinv import BatchSolution, WarmStart, solve_pinv_batch
 from ..backends.qp.batch import BatchQP
 from ..backends.qp.batch import batchable as qp_batchable
 from ..backends.solution import DIAGNOSTIC_FIELDS
@@ -119,23 +119,27 @@ def _key(sc: Scenario, settings: ControllerSettings, own: Any, backend: str, dt:
 
 
 def _solve(problem: Any, settings: ControllerSettings, step: int,
-           faults: list[list[dict[str, Any]]]) -> BatchSolution:
-    """The batch's solution; swarm by swarm when the batched solve raises."""
+           faults: list[list[dict[str, Any]]], warm: WarmStart | None) -> BatchSolution:
+    """The batch's solution; swarm by swarm when the batched solve raises (``warm``: the
+    previous step's warm start of the nearest-command correction)."""
     try:
-        return solve_pinv_batch(problem, settings)
+        return solve_pinv_batch(problem, settings, warm)
     except STEP_ERRORS:
         pass
-    B, n = problem.u.shape[0], problem.n
+    B, n, m = problem.u.shape[0], problem.n, problem.m
     sol = BatchSolution(
         qdot=np.zeros((B, n, 3)), iterations=np.zeros(B, dtype=np.intp),
         converged=np.zeros(B, dtype=bool), task_residual=np.zeros(B),
         null_ratio=np.ones(B), promoted=np.zeros((B, n), dtype=bool),
         rank=np.zeros(B, dtype=np.intp), cholesky=np.zeros(B, dtype=bool),
-        clipped=np.zeros(B, dtype=bool), finite=np.ones(B, dtype=bool))
+        clipped=np.zeros(B, dtype=bool), finite=np.ones(B, dtype=bool),
+        warm=WarmStart(np.zeros((B, m)), np.zeros(B, dtype=bool)))
+    assert sol.warm is not None
     for b in range(B):  # only after a fault: isolates the failing swarm
         index = np.array([b])
         try:
-            one = solve_pinv_batch(take(problem, index), settings)
+            one = solve_pinv_batch(take(problem, index), settings,
+                                   None if warm is None else warm.take(index))
         except STEP_ERRORS as exc:
             faults[b].append({"step": step, "time": problem.time,
                               "error": f"{type(exc).__name__}: {exc}"})
@@ -143,6 +147,8 @@ def _solve(problem: Any, settings: ControllerSettings, step: int,
         for name in ("qdot", "iterations", "converged", "task_residual", "null_ratio",
                      "promoted", "rank", "cholesky", "clipped", "finite"):
             getattr(sol, name)[b] = getattr(one, name)[0]
+        if one.warm is not None:
+            sol.warm.lam[b], sol.warm.penalised[b] = one.warm.lam[0], one.warm.penalised[0]
     return sol
 
 
@@ -178,6 +184,7 @@ def _run_batch(scenarios: list[Scenario], settings: list[ControllerSettings], dt
     q = builder.initial.copy()
     v_now = np.zeros((B, n, 3))
     reference = np.zeros((B, n, 3))  # the units start at rest: the rate limit ramps up
+    warm: WarmStart | None = None  # the correction's warm start (as PinvBackend's)
     for s in range(steps):
         t0 = _clock()
         problem = builder.build(q, t[s], reference)
@@ -185,7 +192,8 @@ def _run_batch(scenarios: list[Scenario], settings: list[ControllerSettings], dt
         if qp is not None:
             qdot, fields = qp.step(problem, v_now, reference, s, faults)
         else:
-            sol = _solve(problem, shared, s, faults)
+            sol = _solve(problem, shared, s, faults, warm)
+            warm = sol.warm
             qdot, fields = sol.qdot, _pinv_fields(sol)
         t2 = _clock()
         pos[:, s] = q

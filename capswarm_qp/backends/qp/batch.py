@@ -45,10 +45,10 @@ from ...step.plant_model import PlantModel
 from ...step.problem import StepProblem
 from ..balls import VelocitySets
 from ..row_space import RowSpace
-from ._newton_standin import solve_dual_newton_batch
 from .backend import QPBackend
 from .batch_rows import RowScreen
 from .dual_newton import DualNewtonResult
+from .dual_newton.batch import solve_dual_newton_batch
 from .program import Program
 from .solvers import canonical_name
 from .solvers.dual_newton_ import DualNewtonAdapter
