@@ -236,3 +236,19 @@ def test_batched_set_tests_decide_as_the_single_ones(rng: np.random.Generator) -
             if b != 3:
                 assert excess[b] == pytest.approx(one.excess(x[b]), abs=1e-15)
         assert 20 < batched.sum() < B - 20  # both answers occur
+
+
+def test_batched_arithmetic_fault_hands_every_swarm_over(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    scenarios = [qp_varied("free", seed, duration=0.1) for seed in range(3)]
+    calls = counting(monkeypatch)
+
+    def broken(*args: Any, **kwargs: Any) -> Any:
+        raise np.linalg.LinAlgError("injected row-space fault")
+
+    monkeypatch.setattr(qp_batch, "RowSpace", broken)
+    results = cq.simulate_batch(scenarios, "qp")
+    monkeypatch.undo()
+    assert len(calls) == 3 * 10  # every swarm, every step on its own backend
+    for sc, res in zip(scenarios, results, strict=True):
+        assert_same(res, cq.simulate(sc, "qp"))

@@ -134,6 +134,28 @@ class BatchQP:
         batched step (``velocity``: the plant's, ``reference``: the previous commands,
         both ``(B, n, 3)``; faults of the swarms whose own step raised are appended to
         ``faults[b]``)."""
+        B, n = problem.u.shape[0], problem.n
+        diag: dict[str, NDArray[Any]] = {
+            "iterations": np.zeros(B, dtype=np.int32), "converged": np.ones(B, dtype=bool),
+            "task_residual": np.zeros(B), "null_ratio": np.ones(B),
+            "promoted": np.zeros(B, dtype=np.int32), "rank": np.zeros(B, dtype=np.int32),
+            "clipped": np.zeros(B, dtype=bool), "stage": np.zeros(B, dtype=np.int8),
+            "rows": np.zeros(B, dtype=np.int32), "relaxed": np.zeros(B, dtype=np.int32),
+            "max_relaxation": np.zeros(B), "fallbacks": np.zeros(B, dtype=np.int8)}
+        qdot = np.zeros((B, n, 3))
+        try:
+            alone = self._batched(problem, qdot, diag, step, faults)
+        except STEP_ERRORS:  # the batched arithmetic raised: every swarm on its own
+            alone = np.ones(B, dtype=bool)
+        for b in np.flatnonzero(alone):  # the exception path: these swarms only
+            self._solve_alone(int(b), problem, velocity, reference, qdot, diag, step, faults)
+        return qdot, diag
+
+    def _batched(self, problem: StepProblem, qdot: NDArray[np.float64],
+                 diag: dict[str, NDArray[Any]], step: int,
+                 faults: list[list[dict[str, Any]]]) -> NDArray[np.bool_]:
+        """The closed forms and the batched dual-newton answers into ``qdot`` and
+        ``diag``; the mask ``(B,)`` of the swarms that need their own step."""
         B, n, m = problem.u.shape[0], problem.n, problem.m
         J, task = problem.J, problem.task
         u = problem.u.reshape(B, 3 * n)
@@ -141,16 +163,9 @@ class BatchQP:
         Nu = rs.project(u)
         unorm = np.sqrt(np.einsum("bj,bj->b", u, u))
         with np.errstate(divide="ignore", invalid="ignore"):
-            null_ratio = np.where(unorm > 0, np.sqrt(np.einsum("bj,bj->b", Nu, Nu)) / unorm,
-                                  1.0)
-        diag: dict[str, NDArray[Any]] = {
-            "iterations": np.zeros(B, dtype=np.int32), "converged": np.ones(B, dtype=bool),
-            "task_residual": np.zeros(B), "null_ratio": null_ratio,
-            "promoted": np.zeros(B, dtype=np.int32), "rank": rs.ranks.astype(np.int32),
-            "clipped": np.zeros(B, dtype=bool), "stage": np.zeros(B, dtype=np.int8),
-            "rows": np.zeros(B, dtype=np.int32), "relaxed": np.zeros(B, dtype=np.int32),
-            "max_relaxation": np.zeros(B), "fallbacks": np.zeros(B, dtype=np.int8)}
-        qdot = np.zeros((B, n, 3))
+            diag["null_ratio"][:] = np.where(
+                unorm > 0, np.sqrt(np.einsum("bj,bj->b", Nu, Nu)) / unorm, 1.0)
+        diag["rank"][:] = rs.ranks
         alone = self.screen.near(problem.positions)
         sets = problem.sets
         if self.opts.closed_form_shortcut:
@@ -164,15 +179,12 @@ class BatchQP:
                 self.has_last[short] = False
         else:
             short = np.zeros(0, dtype=np.intp)
-        todo = np.ones(B, dtype=bool)
+        todo = ~alone
         todo[short] = False
-        todo &= ~alone
         rest = np.flatnonzero(todo)
         if rest.size:
             alone |= self._newton(problem, rest, qdot, diag, step, faults)
-        for b in np.flatnonzero(alone):  # the exception path: these swarms only
-            self._solve_alone(int(b), problem, velocity, reference, qdot, diag, step, faults)
-        return qdot, diag
+        return alone
 
     def _newton(self, problem: StepProblem, rest: NDArray[np.intp],
                 qdot: NDArray[np.float64], diag: dict[str, NDArray[Any]], step: int,
