@@ -17,7 +17,14 @@ from capswarm_qp.backends.row_space import RowSpace
 from capswarm_qp.geometry.distance import DistanceModel, DistanceRows
 from capswarm_qp.geometry.neighbours import min_pair_distance
 from capswarm_qp.step import StepBuilder
-from capswarm_qp.testing import Family, binding_problems, dense_start, infeasible_problems, make_doc
+from capswarm_qp.testing import (
+    Family,
+    binding_problems,
+    dense_start,
+    dykstra,
+    infeasible_problems,
+    make_doc,
+)
 
 QP_SOLVERS = ["osqp"] + [s for s in cq.available_solvers() if s.startswith("qpsolvers:")]
 
@@ -76,8 +83,11 @@ def test_cross_check_with_binding_cones() -> None:
     for sc, prob in binding_problems(60):
         settings = sc.controller.__class__(**{**sc.controller.__dict__,
                                               "max_iterations": 20000,
-                                              "speed_tolerance": 1e-12})
+                                              "speed_tolerance": 1e-12,
+                                              "speed_correction": "alternating"})
         it = solve_pinv(prob, settings)
+        nearest = solve_pinv(prob, settings.__class__(**{**settings.__dict__,
+                                                         "speed_correction": "nearest"}))
         qd = solve_pinv(prob, settings.__class__(**{**settings.__dict__,
                                                     "max_iterations": 0})).qdot
         # the unclipped paper command: eq. 9 before any correction
@@ -93,7 +103,12 @@ def test_cross_check_with_binding_cones() -> None:
         d_ex = float(np.linalg.norm(ex.qdot - qd))
         assert d_ex <= d_it * (1 + 1e-7) + 1e-9
         gaps.append((d_it**2 - d_ex**2) / max(d_ex**2, 1e-300))
-    assert max(gaps) > 1e-3  # the iterative correction is measurably suboptimal somewhere
+        # the smooth law's nearest-command correction is the exact projection (Dykstra's;
+        # Clarabel's answer at the backend's tolerances is up to ~6e-5 m/s off it)
+        exact = dykstra(prob.J, prob.task, qd.reshape(-1), prob.max_speed).reshape(-1, 3)
+        np.testing.assert_allclose(nearest.qdot, exact, rtol=0, atol=1e-9)
+        assert float(np.linalg.norm(nearest.qdot - qd)) <= d_ex * (1 + 1e-7)  # its 1e-8 excess
+    assert max(gaps) > 1e-3  # the paper's loop is measurably suboptimal somewhere
 
 
 def _example_3b_states(scenarios_dir: Path, step_every: int = 100):
