@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 import capswarm_qp as cq
-from capswarm_qp.backends.pinv import NEAREST_WEIGHT, PinvBackend, solve_pinv
+from capswarm_qp.backends.nearest import NEAREST_WEIGHT
+from capswarm_qp.backends.pinv import PinvBackend, solve_pinv
 from capswarm_qp.backends.row_space import RowSpace
 from capswarm_qp.settings import ControllerSettings
 from capswarm_qp.testing import Family, dykstra, paper_command

@@ -145,3 +145,28 @@ def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False
                 a = np.where(circ[:, None], e, a)
                 b = np.where(circ[:, None], t, b)
     return Projection(x, case, k, a, b)
+
+
+def outside(q3: NDArray[np.float64], sets: VelocitySets, tolerance: float
+            ) -> NDArray[np.bool_]:
+    """Units ``(..., n, 3)`` beyond their speed or rate ball by more than ``tolerance``
+    (relative); sets of the same leading shape."""
+    over = np.sqrt(np.einsum("...na,...na->...n", q3, q3)) > sets.radius * (1.0 + tolerance)
+    if sets.center is not None and sets.rate is not None:
+        w = q3 - sets.center
+        over |= np.sqrt(np.einsum("...na,...na->...n", w, w)) > sets.rate * (1.0 + tolerance)
+    return over
+
+
+def subsets(sets: VelocitySets, index: NDArray[np.intp]) -> VelocitySets:
+    """The sets of the swarms ``index`` of a batch (leading axis)."""
+    return VelocitySets(sets.radius[index],
+                        None if sets.center is None else sets.center[index],
+                        None if sets.rate is None else sets.rate[index])
+
+
+def flat_sets(sets: VelocitySets) -> VelocitySets:
+    """The sets of a batch ``(B, n)`` as one list of units ``(B n,)`` (views)."""
+    return VelocitySets(sets.radius.reshape(-1),
+                        None if sets.center is None else sets.center.reshape(-1, 3),
+                        None if sets.rate is None else sets.rate.reshape(-1))

@@ -14,25 +14,16 @@ limits the balls become their intersections with the rate balls (the same loop, 
 closed-form projection of :mod:`capswarm_qp.backends.balls`;
 ``formulations/smooth_commands.md``).
 
-The smooth law's correction (``speed_correction = "nearest"``, ``formulations/pinv.md``
-section "The nearest command") replaces the loop by the point that the loop only
-approaches, slowly: the command within the sets nearest eq. 9's that keeps the task,
-
-    min |x - qdot^d|^2 + w dist(x, {J x = task})^2   s.t.  x_i in B_i (n R_i),
-
-solved by the semismooth Newton method on the m-dimensional dual
-(:func:`~capswarm_qp.backends.qp.dual_newton.solve_dual_newton_batch`): first with
-w = infinity (the exact projection onto the task's affine set and the limits, the
-qp backend's strict program without rows); where the two do not meet (the strict dual
-is unbounded: the ramp-up from rest under rate limits), with w = NEAREST_WEIGHT in the
-penalty's scale-free form R = J J^T / (2 w): the command within the limits nearest the
-task's affine set.
+The smooth law's correction (``speed_correction = "nearest"``) replaces the loop by the
+point that the loop only approaches, slowly: the command within the sets nearest eq. 9's
+that keeps the task (or, where none does, the one nearest the task's affine set), by the
+dual Newton method (:mod:`capswarm_qp.backends.nearest`; ``formulations/pinv.md``
+section "The nearest command").
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,7 +31,8 @@ from numpy.typing import NDArray
 from ..enums import Status
 from ..settings import ControllerSettings
 from ..step.problem import StepProblem
-from .balls import VelocitySets, project
+from .balls import VelocitySets, flat_sets, outside, project, subsets
+from .nearest import WarmStart, nearest_correction
 from .row_space import RowSpace
 from .solution import StepSolution
 
@@ -49,19 +41,6 @@ from .solution import StepSolution
 #: the task cannot be met inside the sets, and the final projection makes the command
 #: feasible anyway.
 STAGNATION = 1e-6
-#: Newton step cap of the nearest-command correction's exact projection (it converges in
-#: a handful of steps, one or two from the previous step's multipliers).
-NEAREST_STRICT_ITER = 20
-#: w of the penalised command given where the task's affine set misses the sets: the
-#: command within the sets nearest the affine set (to about 1/w relative), ties broken
-#: toward eq. 9's. Larger w sends the multipliers toward w times the gap, where the
-#: dual is nearly flat and the line search needs many more evaluations [-].
-NEAREST_WEIGHT = 1e4
-#: Newton step cap of the penalised command.
-NEAREST_MAX_ITER = 60
-#: A penalised command within this relative task residual of the affine set is polished
-#: by the exact projection (the task may be attainable again) [-].
-POLISH = 1e-3
 
 
 def clip_speeds(
@@ -113,16 +92,6 @@ def promoted_mask(
     return out
 
 
-def _outside(q3: NDArray[np.float64], sets: VelocitySets, tolerance: float
-             ) -> NDArray[np.bool_]:
-    """Units beyond their speed or rate ball by more than ``tolerance`` (relative)."""
-    over = np.sqrt(np.einsum("...na,...na->...n", q3, q3)) > sets.radius * (1.0 + tolerance)
-    if sets.center is not None and sets.rate is not None:
-        w = q3 - sets.center
-        over |= np.sqrt(np.einsum("...na,...na->...n", w, w)) > sets.rate * (1.0 + tolerance)
-    return over
-
-
 def clip_sets(q3: NDArray[np.float64], sets: VelocitySets
                ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """The projection onto the sets (the radial clip without rate limits) and the units
@@ -134,19 +103,6 @@ def clip_sets(q3: NDArray[np.float64], sets: VelocitySets
                         sets.rate.reshape(-1))
     x = project(q3.reshape(-1, 3), flat).x.reshape(q3.shape)
     return x, np.any(x != q3, axis=-1)
-
-
-def _subsets(sets: VelocitySets, index: NDArray[np.intp]) -> VelocitySets:
-    return VelocitySets(sets.radius[index],
-                        None if sets.center is None else sets.center[index],
-                        None if sets.rate is None else sets.rate[index])
-
-
-def _flat(sets: VelocitySets) -> VelocitySets:
-    """The sets of a batch ``(B, n)`` as one list of units ``(B n,)``."""
-    return VelocitySets(sets.radius.reshape(-1),
-                        None if sets.center is None else sets.center.reshape(-1, 3),
-                        None if sets.rate is None else sets.rate.reshape(-1))
 
 
 def _correct(qdot: NDArray[np.float64], sets: VelocitySets, row_space: RowSpace,
@@ -162,13 +118,13 @@ def _correct(qdot: NDArray[np.float64], sets: VelocitySets, row_space: RowSpace,
     rate_limited = sets.rate_limited
     tolerance, cap = settings.speed_tolerance, settings.max_iterations
     ids = np.arange(B)  # the working set
-    work, rs, sub, flat = qdot, row_space, sets, _flat(sets)  # work is qdot while full
+    work, rs, sub, flat = qdot, row_space, sets, flat_sets(sets)  # work is qdot while full
     previous: NDArray[np.float64] | None = None  # the last correction of each swarm
     count = 0  # iterations of every swarm of the working set
     while True:
         q3 = work.reshape(-1, n, 3)
         if rate_limited:
-            go = _outside(q3, sub, tolerance).any(axis=1)
+            go = outside(q3, sub, tolerance).any(axis=1)
         else:
             speed = np.sqrt(np.einsum("bna,bna->bn", q3, q3))
             go = (speed > sub.radius * (1.0 + tolerance)).any(axis=1)
@@ -195,8 +151,8 @@ def _correct(qdot: NDArray[np.float64], sets: VelocitySets, row_space: RowSpace,
             if work is not qdot:
                 qdot[ids] = work
             ids, work, correction = ids[keep], work[keep], correction[keep]
-            rs, sub = rs.take(keep), _subsets(sub, keep)
-            flat = _flat(sub)
+            rs, sub = rs.take(keep), subsets(sub, keep)
+            flat = flat_sets(sub)
         previous = correction
         work += rs.project(correction.reshape(-1, 3 * n))
         count += 1
@@ -204,101 +160,6 @@ def _correct(qdot: NDArray[np.float64], sets: VelocitySets, row_space: RowSpace,
     if work is not qdot:
         qdot[ids] = work
     return iterations, converged
-
-
-@dataclass
-class WarmStart:
-    """What the nearest-command correction of a step hands to the next one, per swarm:
-    its multipliers ``lam`` ``(B, m)`` (zero where no correction ran) and ``penalised``
-    ``(B,)``, whether its command was the penalised one (the task's affine set missed
-    the sets: the next step then tries the penalised program first)."""
-
-    lam: NDArray[np.float64]
-    penalised: NDArray[np.bool_]
-
-    def take(self, index: NDArray[np.intp]) -> WarmStart:
-        return WarmStart(self.lam[index], self.penalised[index])
-
-
-def _nearest(qdot: NDArray[np.float64], sets: VelocitySets, row_space: RowSpace,
-             settings: ControllerSettings, n: int, warm: WarmStart | None
-             ) -> tuple[NDArray[np.intp], NDArray[np.bool_], NDArray[np.bool_], WarmStart]:
-    """The nearest-command correction of every swarm of a batch, in place on ``qdot``
-    ``(B, 3n)`` (the module docstring): only the swarms with a unit beyond its sets by
-    more than ``speed_tolerance`` are solved, all together. Returns Newton steps,
-    convergence, which swarms were solved and the next step's warm start.
-
-    The affine set kept is {J x = J qdot^d} (the loop's), which is {J x = task} wherever
-    J has full row rank and the task's attainable part where it has not (eq. 9's
-    truncated pseudoinverse). A swarm whose previous command was exact starts with the
-    exact projection (from the previous multipliers) and falls back to the penalised
-    program when the strict dual is unbounded or its cap is reached; one whose previous
-    command was penalised starts with the penalised program and polishes with the exact
-    projection when its answer (nearly) meets the affine set. ``converged`` is False
-    where the command is the penalised one (the task cannot be kept inside the sets)."""
-    B, m = qdot.shape[0], row_space.J.shape[1]
-    iterations = np.zeros(B, dtype=np.intp)
-    converged = np.ones(B, dtype=bool)
-    solved = np.zeros(B, dtype=bool)
-    nxt = WarmStart(np.zeros((B, m)), np.zeros(B, dtype=bool))
-    q3 = qdot.reshape(B, n, 3)
-    over = np.flatnonzero(_outside(q3, sets, settings.speed_tolerance).any(axis=1))
-    if over.size == 0:
-        return iterations, converged, solved, nxt
-    J = row_space.J[over]
-    x0 = q3[over]
-    target = (J @ qdot[over][..., None])[..., 0]
-    sub = _subsets(sets, over)
-    lam0 = np.zeros((over.size, m)) if warm is None else warm.lam[over]
-    first_pen = (np.zeros(over.size, dtype=bool) if warm is None
-                 else warm.penalised[over])
-    lam = lam0.copy()
-    x = x0.copy()
-    its = np.zeros(over.size, dtype=np.intp)
-    exact = np.zeros(over.size, dtype=bool)
-
-    # the qp package imports this module (its last fallback is this law): import late
-    from .qp.dual_newton.batch import solve_dual_newton_batch
-
-    def run(idx: NDArray[np.intp], start: NDArray[np.float64] | None, **kw: Any) -> Any:
-        res = solve_dual_newton_batch(J[idx], target[idx], x0[idx], _subsets(sub, idx),
-                                      lam0=start, **kw)
-        its[idx] += res.iterations
-        return res
-
-    def strict(idx: NDArray[np.intp], start: NDArray[np.float64]) -> None:
-        res = run(idx, start, max_iter=NEAREST_STRICT_ITER)
-        ok = res.converged
-        lam[idx[ok]], x[idx[ok]], exact[idx[ok]] = res.lam[ok], res.x[ok], True
-
-    def penalised(idx: NDArray[np.intp], start: NDArray[np.float64] | None) -> Any:
-        res = run(idx, start, metric_weight=NEAREST_WEIGHT, max_iter=NEAREST_MAX_ITER)
-        lam[idx], x[idx] = res.lam, res.x
-        return res
-
-    # exact first where the previous command was exact ...
-    a = np.flatnonzero(~first_pen)
-    if a.size:
-        strict(a, lam0[a])
-        miss = a[~exact[a]]
-        if miss.size:
-            penalised(miss, None)
-    # ... penalised first where it was penalised, then the exact projection where the
-    # penalised answer (nearly) meets the affine set
-    b = np.flatnonzero(first_pen)
-    if b.size:
-        res = penalised(b, lam0[b])
-        scale = POLISH * np.maximum(1.0, np.abs(target[b]).max(axis=1))
-        close = b[res.residual <= scale]
-        if close.size:
-            strict(close, lam[close])
-    qdot[over] = x.reshape(over.size, 3 * n)
-    iterations[over] = its
-    converged[over] = exact
-    solved[over] = True
-    nxt.lam[over] = lam
-    nxt.penalised[over] = ~exact
-    return iterations, converged, solved, nxt
 
 
 @dataclass
@@ -382,7 +243,7 @@ def solve_pinv_batch(problem: StepProblem, settings: ControllerSettings,
             # their limits); the coverage task is met by the others, in the null space of
             # the promoted units' motion.
             mask = promoted[swarms][..., None]
-            x_p, _ = clip_sets(problem.u_avoid[swarms], _subsets(sets, swarms))
+            x_p, _ = clip_sets(problem.u_avoid[swarms], subsets(sets, swarms))
             x_p = np.where(mask, x_p, 0.0)
             J3 = J[swarms].reshape(swarms.size, m, n, 3)
             task_eff = task.copy()
@@ -396,7 +257,7 @@ def solve_pinv_batch(problem: StepProblem, settings: ControllerSettings,
     solved = np.zeros(B, dtype=bool)  # commands that are projections onto the sets
     nxt: WarmStart | None = None
     if settings.correction == "nearest" and m:
-        iterations, converged, solved, nxt = _nearest(qdot, sets, row_space_eff, settings,
+        iterations, converged, solved, nxt = nearest_correction(qdot, sets, row_space_eff, settings,
                                                       n, warm)
     else:
         iterations, converged = _correct(qdot, sets, row_space_eff, settings, n)
