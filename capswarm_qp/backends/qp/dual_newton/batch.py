@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ...balls import CIRCLE, INSIDE, VelocitySets, project
+from ...balls import CIRCLE, INSIDE, VelocitySets, flat_sets, project
 
 
 @dataclass
@@ -99,7 +99,7 @@ class _Batch:
         self.n = u.shape[1]
         self.J3 = J.reshape(self.B, self.m, self.n, 3)
         self.reg, self.R = reg, R
-        self.flat = _flat(sets)
+        self.flat = flat_sets(sets)
 
     def take(self, index: NDArray[np.intp]) -> _Batch:
         """The swarms ``index`` (compact copies)."""
@@ -118,7 +118,7 @@ class _Batch:
             R = self.R
         else:
             J, JT, u, task = self.J[rows], self.JT[rows], self.u[rows], self.task[rows]
-            flat = _flat(VelocitySets(
+            flat = flat_sets(VelocitySets(
                 self.sets.radius[rows],
                 None if self.sets.center is None else self.sets.center[rows],
                 None if self.sets.rate is None else self.sets.rate[rows]))
@@ -175,13 +175,6 @@ class _Batch:
         else:
             diag += (0.0 if self.reg is None else self.reg) + extra[:, None]
         return H
-
-
-def _flat(sets: VelocitySets) -> VelocitySets:
-    """The per-unit sets of a batch as one list of units (views)."""
-    return VelocitySets(sets.radius.reshape(-1),
-                        None if sets.center is None else sets.center.reshape(-1, 3),
-                        None if sets.rate is None else sets.rate.reshape(-1))
 
 
 def _newton_direction(H: NDArray[np.float64], g: NDArray[np.float64]
