@@ -18,6 +18,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 _HALF_PI = 0.5 * np.pi
+#: Number of (unit, objective) pairs from which the near branch is evaluated only where
+#: it applies (below, both branches everywhere: fewer calls).
+_MASKED_FROM = 256
 
 
 def capability(
@@ -44,16 +47,31 @@ def capability(
     A = np.asarray(A, dtype=float)
     k = np.asarray(k, dtype=float)
     near = d < k
-    # near branch
-    s = _HALF_PI * np.minimum(d, k) / k
-    sin_s = np.sin(s)
-    f_near = G * sin_s**M
-    df_near = G * M * sin_s ** (M - 1.0) * np.cos(s) * (_HALF_PI / k)
     # far branch (exponent clipped at 0 so the near side never overflows)
     e = np.exp(A * np.minimum(k - d, 0.0))
     arg = _HALF_PI * e
     f_far = G * np.sin(arg)
     df_far = -A * G * np.cos(arg) * arg
-    f = np.where(near, f_near, f_far)
-    df = np.where(near, df_near, df_far)
+    if near.size < _MASKED_FROM or f_far.shape != near.shape:
+        s = _HALF_PI * np.minimum(d, k) / k
+        sin_s = np.sin(s)
+        f_near = G * sin_s**M
+        df_near = G * M * sin_s ** (M - 1.0) * np.cos(s) * (_HALF_PI / k)
+        return np.where(near, f_near, f_far), np.where(near, df_near, df_far)
+    # near branch only where d < k (a few per cent of a batch's pairs): the same ufuncs
+    # on the same operands (broadcast ones stay broadcast), element by element
+    f, df = f_far, df_far
+    if not near.any():
+        return f, df
+    s, t = np.empty(near.shape), np.empty(near.shape)
+    np.minimum(d, k, out=s, where=near)
+    np.multiply(_HALF_PI, s, out=s, where=near)
+    np.divide(s, k, out=s, where=near)
+    sin_s = np.sin(s, out=np.empty(near.shape), where=near)
+    np.power(sin_s, M, out=t, where=near)
+    np.multiply(G, t, out=f, where=near)
+    np.power(sin_s, M - 1.0, out=t, where=near)
+    np.multiply(G * M, t, out=t, where=near)
+    np.multiply(t, np.cos(s, out=s, where=near), out=t, where=near)
+    np.multiply(t, _HALF_PI / k, out=df, where=near)
     return f, df
