@@ -112,6 +112,10 @@ class BatchBuilder:
         self.desired = per_swarm(lambda sc, st: sc.desired(0.0))
         self.initial = per_swarm(lambda sc, st: sc.initial_positions)
         self.pairs = _triu(self.n)
+        # the candidate pairs' coordinates as flat indices into a swarm's (3 n,) positions
+        xyz = np.arange(3, dtype=np.intp)
+        self._flat0 = (3 * self.pairs[:, :1] + xyz).reshape(-1)
+        self._flat1 = (3 * self.pairs[:, 1:] + xyz).reshape(-1)
         self.cylinders: VerticalCylinders | None = None
         self.shadows: ShadowModel | None = None
         if self.c:
@@ -149,7 +153,11 @@ class BatchBuilder:
         # single step keeps), as pairs of the batch's B n units
         p0, p1 = self.pairs[:, 0], self.pairs[:, 1]
         P = self.pairs.shape[0]
-        diff = positions[:, p0] - positions[:, p1]
+        # p_i - p_j of every candidate pair, C-ordered (B, P, 3) (np.take in "wrap" mode is
+        # unbuffered; a fancy index in the middle axis would give a transposed layout)
+        flat = positions.reshape(B, 3 * n)
+        diff = (np.take(flat, self._flat0, axis=1, mode="wrap")
+                - np.take(flat, self._flat1, axis=1, mode="wrap")).reshape(B, P, 3)
         sq = np.einsum("bpa,bpa->bp", diff, diff)
         close = np.flatnonzero(sq < (self.rho * self.rho)[:, None])
         swarm, k = np.divmod(close, max(P, 1))
