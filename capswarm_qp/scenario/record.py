@@ -121,15 +121,17 @@ class Scenario:
         with results): every per-unit value is written out."""
         modal = self.modalities
         if modal is None:
-            units = [{"position": [float(v) for v in p], "max_speed": float(s),
-                      "G": float(g), "A": float(a), "k": float(kk), "radius": float(r),
-                      "max_acceleration": float(acc), "tau": float(tau)}
-                     for p, s, g, a, kk, r, acc, tau in zip(
-                         self.initial_positions, self.max_speed, self.G, self.A, self.k,
-                         self.radius, self.max_acceleration, self.tau, strict=True)]
-            objectives = [{"position": [float(v) for v in o], "desired": prof.to_document()}
-                          for o, prof in zip(self.objective_positions, self.desired_profiles,
-                                             strict=True)]
+            # Python floats through tolist (a float() per value costs 20x more)
+            units = [{"position": p, "max_speed": s, "G": g, "A": a, "k": kk, "radius": r,
+                      "max_acceleration": acc, "tau": tau}
+                     for p, s, g, a, kk, r, acc, tau in zip(*(
+                         _floats(x) for x in (
+                             self.initial_positions, self.max_speed, self.G, self.A,
+                             self.k, self.radius, self.max_acceleration, self.tau)),
+                         strict=True)]
+            objectives = [{"position": o, "desired": prof.to_document()}
+                          for o, prof in zip(_floats(self.objective_positions),
+                                             self.desired_profiles, strict=True)]
         else:
             units = [{"position": [float(v) for v in p], "max_speed": float(s),
                       "radius": float(r), "max_acceleration": float(acc),
@@ -243,3 +245,9 @@ def _per_member(tables: list[dict[str, Any]], key: str, value: Any, name: str, s
         raise ScenarioError(src, name, f"expected {count} values, got {len(values)}")
     for tbl, v in zip(tables, values, strict=True):
         tbl[key] = _listed(v)
+
+
+def _floats(values: NDArray[np.float64]) -> list[Any]:
+    """An array as (nested) lists of Python floats."""
+    out: list[Any] = np.asarray(values, dtype=float).tolist()
+    return out

@@ -26,6 +26,28 @@ def split_options(backend: str, options: dict[str, Any], base: ControllerSetting
     Raises:
         OptionError: unknown backend or option, or an invalid value.
     """
+    try:  # a batch of scenarios checks the same options against equal settings
+        key = (backend, base, tuple((k, type(v), v) for k, v in options.items()))
+        hit = _SPLIT_CACHE.get(key)
+    except TypeError:  # an unhashable value: checked every time
+        key, hit = None, None
+    if hit is not None:
+        return hit
+    out = _split_options(backend, options, base)
+    if key is not None:
+        if len(_SPLIT_CACHE) >= 256:
+            _SPLIT_CACHE.clear()
+        _SPLIT_CACHE[key] = out
+    return out
+
+
+#: split_options' results by (backend, settings, options with their types); the values
+#: are frozen settings groups.
+_SPLIT_CACHE: dict[Any, tuple[ControllerSettings, SettingsGroup | None]] = {}
+
+
+def _split_options(backend: str, options: dict[str, Any], base: ControllerSettings
+                   ) -> tuple[ControllerSettings, SettingsGroup | None]:
     if not isinstance(backend, str) or backend not in BACKENDS:
         raise OptionError(f"unknown backend {backend!r} (expected one of: "
                           f"{', '.join(BACKENDS)})")

@@ -44,14 +44,19 @@ class SimulationInterrupted(CapswarmError):
 
 
 def versions() -> dict[str, str]:
-    """Versions of Python and the packages a result depends on."""
-    out = {"python": platform.python_version()}
-    for pkg in ("capswarm-qp", "numpy", "scipy"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = "not installed"
-    return out
+    """Versions of Python and the packages a result depends on (looked up once per
+    process: reading the packages' metadata costs some 3 ms)."""
+    if not _VERSIONS:
+        _VERSIONS["python"] = platform.python_version()
+        for pkg in ("capswarm-qp", "numpy", "scipy"):
+            try:
+                _VERSIONS[pkg] = metadata.version(pkg)
+            except metadata.PackageNotFoundError:
+                _VERSIONS[pkg] = "not installed"
+    return dict(_VERSIONS)
+
+
+_VERSIONS: dict[str, str] = {}
 
 
 def simulate(
