@@ -93,7 +93,10 @@ def surface_repulsion(d: NDArray[np.float64], normal: NDArray[np.float64],
                       slope: NDArray[np.float64] | float | None = None
                       ) -> NDArray[np.float64]:
     """v_c ``(..., n, 3)`` [1/m^2] from signed surface distances ``(..., n, c)`` [m] and
-    outward normals ``(..., n, c, 3)``."""
+    outward normals ``(..., n, c, 3)``. Zero without a body in range (the sum of exact
+    zeros the einsum would form)."""
+    if not np.any(d < rho):
+        return np.zeros(normal.shape[:-2] + normal.shape[-1:])
     return np.einsum("...nc,...nca->...na", repulsion_magnitude(d, rho, slope), normal)
 
 
@@ -102,7 +105,10 @@ def point_repulsion(diff: NDArray[np.float64], dist: NDArray[np.float64],
                     slope: NDArray[np.float64] | float | None = None
                     ) -> NDArray[np.float64]:
     """v_o ``(..., n, 3)`` [1/m^2] from ``p_i - o_j`` ``(..., m, n, 3)`` [m] and distances
-    ``(..., m, n)`` [m]."""
+    ``(..., m, n)`` [m]. Zero without an objective in range (the sum of exact zeros the
+    einsum would form)."""
+    if not np.any(dist < rho):
+        return np.zeros(diff.shape[:-3] + diff.shape[-2:])
     mag = repulsion_magnitude(dist, rho, slope)
     with np.errstate(divide="ignore", invalid="ignore"):
         direction = np.where((dist > 0.0)[..., None], diff / dist[..., None],
