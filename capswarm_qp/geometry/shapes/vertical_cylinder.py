@@ -208,7 +208,8 @@ class CylinderShadow:
         self.objectives_xy = objectives[..., :2].copy()
         self.offset = offset
         self.blend = blend
-        self.n_objectives, self.n_obstacles = objectives.shape[-2], cylinders.count
+        # (the last axis: a batch's cylinders are (B, c), whose count is B)
+        self.n_objectives, self.n_obstacles = objectives.shape[-2], cylinders.radii.shape[-1]
         oc = cylinders.centers[..., None, :, :] - self.objectives_xy[..., :, None, :]
         self.D = np.sqrt(np.einsum("...mca,...mca->...mc", oc, oc))  # (m, c)
         self.alpha_c = np.arctan2(oc[..., 1], oc[..., 0])
@@ -222,6 +223,19 @@ class CylinderShadow:
         self.dir_hi = np.stack([np.cos(a_hi), np.sin(a_hi)], axis=-1)
         self.axis = np.stack([np.cos(self.alpha_c), np.sin(self.alpha_c)], axis=-1)
         self.cos_beta = np.cos(self.beta)
+        # the objective-major layout of :meth:`field`: (m, 1) and (m, c, 1) columns, and
+        # the per-(objective, cylinder) values as flat rows
+        self._ox = self.objectives_xy[..., :, 0:1].copy()
+        self._oy = self.objectives_xy[..., :, 1:2].copy()
+        self._ax0 = self.axis[..., 0, None].copy()
+        self._ax1 = self.axis[..., 1, None].copy()
+        self._cos_beta = self.cos_beta[..., None].copy()
+        self._axis_flat = self.axis.reshape(-1, 2)
+        self._dir_lo_flat = self.dir_lo.reshape(-1, 2)
+        self._dir_hi_flat = self.dir_hi.reshape(-1, 2)
+        self._D_flat = self.D.reshape(-1)
+        self._r_w_flat = self.r_w.reshape(-1)
+        self._beta_flat = self.beta.reshape(-1)
 
     def field(self, positions: NDArray[np.float64]
               ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
@@ -229,41 +243,42 @@ class CylinderShadow:
         axis, ``(B, n, 3)`` and ``(B, n, m, c)`` from positions ``(B, n, 3)``).
 
         The cone test runs on dot and cross products for every triple (no trigonometry);
-        angles are computed only for the triples found inside a shadow.
+        angles are computed only for the triples found inside a shadow. The planes are
+        laid out objective-major, ``(m, n)`` and ``(m, c, n)``, so that every array
+        operation runs along the units (the per-element arithmetic is that of the
+        unit-major eq. 8); selected triples are addressed by flat indices.
         """
         lead, n = positions.shape[:-2], positions.shape[-2]
         m, c = self.n_objectives, self.n_obstacles
         if c == 0 or m == 0:
             return np.zeros(lead + (n, 3)), np.zeros(lead + (n, m, c), dtype=bool)
-        op = positions[..., :, None, :2] - self.objectives_xy[..., None, :, :]  # (n, m, 2)
-        rng = np.sqrt(np.einsum("...nma,...nma->...nm", op, op))
-        # components of the unit's offset along and across the objective->obstacle axis
-        axis = self.axis[..., None, :, :, :]
-        along = (op[..., :, :, None, 0] * axis[..., 0]
-                 + op[..., :, :, None, 1] * axis[..., 1])  # (n, m, c)
-        in_shadow = along > rng[..., None] * self.cos_beta[..., None, :, :]
-        idx = np.nonzero(in_shadow)
+        opx = positions[..., None, :, 0] - self._ox  # (m, n): p_i - o_j along x, y
+        opy = positions[..., None, :, 1] - self._oy
+        rng = np.sqrt(opx * opx + opy * opy)
+        # components of the unit's offset along the objective->obstacle axis (m, c, n)
+        along = opx[..., :, None, :] * self._ax0 + opy[..., :, None, :] * self._ax1
+        shadow_t = along > rng[..., :, None, :] * self._cos_beta
+        hit = np.flatnonzero(shadow_t)
         v = np.zeros(lead + (n, 3))
-        if idx[0].size == 0:
-            return v, in_shadow
-        *batch, i, j, k = idx
-        a = along[idx]
-        jk = (*batch, j, k)
-        ax = self.axis[jk]
-        ij = (*batch, i, j)
-        b = op[ij + (1,)] * ax[:, 0] - op[ij + (0,)] * ax[:, 1]  # cross(axis, offset)
-        r = rng[ij]
-        D, r_w = self.D[jk], self.r_w[jk]
+        if hit.size == 0:
+            return v, np.zeros(lead + (n, m, c), dtype=bool)
+        i = hit % n
+        jk = hit // n  # flat (batch, objective, cylinder)
+        ij = (hit // (c * n)) * n + i  # flat (batch, objective, unit)
+        a = along.reshape(-1)[hit]
+        ax = self._axis_flat[jk]
+        b = opy.reshape(-1)[ij] * ax[:, 0] - opx.reshape(-1)[ij] * ax[:, 1]  # cross
+        r = rng.reshape(-1)[ij]
+        D, r_w = self._D_flat[jk], self._r_w_flat[jk]
         # behind the widened disk: beyond the ray's entry point
         # t = D cos - sqrt(r_w^2 - D^2 sin^2)
         cos_d, sin_d = a / r, b / r
         half_chord = np.sqrt(np.maximum(r_w**2 - (D * sin_d) ** 2, 0.0))
         t_enter = D * cos_d - half_chord
         behind = (r > t_enter) & (r > 0.0)
-        in_shadow[tuple(x[~behind] for x in idx)] = False
-        batch = [x[behind] for x in batch]
-        i, j, k, a, b = i[behind], j[behind], k[behind], a[behind], b[behind]
-        jk = (*batch, j, k)
+        shadow_t.reshape(-1)[hit[~behind]] = False
+        in_shadow = np.ascontiguousarray(np.moveaxis(shadow_t, -1, -3))  # (n, m, c)
+        hit, jk, a, b = hit[behind], jk[behind], a[behind], b[behind]
         if self.blend > 0.0:
             # smooth law: the push ramps in from the shadow's front (the entry into the
             # widened disk) to the chord's midpoint, so it is continuous there too
@@ -273,19 +288,21 @@ class CylinderShadow:
         else:
             ramp = None
         delta = np.arctan2(b, a)
-        beta = self.beta[jk]
+        beta = self._beta_flat[jk]
         if self.blend > 0.0:
             w = np.clip((delta - self.offset + self.blend) / (2.0 * self.blend), 0.0, 1.0)
             w = w * w * (3.0 - 2.0 * w)  # smoothstep: 0 on the low side, 1 on the high
-            push = (((1.0 - w) * (delta + beta) ** 3)[:, None] * self.dir_lo[jk]
-                    + (w * (beta - delta) ** 3)[:, None] * self.dir_hi[jk])
+            push = (((1.0 - w) * (delta + beta) ** 3)[:, None] * self._dir_lo_flat[jk]
+                    + (w * (beta - delta) ** 3)[:, None] * self._dir_hi_flat[jk])
         else:
             low = delta <= self.offset
             mag = np.where(low, delta + beta, beta - delta) ** 3
-            push = mag[:, None] * np.where(low[:, None], self.dir_lo[jk], self.dir_hi[jk])
+            push = mag[:, None] * np.where(low[:, None], self._dir_lo_flat[jk],
+                                           self._dir_hi_flat[jk])
         if ramp is not None:
             push = push * ramp[:, None]
-        unit = i if not batch else batch[0] * n + i  # one batch axis at most
+        # flat (batch, unit); each unit's triples in (objective, cylinder) order
+        unit = (hit // (m * c * n)) * n + hit % n
         flat = v.reshape(-1, 3)
         for axis_ in range(2):
             flat[:, axis_] = np.bincount(unit, weights=push[:, axis_], minlength=flat.shape[0])
