@@ -58,12 +58,26 @@ def capability(
         f_near = G * sin_s**M
         df_near = G * M * sin_s ** (M - 1.0) * np.cos(s) * (_HALF_PI / k)
         return np.where(near, f_near, f_far), np.where(near, df_near, df_far)
-    # near branch only where d < k (a few per cent of a batch's pairs): the same ufuncs
-    # on the same operands (broadcast ones stay broadcast), element by element
+    # near branch only where d < k (a few per cent of a batch's pairs), element by
+    # element the same ufuncs on the same values
     f, df = f_far, df_far
     if not near.any():
         return f, df
-    s, t = np.empty(near.shape), np.empty(near.shape)
+    M_all = np.asarray(M, dtype=float)
+    if M_all.size and np.all(M_all == M_all.flat[0]):
+        # one exponent: the near pairs gathered, the powers with a Python float exponent
+        # as the single swarm's step takes them (numpy squares for ** 2.0, where an
+        # exponent array gives libm's pow, 1 ulp off now and then)
+        idx = np.flatnonzero(near)
+        f, df = np.ascontiguousarray(f), np.ascontiguousarray(df)  # written through views
+        dn, kn, Gn = (_gather(x, near.shape, idx) for x in (d, k, G))
+        Mn = float(M_all.flat[0])
+        s = _HALF_PI * np.minimum(dn, kn) / kn
+        sin_s = np.sin(s)
+        f.reshape(-1)[idx] = Gn * sin_s**Mn
+        df.reshape(-1)[idx] = Gn * Mn * sin_s ** (Mn - 1.0) * np.cos(s) * (_HALF_PI / kn)
+        return f, df
+    s, t = np.empty(near.shape), np.empty(near.shape)  # exponents per swarm: masked
     np.minimum(d, k, out=s, where=near)
     np.multiply(_HALF_PI, s, out=s, where=near)
     np.divide(s, k, out=s, where=near)
@@ -75,3 +89,10 @@ def capability(
     np.multiply(t, np.cos(s, out=s, where=near), out=t, where=near)
     np.multiply(t, _HALF_PI / k, out=df, where=near)
     return f, df
+
+
+def _gather(x: NDArray[np.float64], shape: tuple[int, ...], idx: NDArray[np.intp]
+            ) -> NDArray[np.float64]:
+    """``x`` broadcast to ``shape`` at the flat indices ``idx``."""
+    full = x if x.shape == shape else np.broadcast_to(x, shape)
+    return full.reshape(-1)[idx]

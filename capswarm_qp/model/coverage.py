@@ -47,15 +47,20 @@ def evaluate_coverage(
     A: NDArray[np.float64],
     k: NDArray[np.float64],
     M: float | NDArray[np.float64],
+    tiled: NDArray[np.float64] | None = None,
 ) -> CoverageEval:
     """Evaluate V and J for unit positions ``(..., n, 3)`` and objective points
     ``(..., m, 3)``; leading axes are a batch of swarms (none for one swarm).
 
     Per-unit parameters are ``(n,)`` arrays, or ``(..., 1, n)`` for a batch, and ``M`` a
     number or ``(..., 1, 1)`` (see :func:`capswarm_qp.capability.capability`). Cost
-    O(n m) per swarm; no array larger than ``(..., m, n, 3)`` is formed.
+    O(n m) per swarm; no array larger than ``(..., m, n, 3)`` is formed. ``tiled``: the
+    objectives already broadcast to ``(..., m, n, 3)`` (contiguous; a batch's static
+    copy, so that the subtraction runs in long inner loops), else None.
     """
-    diff = positions[..., None, :, :] - objectives[..., :, None, :]
+    if tiled is None:
+        tiled = objectives[..., :, None, :]
+    diff = positions[..., None, :, :] - tiled
     dist = np.sqrt(np.einsum("...mna,...mna->...mn", diff, diff))
     f, df = capability(dist, G, A, k, M)
     with np.errstate(divide="ignore", invalid="ignore"):
