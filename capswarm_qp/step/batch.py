@@ -107,6 +107,12 @@ class BatchBuilder:
         self.k = per_swarm(lambda sc, st: sc.k)[:, None, :]
         self.M = per_swarm(lambda sc, st: sc.M)[:, None, None]
         self.objectives = per_swarm(lambda sc, st: sc.objective_positions)
+        # coverage's static operands at their full (B, m, n) shape: one inner loop each
+        full = (self.B, self.m, self.n)
+        self._G, self._A, self._k = (np.ascontiguousarray(np.broadcast_to(x, full))
+                                     for x in (self.G, self.A, self.k))
+        self._tiled = np.ascontiguousarray(
+            np.broadcast_to(self.objectives[:, :, None, :], full + (3,)))
         self.max_speed = per_swarm(lambda sc, st: sc.max_speed)
         self.rate_radius = per_swarm(lambda sc, st: sc.max_acceleration) * self.dt
         self.desired = per_swarm(lambda sc, st: sc.desired(0.0))
@@ -127,6 +133,9 @@ class BatchBuilder:
                 self.shadows = self.cylinders.shadow_model(
                     self.objectives, dataclasses.replace(sh, blend=shadow_blend(sh, s0)))
         self._no_shadow = np.zeros((self.B, self.n, self.m, self.c), dtype=bool)
+        self._slope1, self._slope2 = self.slope(1.0), self.slope(2.0)  # static per batch
+        self._rho2 = (self.rho * self.rho)[:, None]
+        self._no_push = np.zeros((self.B, self.n, 3))
 
     def slope(self, movers: float) -> NDArray[np.float64] | None:
         """The one-step cap of a repulsion field per swarm ``(B, 1, 1)`` [1/m^3]
@@ -137,8 +146,11 @@ class BatchBuilder:
 
     def coverage_of(self, positions: NDArray[np.float64]) -> NDArray[np.float64]:
         """Coverage V ``(B, m)`` at positions ``(B, n, 3)`` [m]."""
-        return evaluate_coverage(positions, self.objectives, self.G, self.A, self.k,
-                                 self.M).V
+        return self._coverage(positions).V
+
+    def _coverage(self, positions: NDArray[np.float64]) -> Any:
+        return evaluate_coverage(positions, self.objectives, self._G, self._A, self._k,
+                                 self.M, tiled=self._tiled)
 
     def build(self, positions: NDArray[np.float64], time: float,
               reference: NDArray[np.float64] | None = None) -> StepProblem:
@@ -146,9 +158,9 @@ class BatchBuilder:
         :class:`StepProblem` with a leading axis); ``reference`` ``(B, n, 3)`` [m/s] is
         the previous command of every swarm (the centre of the rate balls)."""
         B, n, m = self.B, self.n, self.m
-        cov = evaluate_coverage(positions, self.objectives, self.G, self.A, self.k, self.M)
+        cov = self._coverage(positions)
         task = self.K * (self.desired - cov.V)
-        slope1, slope2 = self.slope(1.0), self.slope(2.0)
+        slope1, slope2 = self._slope1, self._slope2
         # the candidate pairs within range, swarm by swarm in pair order (the pairs the
         # single step keeps), as pairs of the batch's B n units
         p0, p1 = self.pairs[:, 0], self.pairs[:, 1]
@@ -159,14 +171,17 @@ class BatchBuilder:
         diff = (np.take(flat, self._flat0, axis=1, mode="wrap")
                 - np.take(flat, self._flat1, axis=1, mode="wrap")).reshape(B, P, 3)
         sq = np.einsum("bpa,bpa->bp", diff, diff)
-        close = np.flatnonzero(sq < (self.rho * self.rho)[:, None])
-        swarm, k = np.divmod(close, max(P, 1))
-        pairs = np.stack([swarm * n + p0[k], swarm * n + p1[k]], axis=1)
-        d = np.sqrt(sq.reshape(-1)[close])
-        v_avoid = pair_repulsion(B * n, pairs, diff.reshape(-1, 3)[close], d,
-                                 self.rho[swarm],
-                                 None if slope2 is None else slope2[swarm, 0, 0]
-                                 ).reshape(B, n, 3)
+        close = np.flatnonzero(sq < self._rho2)
+        if close.size:
+            swarm, k = np.divmod(close, max(P, 1))
+            pairs = np.stack([swarm * n + p0[k], swarm * n + p1[k]], axis=1)
+            d = np.sqrt(sq.reshape(-1)[close])
+            v_avoid = pair_repulsion(B * n, pairs, diff.reshape(-1, 3)[close], d,
+                                     self.rho[swarm],
+                                     None if slope2 is None else slope2[swarm, 0, 0]
+                                     ).reshape(B, n, 3)
+        else:  # no pair in range (v_avoid is added to, never written in place)
+            v_avoid = self._no_push
         geometry = None
         if self.cylinders is not None:
             geometry = self.cylinders.surface_distance(positions)
@@ -179,10 +194,10 @@ class BatchBuilder:
         u_avoid, u = secondary_velocity(v_avoid, v_other, self.paper_sum, self.K_N, self.K_R,
                                         self.max_speed if self.clip_shadow else None)
 
-        clearance = cov.dist.min(axis=-2)
+        clearance = _min_over_objectives(cov.dist)
         if geometry is not None:
             clearance = np.minimum(clearance, geometry[0].min(axis=-1))
-        if pairs.shape[0]:
+        if close.size:
             flat = clearance.reshape(-1)
             np.minimum.at(flat, pairs[:, 0], d)
             np.minimum.at(flat, pairs[:, 1], d)
@@ -193,6 +208,18 @@ class BatchBuilder:
             time=float(time), positions=positions, J=cov.J.reshape(B, m, 3 * n), V=cov.V,
             desired=self.desired, task=task, u=u, u_avoid=u_avoid, max_speed=self.max_speed,
             clearance=clearance, f=cov.f, in_shadow=in_shadow, rate=rate)
+
+
+def _min_over_objectives(dist: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``dist.min(axis=-2)`` ``(B, n)``; for a few objectives as elementwise minima (the
+    reduction over a short middle axis runs one inner loop per unit)."""
+    m = dist.shape[-2]
+    if m == 0 or m > 8:
+        return dist.min(axis=-2)
+    out = dist[..., 0, :].copy()
+    for j in range(1, m):
+        np.minimum(out, dist[..., j, :], out=out)
+    return out
 
 
 def take(problem: StepProblem, index: NDArray[np.intp]) -> StepProblem:
