@@ -145,8 +145,9 @@ def _run_batch(scenarios: list[Scenario], settings: list[ControllerSettings], dt
     diag["stage"][:] = Stage.PINV.code
     faults: list[list[dict[str, Any]]] = [[] for _ in range(B)]
     q = builder.initial.copy()
-    v_now = np.zeros((B, n, 3))
-    reference = np.zeros((B, n, 3))  # the units start at rest: the rate limit ramps up
+    plant_vel[:, 0] = 0.0  # the units start at rest: the rate limit ramps up
+    des[:] = builder.desired[:, None, :]  # constant desired values (batch_key)
+    reference = np.zeros((B, n, 3))
     for s in range(steps):
         t0 = _clock()
         problem = builder.build(q, t[s], reference)
@@ -154,10 +155,9 @@ def _run_batch(scenarios: list[Scenario], settings: list[ControllerSettings], dt
         sol = _solve(problem, shared, s, faults)
         t2 = _clock()
         pos[:, s] = q
-        plant_vel[:, s] = v_now
         vel[:, s] = sol.qdot
+        plant_vel[:, s + 1] = sol.qdot  # the ideal plant flies the command
         cov[:, s] = problem.V
-        des[:, s] = problem.desired
         diag["iterations"][:, s] = sol.iterations
         diag["converged"][:, s] = sol.converged
         diag["task_residual"][:, s] = sol.task_residual
@@ -170,11 +170,8 @@ def _run_batch(scenarios: list[Scenario], settings: list[ControllerSettings], dt
         if shared.rate_limited:
             reference = sol.qdot
         q = q + dt * sol.qdot
-        v_now = np.array(sol.qdot, dtype=float)
     pos[:, steps] = q
-    plant_vel[:, steps] = v_now
     cov[:, steps] = builder.coverage_of(q)
-    des[:, steps] = builder.desired
     vers = versions()
     out = []
     for b, sc in enumerate(scenarios):
