@@ -107,14 +107,18 @@ class VerticalCylinders(ObstacleShape):
         the axis); exact at every altitude (the distance rows use it too). Leading axes
         broadcast: a batch of swarms passes points ``(B, n, 3)`` with a set whose centres
         are ``(B, c, 2)`` and radii ``(B, c)``."""
-        rel = points[..., :, None, :2] - self.centers[..., None, :, :]
-        r = np.sqrt(np.einsum("...nca,...nca->...nc", rel, rel))
+        # per component (inner loops along the units and cylinders, not along x, y)
+        rx = points[..., :, None, 0] - self.centers[..., None, :, 0]
+        ry = points[..., :, None, 1] - self.centers[..., None, :, 1]
+        r = np.sqrt(rx * rx + ry * ry)
         d = r - self.radii[..., None, :]
-        normal = np.zeros(rel.shape[:-1] + (3,))
+        normal = np.zeros(r.shape + (3,))
         on_axis = r <= 0.0
         with np.errstate(divide="ignore", invalid="ignore"):
-            normal[..., :2] = np.where(on_axis[..., None], 0.0, rel / r[..., None])
-        normal[on_axis, 0] = 1.0
+            normal[..., 0] = rx / r
+            normal[..., 1] = ry / r
+        if on_axis.any():
+            normal[on_axis] = (1.0, 0.0, 0.0)
         return d, normal
 
     def blocks_segment(self, a: NDArray[np.float64], b: NDArray[np.float64],
