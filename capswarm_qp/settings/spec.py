@@ -193,12 +193,22 @@ class SettingsGroup:
 
     def updated(self, prefix: str = "", **changes: Any) -> Any:
         """A copy with ``changes`` applied, validated like :meth:`from_values`."""
-        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}  # type: ignore[arg-type]
+        values = self.as_dict()
         values.update(changes)
         return type(self).from_values(values, prefix)
 
     def as_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}  # type: ignore[arg-type]
+        return {name: getattr(self, name) for name in _field_names(type(self))}
+
+
+_NAMES: dict[type, tuple[str, ...]] = {}
+
+
+def _field_names(cls: type) -> tuple[str, ...]:
+    """The dataclass field names of a settings group (``dataclasses.fields`` is slow)."""
+    if cls not in _NAMES:
+        _NAMES[cls] = tuple(f.name for f in dataclasses.fields(cls))  # type: ignore[arg-type]
+    return _NAMES[cls]
 
 
 _HINTS: dict[type, dict[str, Any]] = {}
