@@ -234,9 +234,9 @@ class CylinderShadow:
         self._ax0 = self.axis[..., 0, None].copy()
         self._ax1 = self.axis[..., 1, None].copy()
         self._cos_beta = self.cos_beta[..., None].copy()
-        self._axis_flat = self.axis.reshape(-1, 2)
-        self._dir_lo_flat = self.dir_lo.reshape(-1, 2)
-        self._dir_hi_flat = self.dir_hi.reshape(-1, 2)
+        self._axis_x, self._axis_y = (self.axis[..., a].reshape(-1) for a in range(2))
+        self._lo_x, self._lo_y = (self.dir_lo[..., a].reshape(-1) for a in range(2))
+        self._hi_x, self._hi_y = (self.dir_hi[..., a].reshape(-1) for a in range(2))
         self._D_flat = self.D.reshape(-1)
         self._r_w_flat = self.r_w.reshape(-1)
         self._beta_flat = self.beta.reshape(-1)
@@ -270,8 +270,8 @@ class CylinderShadow:
         jk = hit // n  # flat (batch, objective, cylinder)
         ij = (hit // (c * n)) * n + i  # flat (batch, objective, unit)
         a = along.reshape(-1)[hit]
-        ax = self._axis_flat[jk]
-        b = opy.reshape(-1)[ij] * ax[:, 0] - opx.reshape(-1)[ij] * ax[:, 1]  # cross
+        b = (opy.reshape(-1)[ij] * self._axis_x[jk]
+             - opx.reshape(-1)[ij] * self._axis_y[jk])  # cross(axis, offset)
         r = rng.reshape(-1)[ij]
         D, r_w = self._D_flat[jk], self._r_w_flat[jk]
         # behind the widened disk: beyond the ray's entry point
@@ -281,7 +281,7 @@ class CylinderShadow:
         t_enter = D * cos_d - half_chord
         behind = (r > t_enter) & (r > 0.0)
         shadow_t.reshape(-1)[hit[~behind]] = False
-        in_shadow = np.ascontiguousarray(np.moveaxis(shadow_t, -1, -3))  # (n, m, c)
+        in_shadow = np.moveaxis(shadow_t, -1, -3)  # (n, m, c), a view
         hit, jk, a, b = hit[behind], jk[behind], a[behind], b[behind]
         if self.blend > 0.0:
             # smooth law: the push ramps in from the shadow's front (the entry into the
@@ -296,18 +296,19 @@ class CylinderShadow:
         if self.blend > 0.0:
             w = np.clip((delta - self.offset + self.blend) / (2.0 * self.blend), 0.0, 1.0)
             w = w * w * (3.0 - 2.0 * w)  # smoothstep: 0 on the low side, 1 on the high
-            push = (((1.0 - w) * (delta + beta) ** 3)[:, None] * self._dir_lo_flat[jk]
-                    + (w * (beta - delta) ** 3)[:, None] * self._dir_hi_flat[jk])
+            lo, hi = (1.0 - w) * (delta + beta) ** 3, w * (beta - delta) ** 3
+            push = [lo * self._lo_x[jk] + hi * self._hi_x[jk],
+                    lo * self._lo_y[jk] + hi * self._hi_y[jk]]
         else:
             low = delta <= self.offset
             mag = np.where(low, delta + beta, beta - delta) ** 3
-            push = mag[:, None] * np.where(low[:, None], self._dir_lo_flat[jk],
-                                           self._dir_hi_flat[jk])
+            push = [mag * np.where(low, self._lo_x[jk], self._hi_x[jk]),
+                    mag * np.where(low, self._lo_y[jk], self._hi_y[jk])]
         if ramp is not None:
-            push = push * ramp[:, None]
+            push = [p * ramp for p in push]
         # flat (batch, unit); each unit's triples in (objective, cylinder) order
         unit = (hit // (m * c * n)) * n + hit % n
         flat = v.reshape(-1, 3)
         for axis_ in range(2):
-            flat[:, axis_] = np.bincount(unit, weights=push[:, axis_], minlength=flat.shape[0])
+            flat[:, axis_] = np.bincount(unit, weights=push[axis_], minlength=flat.shape[0])
         return v, in_shadow
