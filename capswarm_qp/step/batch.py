@@ -122,6 +122,11 @@ class BatchBuilder:
         xyz = np.arange(3, dtype=np.intp)
         self._flat0 = (3 * self.pairs[:, :1] + xyz).reshape(-1)
         self._flat1 = (3 * self.pairs[:, 1:] + xyz).reshape(-1)
+        # the candidate pairs' working arrays, reused every step (B P 3 values: fresh
+        # arrays of this size were fresh pages, page faults included, at every step)
+        P = self.pairs.shape[0]
+        self._take0, self._take1 = np.empty((self.B, 3 * P)), np.empty((self.B, 3 * P))
+        self._sq = np.empty((self.B, P))
         self.cylinders: VerticalCylinders | None = None
         self.shadows: ShadowModel | None = None
         if self.c:
@@ -165,12 +170,14 @@ class BatchBuilder:
         # single step keeps), as pairs of the batch's B n units
         p0, p1 = self.pairs[:, 0], self.pairs[:, 1]
         P = self.pairs.shape[0]
-        # p_i - p_j of every candidate pair, C-ordered (B, P, 3) (np.take in "wrap" mode is
-        # unbuffered; a fancy index in the middle axis would give a transposed layout)
+        # p_i - p_j of every candidate pair, C-ordered (B, P, 3), in the builder's buffers
+        # (np.take's out is unbuffered in "wrap" mode; a fancy index in the middle axis
+        # would give a transposed layout)
         flat = positions.reshape(B, 3 * n)
-        diff = (np.take(flat, self._flat0, axis=1, mode="wrap")
-                - np.take(flat, self._flat1, axis=1, mode="wrap")).reshape(B, P, 3)
-        sq = np.einsum("bpa,bpa->bp", diff, diff)
+        np.take(flat, self._flat0, axis=1, mode="wrap", out=self._take0)
+        np.take(flat, self._flat1, axis=1, mode="wrap", out=self._take1)
+        diff = np.subtract(self._take0, self._take1, out=self._take0).reshape(B, P, 3)
+        sq = np.einsum("bpa,bpa->bp", diff, diff, out=self._sq)
         close = np.flatnonzero(sq < self._rho2)
         if close.size:
             swarm, k = np.divmod(close, max(P, 1))
