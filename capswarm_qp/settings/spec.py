@@ -207,7 +207,7 @@ _NAMES: dict[type, tuple[str, ...]] = {}
 def _field_names(cls: type) -> tuple[str, ...]:
     """The dataclass field names of a settings group (``dataclasses.fields`` is slow)."""
     if cls not in _NAMES:
-        _NAMES[cls] = tuple(f.name for f in dataclasses.fields(cls))  # type: ignore[arg-type]
+        _NAMES[cls] = tuple(f.name for f in dataclasses.fields(cls))
     return _NAMES[cls]
 
 

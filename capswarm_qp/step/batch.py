@@ -173,9 +173,9 @@ class BatchBuilder:
         # p_i - p_j of every candidate pair, C-ordered (B, P, 3), in the builder's buffers
         # (np.take's out is unbuffered in "wrap" mode; a fancy index in the middle axis
         # would give a transposed layout)
-        flat = positions.reshape(B, 3 * n)
-        np.take(flat, self._flat0, axis=1, mode="wrap", out=self._take0)
-        np.take(flat, self._flat1, axis=1, mode="wrap", out=self._take1)
+        coords = positions.reshape(B, 3 * n)
+        np.take(coords, self._flat0, axis=1, mode="wrap", out=self._take0)
+        np.take(coords, self._flat1, axis=1, mode="wrap", out=self._take1)
         diff = np.subtract(self._take0, self._take1, out=self._take0).reshape(B, P, 3)
         sq = np.einsum("bpa,bpa->bp", diff, diff, out=self._sq)
         close = np.flatnonzero(sq < self._rho2)
