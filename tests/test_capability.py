@@ -77,3 +77,30 @@ def test_paper_stacked_state_reading(example: Callable[[str], cq.Scenario]) -> N
     q = np.array([1, 2, 3, 4, 4, 5, 6, 7, 1, 2, 3, 4], dtype=float)
     sc = example("example_1")
     np.testing.assert_array_equal(sc.initial_positions, q.reshape(3, 4).T)
+
+
+@pytest.mark.parametrize("exponent", ["one", "per_swarm"])
+def test_batched_coverage_equals_each_swarm_bit_for_bit(rng: np.random.Generator,
+                                                        exponent: str) -> None:
+    """A batch large enough for the gathered near branch gives every swarm the values of
+    its own evaluation exactly (the batch path squares for M = 2 as the single one does;
+    per-swarm exponents go through the masked branch)."""
+    B, m, n = 24, 3, 9  # 648 (unit, objective) pairs: the batch's gathered branch
+    P = rng.uniform(-2.0, 2.0, (B, n, 3))
+    O = rng.uniform(-2.0, 2.0, (B, m, 3))
+    G, A = rng.uniform(0.5, 2.0, (B, 1, n)), rng.uniform(0.5, 3.0, (B, 1, n))
+    k = rng.uniform(0.8, 2.0, (B, 1, n))  # near and far pairs both
+    M = (np.full((B, 1, 1), 2.0) if exponent == "one"
+         else rng.uniform(1.5, 3.5, (B, 1, 1)))
+    # a pair whose sin^2 libm's pow rounds 1 ulp away from the square (found on a bench
+    # batch): d = 0.4980632661083443 m exactly (sqrt(x^2) = x), k = 1 m, G = 1
+    P[0, 0] = O[0, 0] + [0.4980632661083443, 0.0, 0.0]
+    G[0, 0, 0], k[0, 0, 0] = 1.0, 1.0
+    full = tuple(np.ascontiguousarray(np.broadcast_to(x, (B, m, n))) for x in (G, A, k))
+    batch = evaluate_coverage(P, O, *full, M)
+    near = batch.dist < full[2]
+    assert 0.1 < near.mean() < 0.9
+    for b in range(B):
+        one = evaluate_coverage(P[b], O[b], G[b, 0], A[b, 0], k[b, 0], float(M[b, 0, 0]))
+        for name in ("V", "J", "f", "dist"):
+            assert np.array_equal(getattr(batch, name)[b], getattr(one, name)), name

@@ -135,3 +135,21 @@ def test_line_of_sight() -> None:
     O = np.array([[-3.0, 0.0, 0.0]])
     P = np.array([[3.0, 0.0, 5.0], [3.0, 3.0, 0.0], [-2.0, 0.0, 0.0]])
     assert line_of_sight(P, O, Obstacles([cyl]))[:, 0].tolist() == [False, True, True]
+
+
+@pytest.mark.parametrize("blend", [0.0, 0.1])
+def test_batched_shadow_field_equals_each_swarm_bit_for_bit(rng: np.random.Generator,
+                                                            blend: float) -> None:
+    """Eq. 8 for B swarms at once (objective-major planes, flat indices) gives each swarm
+    the field and mask of its own evaluation exactly, with several triples per unit."""
+    B, n, m, c = 16, 12, 3, 3
+    O = rng.uniform(-3.0, 3.0, (B, m, 3))
+    centers, radii = rng.uniform(-1.5, 1.5, (B, c, 2)), rng.uniform(0.3, 0.8, (B, c))
+    P = rng.uniform(-5.0, 5.0, (B, n, 3))
+    settings = ShadowSettings(widening=0.2, offset=0.05, blend=blend)
+    v, mask = VerticalCylinders(centers, radii).shadow_model(O, settings).field(P)
+    assert mask.shape == (B, n, m, c) and (mask.sum(axis=(2, 3)) > 1).any()
+    for b in range(B):
+        v_b, mask_b = VerticalCylinders(centers[b], radii[b]).shadow_model(
+            O[b], settings).field(P[b])
+        assert np.array_equal(v[b], v_b) and np.array_equal(mask[b], mask_b)
