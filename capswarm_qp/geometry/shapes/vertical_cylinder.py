@@ -19,7 +19,7 @@ the paper prescribes, to break the symmetry at the centre line.
     alpha_E = alpha_H - alpha_R, alpha_d = alpha_o + pi/2   when alpha_R >  alpha_o
     v_LOS   = alpha_E^3 [cos alpha_d, sin alpha_d, 0]
 
-summed over every (unit, objective, cylinder) triple, vectorised as ``(n, m, c)`` arrays.
+summed over every (unit, objective, cylinder) triple, vectorised over ``(m, c, n)`` planes.
 With ``blend`` b > 0 (the smooth law) the field is made continuous where the paper's
 switches: the two pushes are mixed by the smoothstep of (alpha_R - alpha_o + b) / (2 b)
 within b of alpha_o, and the push ramps in (smoothstep of the depth behind the entry
