@@ -182,25 +182,25 @@ def _run_batch(scenarios: list[Scenario], settings: list[ControllerSettings], dt
     diag["stage"][:] = Stage.PINV.code
     faults: list[list[dict[str, Any]]] = [[] for _ in range(B)]
     q = builder.initial.copy()
-    v_now = np.zeros((B, n, 3))
-    reference = np.zeros((B, n, 3))  # the units start at rest: the rate limit ramps up
+    plant_vel[:, 0] = 0.0  # the units start at rest: the rate limit ramps up
+    des[:] = builder.desired[:, None, :]  # constant desired values (batch_key)
+    reference = np.zeros((B, n, 3))
     warm: WarmStart | None = None  # the correction's warm start (as PinvBackend's)
     for s in range(steps):
         t0 = _clock()
         problem = builder.build(q, t[s], reference)
         t1 = _clock()
         if qp is not None:
-            qdot, fields = qp.step(problem, v_now, reference, s, faults)
+            qdot, fields = qp.step(problem, plant_vel[:, s], reference, s, faults)
         else:
             sol = _solve(problem, shared, s, faults, warm)
             warm = sol.warm
             qdot, fields = sol.qdot, _pinv_fields(sol)
         t2 = _clock()
         pos[:, s] = q
-        plant_vel[:, s] = v_now
         vel[:, s] = qdot
+        plant_vel[:, s + 1] = qdot  # the ideal plant flies the command
         cov[:, s] = problem.V
-        des[:, s] = problem.desired
         for name, value in fields.items():
             diag[name][:, s] = value
         diag["build_time"][:, s] = (t1 - t0) / B
@@ -208,11 +208,8 @@ def _run_batch(scenarios: list[Scenario], settings: list[ControllerSettings], dt
         if shared.rate_limited:
             reference = qdot
         q = q + dt * qdot
-        v_now = np.array(qdot, dtype=float)
     pos[:, steps] = q
-    plant_vel[:, steps] = v_now
     cov[:, steps] = builder.coverage_of(q)
-    des[:, steps] = builder.desired
     vers = versions()
     out = []
     for b, sc in enumerate(scenarios):
