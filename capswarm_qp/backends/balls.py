@@ -32,7 +32,8 @@ INSIDE, SPEED, RATE, CIRCLE = 0, 1, 2, 3
 
 @dataclass(frozen=True)
 class VelocitySets:
-    """The velocity sets of one step.
+    """The velocity sets of one step (treat as immutable: the projection caches the
+    circle geometry of the rate-limited sets on the instance).
 
     Attributes:
         radius: Speed limits r ``(n,)`` [m/s].
@@ -81,6 +82,31 @@ def _norm(v: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.sqrt(np.einsum("na,na->n", v, v))
 
 
+Circles = tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64],
+                NDArray[np.float64], NDArray[np.float64]]
+
+
+def _circles(sets: VelocitySets) -> Circles:
+    """Per unit: |c|, whether the two balls meet, and the circle where their spheres meet
+    (axis e = c / |c|, offset h along it, radius rho); computed once per set object (a
+    Newton solve projects onto the same sets dozens of times)."""
+    cached: Circles | None = sets.__dict__.get("_circles")
+    if cached is not None:
+        return cached
+    assert sets.center is not None and sets.rate is not None
+    r, c, s = sets.radius, sets.center, sets.rate
+    nc = _norm(c)
+    meet = nc <= r + s  # the two balls share a point
+    with np.errstate(over="ignore", invalid="ignore"):  # |c| ~ 0: never on a circle
+        ncc = np.maximum(nc, 1e-300)
+        e = c / ncc[:, None]
+        h = (r * r - s * s + nc * nc) / (2.0 * ncc)
+        rho: NDArray[np.float64] = np.sqrt(np.maximum(r * r - h * h, 0.0))
+    out: Circles = (nc, meet, e, h, rho)
+    object.__setattr__(sets, "_circles", out)  # a cache, not a field: frozen stays true
+    return out
+
+
 def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False
             ) -> Projection:
     """Project velocities ``y`` ``(n, 3)`` [m/s] onto the sets (closed form).
@@ -104,8 +130,7 @@ def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False
         return Projection(x, case, k, a, b)
     assert sets.center is not None and sets.rate is not None
     c, s = sets.center, sets.rate
-    nc = _norm(c)
-    meet = nc <= r + s  # the two balls share a point
+    nc, meet, e, h, rho = _circles(sets)
     outside = (_norm(x - c) > s) & meet
     if not outside.any():
         return Projection(x, case, k, a, b)
@@ -125,10 +150,6 @@ def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False
         if jacobian:
             a = np.where(rate_case[:, None], w / nw[:, None], a)
         if circ.any():  # the circle where both spheres meet
-            ncc = np.maximum(nc, 1e-300)
-            e = c / ncc[:, None]
-            h = (r * r - s * s + nc * nc) / (2.0 * ncc)
-            rho = np.sqrt(np.maximum(r * r - h * h, 0.0))
             perp = y - np.einsum("na,na->n", y, e)[:, None] * e
             npp = _norm(perp)
             t = perp / np.maximum(npp, 1e-300)[:, None]
