@@ -70,13 +70,8 @@ def simulate_batch(scenarios: Sequence[Scenario], backend: str = "pinv", *,
         OptionError: invalid options or run lengths (before anything runs).
     """
     scenarios = list(scenarios)
-    plans = []
-    for sc in scenarios:  # checks every scenario before running any
-        step_dt, length, steps = run_length(sc, duration, dt)
-        settings, _ = split_options(backend, options, sc.controller)
-        key = (batch_key(sc, settings, step_dt, steps, sc.dynamics.model)
-               if backend == Backend.PINV else None)
-        plans.append((key, settings, step_dt, length, steps))
+    plans = [_plan(sc, backend, duration, dt, options)  # checks every scenario first
+             for sc in scenarios]
     results: list[Result | None] = [None] * len(scenarios)
     groups: dict[Any, list[int]] = {}
     for i, (key, *_rest) in enumerate(plans):
@@ -97,6 +92,29 @@ def simulate_batch(scenarios: Sequence[Scenario], backend: str = "pinv", *,
                 results[i] = res
     assert all(r is not None for r in results)
     return [r for r in results if r is not None]
+
+
+def _plan(sc: Scenario, backend: str, duration: float | None, dt: float | None,
+          options: dict[str, Any]) -> tuple[Any, ControllerSettings, float, float, int]:
+    """The run's batch key (None: runs alone), settings, dt, duration and steps."""
+    step_dt, length, steps = run_length(sc, duration, dt)
+    settings, _ = split_options(backend, options, sc.controller)
+    key = (batch_key(sc, settings, step_dt, steps, sc.dynamics.model)
+           if backend == Backend.PINV else None)
+    return key, settings, step_dt, length, steps
+
+
+def batch_group(scenario: Scenario, backend: str = "pinv", *, duration: float | None = None,
+                dt: float | None = None, **options: Any) -> tuple[Any, ...] | None:
+    """What :func:`simulate_batch` groups runs by: runs with equal (not None) values are
+    stepped as one batch when they go into one call with the same backend, duration,
+    dt and options; None: the run goes through :func:`~capswarm_qp.simulate` alone.
+
+    Raises:
+        OptionError: invalid options or run length.
+    """
+    key = _plan(scenario, backend, duration, dt, options)[0]
+    return None if key is None else tuple(key)
 
 
 def _solve(problem: Any, settings: ControllerSettings, step: int,

@@ -20,7 +20,8 @@ if TYPE_CHECKING:
 
 
 def sweep(sweep: str | Path | Sweep | Plan, out: str | Path, *, scheduler: str | None = None,
-          workers: int | None = None, chunk_size: int = 1, retry_errors: bool = False,
+          workers: int | None = None, chunk_size: int | None = None,
+          retry_errors: bool = False, dashboard: bool = False,
           progress: bool = True, **kwargs: Any) -> SweepSummary:
     """Run a parameter study on Dask and store one metrics row per run under ``out``.
 
@@ -33,7 +34,11 @@ def sweep(sweep: str | Path | Sweep | Plan, out: str | Path, *, scheduler: str |
             starts an embedded ``LocalCluster`` of ``workers`` single-threaded processes
             (default: one per core).
         chunk_size: Runs per Dask task; the runs of one shape in a task are stepped as
-            one batch (:func:`capswarm_qp.simulate_batch`).
+            one batch (:func:`capswarm_qp.simulate_batch`). None (default): the runs
+            that can be batched are grouped by shape into chunks of about
+            runs / (4 x workers), at most 32; every other run is a task of its own
+            (:mod:`capswarm_qp.study.chunks`).
+        dashboard: Start the LocalCluster's Dask dashboard (and the workers' profiler).
         retry_errors: Run again the runs stored with an error.
         progress: Show a progress bar (runs, rate, ETA).
         **kwargs: ``connect_timeout`` [s], ``verbose``, ``on_row`` (called with each
@@ -51,7 +56,7 @@ def sweep(sweep: str | Path | Sweep | Plan, out: str | Path, *, scheduler: str |
     from .engine import run_sweep
 
     return run_sweep(sweep, out, scheduler=scheduler, workers=workers, chunk_size=chunk_size,
-                     retry_errors=retry_errors, progress=progress, **kwargs)
+                     retry_errors=retry_errors, dashboard=dashboard, progress=progress, **kwargs)
 
 
 def read_rows(out: str | Path) -> Any:

@@ -15,6 +15,18 @@ from typing import Any
 EXIT_INTERRUPTED = 130
 
 
+def _chunk_size(text: str) -> int | None:
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1 or auto, got {text!r}")
+    return value
+
+
 def add_parsers(sub: Any) -> None:
     """Add ``sweep`` and ``sweep-report`` to the subparsers ``sub``."""
     s = sub.add_parser("sweep", help="run a parameter study (sweep file) on Dask")
@@ -25,9 +37,14 @@ def add_parsers(sub: Any) -> None:
                         "an embedded LocalCluster")
     s.add_argument("--workers", type=int, default=None,
                    help="LocalCluster worker processes (default: one per core)")
-    s.add_argument("--chunk-size", type=int, default=1,
-                   help="runs per Dask task (default 1); runs of one shape in a task "
-                        "are stepped as one batch (simulate_batch)")
+    s.add_argument("--chunk-size", type=_chunk_size, default=None, metavar="N|auto",
+                   help="runs per Dask task; runs of one shape in a task are stepped as "
+                        "one batch (simulate_batch). Default auto: runs that can be "
+                        "batched (pinv runs of one shape) go in chunks of about runs / "
+                        "(4 x workers), at most 32; every other run is a task of its own")
+    s.add_argument("--dashboard", action="store_true",
+                   help="start the LocalCluster's Dask dashboard (needs bokeh) and the "
+                        "workers' profiler (off by default: they cost the runs CPU)")
     s.add_argument("--dry-run", action="store_true", help="list the runs, run nothing")
     s.add_argument("--retry-errors", action="store_true",
                    help="run again the runs stored with an error")
@@ -72,6 +89,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         s = run_sweep(plan, out, scheduler=args.scheduler, workers=args.workers,
                       chunk_size=args.chunk_size, retry_errors=args.retry_errors,
+                      dashboard=args.dashboard,
                       connect_timeout=args.connect_timeout, progress=not args.no_progress)
     except SweepInterrupted as exc:
         print(f"capswarm: {exc}", file=sys.stderr)

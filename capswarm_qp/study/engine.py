@@ -26,11 +26,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import dask
 from distributed import Client, LocalCluster, as_completed
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from ..errors import CapswarmError, OptionError
-from .runner import RunOutput, RunSpec, SimulateFn, run_chunk, shape_order, warm_up
+from .chunks import plan_chunks
+from .runner import RunOutput, RunSpec, SimulateFn, run_chunk, warm_up
 from .store import SweepStore, row_schema
 from .sweepfile import Plan, Sweep, expand, load_sweep
 
@@ -87,10 +89,26 @@ class LeaveCtrlCToTheClient(WorkerPlugin):
             signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def connect(scheduler: str | None, workers: int | None, timeout: float
-            ) -> tuple[Any, Any, str]:
+#: Dask settings of the embedded LocalCluster. Measured on 2 cores (40 runs of 0.14 s,
+#: bench/sweep_throughput.md): the worker's statistical profiler (a stack sample every
+#: 10 ms), its event-loop and system monitors and glibc's aggressive memory trimming
+#: (``MALLOC_TRIM_THRESHOLD_=65536``) made each run take 12-20 % more CPU on a worker than
+#: in a plain process. The profiler stays on with ``dashboard=True`` (it feeds the
+#: dashboard's profile page).
+LOCAL_CONFIG: dict[str, Any] = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.admin.system-monitor.gil.enabled": False,
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+}
+
+
+def connect(scheduler: str | None, workers: int | None, timeout: float,
+            dashboard: bool = False) -> tuple[Any, Any, str]:
     """A ``distributed.Client`` (and the LocalCluster it owns, or None) and the dashboard
-    address (or why there is none).
+    address (or why there is none). The LocalCluster runs a dashboard only when asked.
 
     Raises:
         OptionError: an unreachable or malformed scheduler address, bad worker count.
@@ -114,13 +132,20 @@ def connect(scheduler: str | None, workers: int | None, timeout: float
         except (KeyError, AttributeError):
             link = "unavailable (the scheduler runs no dashboard)"
         return client, None, link
-    # the scheduler's HTTP server (dashboard, health) runs in any case: on a free local port
-    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                           processes=True, dashboard_address="127.0.0.1:0",
-                           silence_logs=logging.ERROR)
+    config = dict(LOCAL_CONFIG)
+    if dashboard:
+        config.pop("distributed.worker.profile.enabled")
+    with dask.config.set(config):  # the nannies hand their config to the workers
+        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
+                               threads_per_worker=1, processes=True,
+                               dashboard_address="127.0.0.1:0" if dashboard else None,
+                               silence_logs=logging.ERROR)
     client = Client(cluster, set_as_default=False)
     client.register_plugin(LeaveCtrlCToTheClient())
-    link = cluster.dashboard_link if has_bokeh else "unavailable (bokeh is not installed)"
+    if not dashboard:
+        link = "off (--dashboard starts it)"
+    else:
+        link = cluster.dashboard_link if has_bokeh else "unavailable (bokeh is not installed)"
     return client, cluster, link
 
 
@@ -153,8 +178,9 @@ def run_sweep(
     *,
     scheduler: str | None = None,
     workers: int | None = None,
-    chunk_size: int = 1,
+    chunk_size: int | None = None,
     retry_errors: bool = False,
+    dashboard: bool = False,
     simulate_fn: SimulateFn | None = None,
     connect_timeout: float = 10.0,
     progress: bool = True,
@@ -166,8 +192,10 @@ def run_sweep(
 
     plan = sweep if isinstance(sweep, Plan) else expand(
         sweep if isinstance(sweep, Sweep) else load_sweep(sweep))
-    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
-        raise OptionError(f"--chunk-size must be an integer >= 1, got {chunk_size!r}")
+    if chunk_size is not None and (isinstance(chunk_size, bool)
+                                   or not isinstance(chunk_size, int) or chunk_size < 1):
+        raise OptionError(f"--chunk-size must be an integer >= 1 or auto, got "
+                          f"{chunk_size!r}")
     store = SweepStore(out)
     old = store.manifest() if store.out.exists() else None
     if old is not None and old.get("name") != plan.sweep.name:
@@ -184,7 +212,8 @@ def run_sweep(
     t0 = time.perf_counter()
     client = cluster = bar = None
     try:
-        client, cluster, summary.dashboard = connect(scheduler, workers, connect_timeout)
+        client, cluster, summary.dashboard = connect(scheduler, workers, connect_timeout,
+                                                     dashboard)
         _warm(client, todo[0], scheduler)
         summary.startup_time = time.perf_counter() - t0
         store.prepare(plan)  # after the cluster is reached: a bad address writes nothing
@@ -198,9 +227,8 @@ def run_sweep(
         bar = tqdm(total=summary.total, initial=summary.skipped, unit="run",
                    desc=plan.sweep.name, disable=not progress, dynamic_ncols=True,
                    smoothing=0.1)
-        if chunk_size > 1:  # runs of one shape share a chunk: one batched simulation
-            todo = sorted(todo, key=shape_order)
-        chunks = iter([todo[i:i + chunk_size] for i in range(0, len(todo), chunk_size)])
+        # runs of one shape share a chunk: one batched simulation (chunks.py)
+        chunks = iter(plan_chunks(todo, threads, chunk_size, batchable=simulate_fn is None))
         specs: dict[str, list[RunSpec]] = {}
 
         def submit(chunk: list[RunSpec]) -> Any:

@@ -150,7 +150,7 @@ def run_chunk(specs: Sequence[RunSpec], simulate_fn: SimulateFn | None = None
             return [run_one(spec, simulate_fn) for spec in specs]
         groups: dict[str, list[int]] = {}
         for i, spec in enumerate(specs):
-            groups.setdefault(_group_key(spec), []).append(i)
+            groups.setdefault(group_key(spec), []).append(i)
         out: list[RunOutput | None] = [None] * len(specs)
         for members in groups.values():
             for i, o in zip(members, run_group([specs[i] for i in members]), strict=True):
@@ -158,7 +158,7 @@ def run_chunk(specs: Sequence[RunSpec], simulate_fn: SimulateFn | None = None
         return [o for o in out if o is not None]
 
 
-def _group_key(spec: RunSpec) -> str:
+def group_key(spec: RunSpec) -> str:
     return json.dumps([spec.backend, spec.options, spec.duration, spec.dt], sort_keys=True,
                       default=str)
 
@@ -167,7 +167,7 @@ def shape_order(spec: RunSpec) -> tuple[str, int, int, int]:
     """A sort key that puts runs of one batchable shape next to each other (the engine
     chunks the runs in this order when chunks hold several runs)."""
     doc = spec.document
-    return (_group_key(spec), len(doc.get("units", ())), len(doc.get("objectives", ())),
+    return (group_key(spec), len(doc.get("units", ())), len(doc.get("objectives", ())),
             len(doc.get("obstacles", ())))
 
 
