@@ -6,8 +6,13 @@ LocalCluster; each measured ``--repeats`` times. Scheduling overhead is the shar
 workers' time not spent in runs: ``1 - sum(run wall time) / (workers x sweep wall time)``,
 from the first submission to the last stored row (cluster start and stop reported apart).
 
-Usage: ``python bench/sweep_throughput.py [--duration S ...] [--repeats N]``; writes
-``bench/sweep_throughput.md``.
+Each sweep is measured with 1 run per task and with the default (automatic) chunking;
+the sweep's rate is given from the first submission to the last row and for the whole
+``cq.sweep`` call (cluster start and warm-up included).
+
+Usage: ``python bench/sweep_throughput.py [--duration S ...] [--repeats N]
+[--chunk-size 1 auto ...] [--out FILE]``; writes ``bench/sweep_throughput.md`` (keep the
+earlier sections: write to another file and paste).
 """
 
 from __future__ import annotations
@@ -55,7 +60,9 @@ def ceiling(duration: float, runs: int, workers: int) -> float:
         return done / (time.perf_counter() - t0)
 
 
-def measure(duration: float, runs: int, workers: int, chunk: int = 1) -> dict[str, float]:
+def measure(duration: float, runs: int, workers: int, modes: list[int | None]
+            ) -> dict[str, dict[str, float]]:
+    """The loop, the plain processes, and one sweep per chunking mode (None: auto)."""
     plan = plan_for(duration, runs)
     t0 = time.perf_counter()
     # a plain loop, one run at a time (run_chunk of several runs steps them as one batch)
@@ -63,73 +70,91 @@ def measure(duration: float, runs: int, workers: int, chunk: int = 1) -> dict[st
     loop_wall = time.perf_counter() - t0
     assert all(o.row["status"] == "ok" for o in loop)
     procs = ceiling(duration, runs, workers)
-    with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        s = sweep(plan, tmp, workers=workers, progress=False, verbose=False, chunk_size=chunk)
-        total = time.perf_counter() - t0
-        rows = read_rows(tmp).to_pylist()
-    busy = sum(r["wall_time"] for r in rows)
-    return {"run_s": statistics.median(o.row["wall_time"] for o in loop),
+    base = {"run_s": statistics.median(o.row["wall_time"] for o in loop),
             "run_cpu": statistics.median(o.row["cpu_time"] for o in loop),
-            "worker_run_s": statistics.median(r["wall_time"] for r in rows),
+            "loop_rate": runs / loop_wall, "procs_rate": procs}
+    res = {}
+    for chunk in modes:
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            s = sweep(plan, tmp, workers=workers, progress=False, verbose=False,
+                      chunk_size=chunk)
+            total = time.perf_counter() - t0
+            rows = read_rows(tmp).to_pylist()
+        assert len(rows) == runs and all(r["status"] == "ok" for r in rows)
+        busy = sum(r["wall_time"] for r in rows)
+        res[label(chunk)] = {
+            **base, "worker_run_s": statistics.median(r["wall_time"] for r in rows),
             "worker_run_cpu": statistics.median(r["cpu_time"] for r in rows),
-            "loop_rate": runs / loop_wall, "sweep_rate": runs / s.wall_time,
-            "procs_rate": procs,
+            "sweep_rate": runs / s.wall_time, "call_rate": runs / total,
             "overhead": 1.0 - busy / (workers * s.wall_time), "startup": s.startup_time,
             "total": total}
+    return res
+
+
+def label(chunk: int | None) -> str:
+    return "auto" if chunk is None else str(chunk)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--duration", type=float, nargs="+", default=[2.0, 100.0],
+    ap.add_argument("--duration", type=float, nargs="+", default=[2.0, 20.0],
                     help="simulated seconds per run (Example 1 steps at dt = 0.01 s)")
     ap.add_argument("--runs", type=int, default=40)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--chunk-size", type=int, default=1)
+    ap.add_argument("--chunk-size", nargs="+", default=["1", "auto"],
+                    help="chunkings to measure: N runs per task, or auto (the default)")
     ap.add_argument("--out", default=str(ROOT / "bench" / "sweep_throughput.md"))
     args = ap.parse_args()
+    modes = [None if c == "auto" else int(c) for c in args.chunk_size]
     lines = ["# Sweep throughput", "",
              f"{args.runs} runs of Example 1 per measurement, {args.workers}-worker "
-             f"LocalCluster with {args.chunk_size} run(s) per task"
-             f" against a plain loop in one process (BLAS on one thread in "
+             f"LocalCluster against a plain loop in one process (BLAS on one thread in "
              f"both), {args.repeats} repeats; min / median over the repeats. Machine: "
              f"{os.cpu_count()} cores, shared with other jobs.", "",
-             "Run wall and CPU time: median per run, in the loop and on the workers; the "
-             "speed-up is at most workers x (1 - overhead) x loop run wall / worker run wall, "
-             "so a busy machine (worker runs slower than loop runs at equal CPU time) caps it.",
-             "",
+             "Runs per task: 1, or auto (the default: same-shape runs in chunks of about "
+             "runs / (4 x workers), each stepped as one batch).", "",
+             "LocalCluster [runs/s]: from the first submission to the last stored row; "
+             "whole call: the whole `cq.sweep` call (cluster start, worker warm-up, runs, "
+             "close), against the loop in a process that has its imports.", "",
              "Two plain processes: the same runs split between processes without Dask, "
-             "what the machine gives at that moment (the ceiling of any engine).", "",
-             "| simulated duration | run wall: loop / workers | run CPU: loop / workers "
-             "| loop [runs/s] | 2 plain processes [runs/s] | LocalCluster [runs/s] "
-             "| speed-up over the loop | LocalCluster / plain processes | scheduling overhead "
-             "| cluster start | load before / after |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "one run at a time, what the machine gives at that moment.", "",
+             "| simulated duration, runs per task | run wall: loop / workers "
+             "| run CPU: loop / workers | loop [runs/s] | 2 plain processes [runs/s] "
+             "| LocalCluster [runs/s] | speed-up over the loop | whole call [runs/s] "
+             "| whole call speed-up | scheduling overhead | cluster start "
+             "| load before / after |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for duration in args.duration:
         before = subprocess.run(["uptime"], capture_output=True, text=True).stdout
-        res = [measure(duration, args.runs, args.workers, args.chunk_size)
-               for _ in range(args.repeats)]
+        reps = [measure(duration, args.runs, args.workers, modes)
+                for _ in range(args.repeats)]
         after = subprocess.run(["uptime"], capture_output=True, text=True).stdout
-
-        def mm(key: str, fmt: str, res: list[dict[str, float]] = res) -> str:
-            vals = [r[key] for r in res]
-            return f"{format(min(vals), fmt)} / {format(statistics.median(vals), fmt)}"
-
-        ups = [r["sweep_rate"] / r["loop_rate"] for r in res]
-        eff = [r["sweep_rate"] / r["procs_rate"] for r in res]
-        ovh = [100 * r["overhead"] for r in res]
         load = (before.split("average:")[-1].split(",")[0].strip() + " / "
                 + after.split("average:")[-1].split(",")[0].strip())
-        med = {k: statistics.median(r[k] for r in res) for k in res[0]}
-        lines.append(f"| {duration:g} s | {med['run_s']:.3f} / {med['worker_run_s']:.3f} s "
-                     f"| {med['run_cpu']:.3f} / {med['worker_run_cpu']:.3f} s "
-                     f"| {mm('loop_rate', '.2f')} | {mm('procs_rate', '.2f')} | "
-                     f"{mm('sweep_rate', '.2f')} | {min(ups):.2f}x / "
-                     f"{statistics.median(ups):.2f}x | {min(eff):.2f} / "
-                     f"{statistics.median(eff):.2f} | {min(ovh):.1f} % / "
-                     f"{statistics.median(ovh):.1f} % | {mm('startup', '.1f')} s | {load} |")
-        print(lines[-1], flush=True)
+        for chunk in modes:
+            res = [r[label(chunk)] for r in reps]
+
+            def mm(key: str, fmt: str, res: list[dict[str, float]] = res) -> str:
+                vals = [r[key] for r in res]
+                return f"{format(min(vals), fmt)} / {format(statistics.median(vals), fmt)}"
+
+            def ratio(key: str, res: list[dict[str, float]] = res) -> str:
+                vals = [r[key] / r["loop_rate"] for r in res]
+                return f"{min(vals):.2f}x / {statistics.median(vals):.2f}x"
+
+            ovh = [100 * r["overhead"] for r in res]
+            med = {k: statistics.median(r[k] for r in res) for k in res[0]}
+            lines.append(
+                f"| {duration:g} s, {label(chunk)} | {med['run_s']:.3f} / "
+                f"{med['worker_run_s']:.3f} s | {med['run_cpu']:.3f} / "
+                f"{med['worker_run_cpu']:.3f} s | {mm('loop_rate', '.2f')} "
+                f"| {mm('procs_rate', '.2f')} | {mm('sweep_rate', '.2f')} "
+                f"| {ratio('sweep_rate')} | {mm('call_rate', '.2f')} | {ratio('call_rate')} "
+                f"| {min(ovh):.1f} % / {statistics.median(ovh):.1f} % "
+                f"| {mm('startup', '.1f')} s | {load} |")
+            print(lines[-1], flush=True)
     Path(args.out).write_text("\n".join(lines) + "\n")
 
 

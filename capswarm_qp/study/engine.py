@@ -138,7 +138,8 @@ def connect(scheduler: str | None, workers: int | None, timeout: float,
     with dask.config.set(config):  # the nannies hand their config to the workers
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
                                threads_per_worker=1, processes=True,
-                               dashboard_address="127.0.0.1:0" if dashboard else None,
+                               dashboard_address="127.0.0.1:0",  # HTTP: a free port
+                               scheduler_kwargs={"dashboard": dashboard},
                                silence_logs=logging.ERROR)
     client = Client(cluster, set_as_default=False)
     client.register_plugin(LeaveCtrlCToTheClient())
