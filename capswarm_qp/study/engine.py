@@ -4,7 +4,9 @@ Without a scheduler address an embedded ``dask.distributed.LocalCluster`` runs o
 single-threaded worker process per core (the nanny pins BLAS to one thread, and
 :func:`~capswarm_qp.study.runner.run_chunk` pins it again, for workers started by hand);
 with one, the sweep goes to an existing cluster (``dask scheduler`` + ``dask worker``).
-Chunks of runs are submitted a window at a time and collected with ``as_completed``;
+Chunks of runs (:mod:`~capswarm_qp.study.chunks`: by default same-shape pinv runs in
+batched chunks, every other run alone) are submitted a window at a time and collected
+with ``as_completed``;
 each completed chunk's rows are written at once (:class:`~capswarm_qp.study.store.SweepStore`).
 A worker that dies is replaced by Dask and its chunk recomputed elsewhere; a chunk that
 kills its workers every time becomes error rows.
