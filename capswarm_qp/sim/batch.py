@@ -79,12 +79,8 @@ def simulate_batch(scenarios: Sequence[Scenario], backend: str = "pinv", *,
         OptionError: invalid options or run lengths (before anything runs).
     """
     scenarios = list(scenarios)
-    plans = []
-    for sc in scenarios:  # checks every scenario before running any
-        step_dt, length, steps = run_length(sc, duration, dt)
-        settings, own = split_options(backend, options, sc.controller)
-        key = _key(sc, settings, own, backend, step_dt, steps)
-        plans.append((key, settings, step_dt, length, steps))
+    plans = [_plan(sc, backend, duration, dt, options)  # checks every scenario first
+             for sc in scenarios]
     results: list[Result | None] = [None] * len(scenarios)
     groups: dict[Any, list[int]] = {}
     for i, (key, *_rest) in enumerate(plans):
@@ -116,6 +112,27 @@ def _key(sc: Scenario, settings: ControllerSettings, own: Any, backend: str, dt:
         return None
     key = batch_key(sc, settings, dt, steps, sc.dynamics.model)
     return None if key is None else (backend, own, *key)
+
+
+def _plan(sc: Scenario, backend: str, duration: float | None, dt: float | None,
+          options: dict[str, Any]) -> tuple[Any, ControllerSettings, float, float, int]:
+    """The run's batch key (None: runs alone), settings, dt, duration and steps."""
+    step_dt, length, steps = run_length(sc, duration, dt)
+    settings, own = split_options(backend, options, sc.controller)
+    return _key(sc, settings, own, backend, step_dt, steps), settings, step_dt, length, steps
+
+
+def batch_group(scenario: Scenario, backend: str = "pinv", *, duration: float | None = None,
+                dt: float | None = None, **options: Any) -> tuple[Any, ...] | None:
+    """What :func:`simulate_batch` groups runs by: runs with equal (not None) values are
+    stepped as one batch when they go into one call with the same backend, duration,
+    dt and options; None: the run goes through :func:`~capswarm_qp.simulate` alone.
+
+    Raises:
+        OptionError: invalid options or run length.
+    """
+    key = _plan(scenario, backend, duration, dt, options)[0]
+    return None if key is None else tuple(key)
 
 
 def _solve(problem: Any, settings: ControllerSettings, step: int,
