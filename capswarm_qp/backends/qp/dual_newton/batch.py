@@ -292,9 +292,12 @@ def solve_dual_newton_batch(
     if metric_weight is not None:
         R = (J @ np.swapaxes(J, -1, -2)) / (2.0 * metric_weight)
     with np.errstate(over="ignore", invalid="ignore"):
+        strict = weight is None and metric_weight is None
+        # the runaway test only where the dual can be unbounded: the strict dual, or hard
+        # rows beside weighted ones (a penalised dual is strongly concave: its
+        # multipliers may legitimately grow to w times the gap)
         return _solve(_Batch(J, task, u, sets, reg, R), lam0, tol, max_iter, ridge,
-                      weight is None or weighted_rows is not None,
-                      weight is None and metric_weight is None, deadline)
+                      strict or weighted_rows is not None, strict, deadline)
 
 
 def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float, max_iter: int,
@@ -310,8 +313,9 @@ def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float, max_iter:
     g = np.empty((B, m))
     iterations = np.zeros(B, dtype=np.intp)
     infeasible = np.zeros(B, dtype=bool)
-    lam_norms = np.zeros((B, max_iter))  # |lam| and |grad| after each accepted step
-    grad_norms = np.zeros((B, max_iter))
+    # |lam| and |grad| after each accepted step, per swarm of the working set
+    hist_l = np.zeros((B, max_iter)) if watch else np.zeros((B, 0))
+    hist_g = np.zeros((B, max_iter)) if watch else np.zeros((B, 0))
     ids = np.arange(B)  # the working set; work, lam_w, point, scale_w follow it
     lam_w, scale_w = lam, scale
     point = work.point(lam_w)
@@ -319,12 +323,15 @@ def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float, max_iter:
 
     def leave(go: NDArray[np.bool_]) -> None:
         """Write back the swarms that stop (``~go``) and compact the working set."""
-        nonlocal ids, work, lam_w, scale_w, point
+        nonlocal ids, work, lam_w, scale_w, point, hist_l, hist_g
         done = np.flatnonzero(~go)
-        lam[ids[done]], x[ids[done]], g[ids[done]] = lam_w[done], point.x[done], point.g[done]
+        gone = ids[done]
+        lam[gone], x[gone], g[gone] = lam_w[done], point.x[done], point.g[done]
+        iterations[gone] = it
         keep = np.flatnonzero(go)
         ids, work, point = ids[keep], work.take(keep), point.take(keep)
         lam_w, scale_w = lam_w[keep], scale_w[keep]
+        hist_l, hist_g = hist_l[keep], hist_g[keep]
 
     while True:
         go = np.abs(point.g).max(axis=1, initial=0.0) > scale_w
@@ -338,9 +345,8 @@ def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float, max_iter:
         s, p1 = _line_search(work, lam_w, d, point.g, scale_w)
         lam_new = lam_w + s[:, None] * d
         it += 1
-        iterations[ids] = it
-        ok = (np.isfinite(lam_new).all(axis=1) & np.isfinite(p1.g).all(axis=1)
-              & (np.abs(lam_new).max(axis=1) < 1e15))
+        # finite and bounded (a NaN fails both comparisons: max propagates it)
+        ok = (np.abs(lam_new).max(axis=1) < 1e15) & (np.abs(p1.g).max(axis=1) < np.inf)
         if not ok.all():
             # the multipliers ran away: for the strict dual the signature of an
             # unattainable task (the dual is unbounded); those keep their last iterate
@@ -352,16 +358,16 @@ def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float, max_iter:
         lam_w[:], point = lam_new, p1
         if watch and ids.size:
             # an unattainable task: the multipliers grow without the residual falling
-            lam_norms[ids, it - 1] = np.sqrt(np.einsum("bm,bm->b", lam_w, lam_w))
-            grad_norms[ids, it - 1] = np.sqrt(np.einsum("bm,bm->b", point.g, point.g))
+            l1 = hist_l[:, it - 1] = np.sqrt(np.einsum("bm,bm->b", lam_w, lam_w))
+            r1 = hist_g[:, it - 1] = np.sqrt(np.einsum("bm,bm->b", point.g, point.g))
             if it >= 6:
-                l0, r0 = lam_norms[ids, it - 6], grad_norms[ids, it - 6]
-                l1, r1 = lam_norms[ids, it - 1], grad_norms[ids, it - 1]
+                l0, r0 = hist_l[:, it - 6], hist_g[:, it - 6]
                 stuck = (l1 > 4.0 * np.maximum(l0, 1e-300)) & (r1 > 0.5 * r0)
                 if stuck.any():
                     infeasible[ids[stuck]] = True
                     leave(~stuck)
     lam[ids], x[ids], g[ids] = lam_w, point.x, point.g
+    iterations[ids] = it
     r = (J @ x.reshape(B, -1, 1))[..., 0] - task
     return BatchDualNewton(x=x, lam=lam, iterations=iterations,
                            converged=np.abs(g).max(axis=1, initial=0.0) <= scale,
