@@ -31,7 +31,8 @@ class Summary:
         line_of_sight: Whether, at the end, every unit providing >= 10 % of an objective's
             coverage sees it past the unwidened obstacles.
         iterations_mean / iterations_max: Speed-correction iterations per step.
-        unconverged_steps: Steps whose correction hit its cap (then radially clipped).
+        unconverged_steps: Steps whose correction did not keep the task within the
+            limits (the loop hit its cap and clipped; the nearest command was penalised).
         promoted_steps: Steps with avoidance promoted to the primary task.
         labels: Per task row, ``"objective modality"`` (empty: one implicit modality,
             rows are the objectives).
