@@ -183,6 +183,9 @@ def test_property_strict_qp_equals_pinv_when_nothing_active(seed: int, n: int, m
     prob = StepBuilder(sc, distance_rows=True).build(P, 0.0)
     prob.u = rng.normal(size=(n, 3))
     ref = solve_pinv(prob, sc.controller)
+    # nothing active includes the speed limits: eq. 9's command within them (a draw with
+    # a unit at 40 m/s needs the correction, where Clarabel's answer is ~1e-6 off exact)
+    assume(ref.iterations == 0 and not ref.clipped)
     for solver in ("dual-newton", "clarabel"):  # the default, and the solver behind it
         sol = cq.Controller(sc, backend="qp", solver=solver,
                             closed_form_shortcut=False).solve(prob)

@@ -25,10 +25,14 @@ from capswarm_qp.interfaces.cli import main
 def test_termination_signals_save_a_partial_result(scenarios_dir: Path, tmp_path: Path,
                                                    sig: signal.Signals) -> None:
     out = tmp_path / "o"
+    # the child starts with the signal at its default disposition: the command line keeps
+    # an inherited SIG_IGN (nohup), so a test runner started under nohup would otherwise
+    # see the run ignore SIGHUP and finish
     proc = subprocess.Popen([sys.executable, "-m", "capswarm_qp", "run",
                              str(scenarios_dir / "example_3b.toml"), "--out", str(out),
                              "--no-progress", "--duration", "600"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(sig, signal.SIG_DFL))
     # the signal must land once the run steps, not while the interpreter still imports
     # (a fixed 3 s sleep failed once on a loaded machine): the output folder is made just
     # before the closed loop starts
