@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ...balls import CIRCLE, INSIDE, VelocitySets, flat_sets, project
+from ...balls import CIRCLE, INSIDE, VelocitySets, flat_sets, project, subsets
 
 
 @dataclass
@@ -103,10 +103,8 @@ class _Batch:
 
     def take(self, index: NDArray[np.intp]) -> _Batch:
         """The swarms ``index`` (compact copies)."""
-        sets = VelocitySets(self.sets.radius[index],
-                            None if self.sets.center is None else self.sets.center[index],
-                            None if self.sets.rate is None else self.sets.rate[index])
-        return _Batch(self.J[index], self.task[index], self.u[index], sets, self.reg,
+        return _Batch(self.J[index], self.task[index], self.u[index],
+                      subsets(self.sets, index), self.reg,
                       None if self.R is None else self.R[index])
 
     def point(self, lam: NDArray[np.float64], rows: NDArray[np.intp] | None = None
@@ -118,10 +116,7 @@ class _Batch:
             R = self.R
         else:
             J, JT, u, task = self.J[rows], self.JT[rows], self.u[rows], self.task[rows]
-            flat = flat_sets(VelocitySets(
-                self.sets.radius[rows],
-                None if self.sets.center is None else self.sets.center[rows],
-                None if self.sets.rate is None else self.sets.rate[rows]))
+            flat = flat_sets(subsets(self.sets, rows))
             R = None if self.R is None else self.R[rows]
         k, n = J.shape[0], self.n
         # (the caller holds np.errstate(over="ignore", invalid="ignore"))
