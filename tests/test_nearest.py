@@ -166,3 +166,38 @@ def test_dual_newton_batch_equals_each_swarm_alone() -> None:
                 assert one.infeasible[0] == res.infeasible[b]
             if not kw:
                 assert res.infeasible.any() and res.converged.any()
+
+
+def test_mixed_batch_equals_the_strict_and_the_penalised_calls() -> None:
+    """The nearest command solves the exact projection of some swarms and the penalised
+    program of others in one Newton iteration (``penalised``, per-swarm caps): each
+    swarm's answer equals, bit for bit, what the all-strict (no metric) or all-penalised
+    call gives it, and the runaway test fires only on strict swarms."""
+    from capswarm_qp.backends.balls import VelocitySets
+    from capswarm_qp.backends.qp.dual_newton.batch import solve_dual_newton_batch
+
+    rng = np.random.default_rng(3)
+    B, n, m = 40, 4, 2
+    J = rng.normal(size=(B, m, 3 * n))
+    x0 = rng.normal(size=(B, n, 3))
+    task = (J @ x0.reshape(B, -1, 1))[..., 0]
+    task[::3] *= 30.0  # unattainable within the sets: the strict dual runs away
+    r = rng.uniform(0.3, 1.0, (B, n))
+    c = rng.normal(size=(B, n, 3)) * 0.2
+    s = rng.uniform(0.05, 0.4, (B, n))
+    pen = rng.random(B) < 0.5
+    caps = np.where(pen, 60, 20)
+    for rate in (False, True):
+        sets = VelocitySets(r, c if rate else None, s if rate else None)
+        mixed = solve_dual_newton_batch(J, task, x0, sets, metric_weight=1e4,
+                                        penalised=pen, max_iter=caps)
+        strict = solve_dual_newton_batch(J, task, x0, sets, max_iter=20)
+        penal = solve_dual_newton_batch(J, task, x0, sets, metric_weight=1e4, max_iter=60)
+        for ref, rows in ((strict, ~pen), (penal, pen)):
+            np.testing.assert_array_equal(mixed.x[rows], ref.x[rows])
+            np.testing.assert_array_equal(mixed.lam[rows], ref.lam[rows])
+            np.testing.assert_array_equal(mixed.iterations[rows], ref.iterations[rows])
+            np.testing.assert_array_equal(mixed.converged[rows], ref.converged[rows])
+            np.testing.assert_array_equal(mixed.infeasible[rows], ref.infeasible[rows])
+        assert mixed.infeasible[~pen].any() and not mixed.infeasible[pen].any()
+        assert mixed.converged[pen].all() and mixed.iterations[~pen].max() <= 20

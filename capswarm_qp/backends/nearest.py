@@ -97,38 +97,33 @@ def nearest_correction(
     # the qp package imports this module (its last fallback is this law): import late
     from .qp.dual_newton.batch import solve_dual_newton_batch
 
-    def run(idx: NDArray[np.intp], start: NDArray[np.float64] | None, **kw: Any) -> Any:
-        res = solve_dual_newton_batch(J[idx], target[idx], x0[idx], subsets(sub, idx),
-                                      lam0=start, **kw)
+    def run(idx: NDArray[np.intp], start: NDArray[np.float64],
+            pen: NDArray[np.bool_]) -> Any:
+        """The exact projection (``~pen``) and the penalised program (``pen``) of the
+        swarms ``idx``, in one Newton iteration (each swarm its own arithmetic)."""
+        res = solve_dual_newton_batch(
+            J[idx], target[idx], x0[idx], subsets(sub, idx), lam0=start,
+            metric_weight=NEAREST_WEIGHT, penalised=pen,
+            max_iter=np.where(pen, NEAREST_MAX_ITER, NEAREST_STRICT_ITER))
         its[idx] += res.iterations
+        # a penalised answer is always taken; an exact one only where it converged
+        take = pen | res.converged
+        lam[idx[take]], x[idx[take]] = res.lam[take], res.x[take]
+        exact[idx[~pen & res.converged]] = True
         return res
 
-    def strict(idx: NDArray[np.intp], start: NDArray[np.float64]) -> None:
-        res = run(idx, start, max_iter=NEAREST_STRICT_ITER)
-        ok = res.converged
-        lam[idx[ok]], x[idx[ok]], exact[idx[ok]] = res.lam[ok], res.x[ok], True
-
-    def penalised(idx: NDArray[np.intp], start: NDArray[np.float64] | None) -> Any:
-        res = run(idx, start, metric_weight=NEAREST_WEIGHT, max_iter=NEAREST_MAX_ITER)
-        lam[idx], x[idx] = res.lam, res.x
-        return res
-
-    # exact first where the previous command was exact ...
-    a = np.flatnonzero(~first_pen)
-    if a.size:
-        strict(a, lam0[a])
-        miss = a[~exact[a]]
-        if miss.size:
-            penalised(miss, None)
-    # ... penalised first where it was penalised, then the exact projection where the
-    # penalised answer (nearly) meets the affine set
-    b = np.flatnonzero(first_pen)
-    if b.size:
-        res = penalised(b, lam0[b])
-        scale = POLISH * np.maximum(1.0, np.abs(target[b]).max(axis=1))
-        close = b[res.residual <= scale]
-        if close.size:
-            strict(close, lam[close])
+    # the exact projection first where the previous command was exact, the penalised
+    # program first where it was penalised ...
+    res = run(np.arange(over.size), lam0, first_pen)
+    # ... then the penalised program where the exact projection failed, and the exact
+    # projection where the penalised answer (nearly) meets the affine set
+    scale = POLISH * np.maximum(1.0, np.abs(target).max(axis=1))
+    miss = ~first_pen & ~exact
+    close = first_pen & (res.residual <= scale)
+    again = np.flatnonzero(miss | close)
+    if again.size:
+        start = np.where(miss[again][:, None], 0.0, lam[again])
+        run(again, start, miss[again])
     qdot[over] = x.reshape(over.size, 3 * n)
     iterations[over] = its
     converged[over] = exact

@@ -248,11 +248,12 @@ def solve_dual_newton_batch(
     lam0: NDArray[np.float64] | None = None,
     weight: float | None = None,
     tol: float = 1e-12,
-    max_iter: int = 60,
+    max_iter: int | NDArray[np.intp] = 60,
     ridge: float = 1e-12,
     weighted_rows: int | None = None,
     metric_weight: float | None = None,
     deadline: float | None = None,
+    penalised: NDArray[np.bool_] | None = None,
 ) -> BatchDualNewton:
     """Semismooth Newton on the dual of B strict or weighted steps at once.
 
@@ -266,12 +267,15 @@ def solve_dual_newton_batch(
         weight: w of the weighted formulation (R = I / (2 w) on the first
             ``weighted_rows`` rows, default all); None for the strict dual.
         tol: Stop when |grad|_inf <= tol * max(1, |task|_inf), per swarm.
-        max_iter: Newton step cap.
+        max_iter: Newton step cap, for all swarms or per swarm ``(B,)``.
         ridge: Relative ridge added to J D J^T (times its trace / m) where units are not
             inside their sets.
         weighted_rows: See ``weight``.
         metric_weight: w of the scale-free penalty w dist(x, {J x = task})^2 (R = J J^T /
             (2 w)); excludes ``weight``.
+        penalised: With ``metric_weight``: the swarms ``(B,)`` that get the penalty; the
+            others solve the strict dual (R = 0) in the same iteration, each with its own
+            arithmetic (None: all penalised).
         deadline: ``time.perf_counter()`` value after which no swarm takes a further
             Newton step (their answers are then not converged).
     """
@@ -284,20 +288,26 @@ def solve_dual_newton_batch(
     if weight is not None:
         reg = np.zeros(m)
         reg[: m if weighted_rows is None else weighted_rows] = 1.0 / (2.0 * weight)
+    if penalised is not None and metric_weight is None:
+        raise ValueError("penalised needs metric_weight")
+    strict = np.full(B, weight is None and metric_weight is None)
     if metric_weight is not None:
         R = (J @ np.swapaxes(J, -1, -2)) / (2.0 * metric_weight)
+        if penalised is not None:
+            strict = ~np.asarray(penalised, dtype=bool)
+            R = np.where(strict[:, None, None], 0.0, R)
+    cap = np.broadcast_to(np.asarray(max_iter, dtype=np.intp), (B,))
     with np.errstate(over="ignore", invalid="ignore"):
-        strict = weight is None and metric_weight is None
         # the runaway test only where the dual can be unbounded: the strict dual, or hard
         # rows beside weighted ones (a penalised dual is strongly concave: its
         # multipliers may legitimately grow to w times the gap)
-        return _solve(_Batch(J, task, u, sets, reg, R), lam0, tol, max_iter, ridge,
-                      strict or weighted_rows is not None, strict, deadline)
+        return _solve(_Batch(J, task, u, sets, reg, R), lam0, tol, cap, ridge,
+                      strict | (weighted_rows is not None), strict, deadline)
 
 
-def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float, max_iter: int,
-           ridge: float, watch: bool, strict: bool, deadline: float | None
-           ) -> BatchDualNewton:
+def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float,
+           max_iter: NDArray[np.intp], ridge: float, watch: NDArray[np.bool_],
+           strict: NDArray[np.bool_], deadline: float | None) -> BatchDualNewton:
     """The Newton iteration of :func:`solve_dual_newton_batch` (see there)."""
     J, task, u = work.J, work.task, work.u
     B, m = work.B, work.m
@@ -309,8 +319,9 @@ def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float, max_iter:
     iterations = np.zeros(B, dtype=np.intp)
     infeasible = np.zeros(B, dtype=bool)
     # |lam| and |grad| after each accepted step, per swarm of the working set
-    hist_l = np.zeros((B, max_iter)) if watch else np.zeros((B, 0))
-    hist_g = np.zeros((B, max_iter)) if watch else np.zeros((B, 0))
+    horizon = int(max_iter.max(initial=0)) if watch.any() else 0
+    hist_l = np.zeros((B, horizon))
+    hist_g = np.zeros((B, horizon))
     ids = np.arange(B)  # the working set; work, lam_w, point, scale_w follow it
     lam_w, scale_w = lam, scale
     point = work.point(lam_w)
@@ -329,11 +340,10 @@ def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float, max_iter:
         hist_l, hist_g = hist_l[keep], hist_g[keep]
 
     while True:
-        go = np.abs(point.g).max(axis=1, initial=0.0) > scale_w
+        go = (np.abs(point.g).max(axis=1, initial=0.0) > scale_w) & (max_iter[ids] > it)
         if not go.all():
             leave(go)
-        if (it >= max_iter or ids.size == 0
-                or (deadline is not None and time.perf_counter() > deadline)):
+        if ids.size == 0 or (deadline is not None and time.perf_counter() > deadline):
             break
         H = work.hessian(point, ridge)
         d = _newton_direction(H, point.g)
@@ -345,19 +355,20 @@ def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float, max_iter:
         if not ok.all():
             # the multipliers ran away: for the strict dual the signature of an
             # unattainable task (the dual is unbounded); those keep their last iterate
-            infeasible[ids[~ok]] = strict
+            infeasible[ids[~ok]] = strict[ids[~ok]]
             leave(ok)
             lam_new, p1 = lam_new[ok], p1.take(np.flatnonzero(ok))
         if lam_w is lam:  # never write into the caller's warm start or the answer
             lam_w = lam_w.copy()
         lam_w[:], point = lam_new, p1
-        if watch and ids.size:
+        if horizon and ids.size:
             # an unattainable task: the multipliers grow without the residual falling
             l1 = hist_l[:, it - 1] = np.sqrt(np.einsum("bm,bm->b", lam_w, lam_w))
             r1 = hist_g[:, it - 1] = np.sqrt(np.einsum("bm,bm->b", point.g, point.g))
             if it >= 6:
                 l0, r0 = hist_l[:, it - 6], hist_g[:, it - 6]
-                stuck = (l1 > 4.0 * np.maximum(l0, 1e-300)) & (r1 > 0.5 * r0)
+                stuck = ((l1 > 4.0 * np.maximum(l0, 1e-300)) & (r1 > 0.5 * r0)
+                         & watch[ids])
                 if stuck.any():
                     infeasible[ids[stuck]] = True
                     leave(~stuck)
