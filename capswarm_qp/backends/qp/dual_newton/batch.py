@@ -31,7 +31,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ...balls import CIRCLE, INSIDE, VelocitySets, flat_sets, project, subsets
+from ...balls import CIRCLE, INSIDE, SPEED, VelocitySets, flat_sets, project, subsets
+from .line import LineModel
 
 
 @dataclass
@@ -193,6 +194,34 @@ def _dot(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.einsum("bm,bm->b", a, b)
 
 
+def _line_model(batch: _Batch, over: NDArray[np.intp], lam: NDArray[np.float64],
+                d: NDArray[np.float64]) -> LineModel:
+    """The model of phi' along lam + s d for the swarms ``over`` (:mod:`.line`)."""
+    k, n = over.size, batch.n
+    JT, dd, lo = batch.JT[over], d[over], lam[over]
+    V = (JT @ dd[..., None])[..., 0].reshape(k, n, 3)
+    y0 = batch.u[over] - 0.5 * (JT @ lo[..., None])[..., 0].reshape(k, n, 3)
+    const = -_dot(dd, batch.task[over])
+    if batch.R is not None:
+        R = batch.R[over]
+        const -= _dot(dd, (R @ lo[..., None])[..., 0])
+        lin = _dot(dd, (R @ dd[..., None])[..., 0])
+    elif batch.reg is not None:
+        const -= _dot(dd, batch.reg * lo)
+        lin = _dot(dd, batch.reg * dd)
+    else:
+        lin = np.zeros(k)
+    return LineModel(y0, V, subsets(batch.sets, over), const, lin)
+
+
+def _cases(batch: _Batch, p: _Point, rows: NDArray[np.intp]) -> NDArray[np.int8]:
+    """The projection's case of every unit at the point ``p`` of the swarms ``rows``."""
+    if p.case is not None:
+        return p.case
+    assert p.ny is not None
+    return np.where(p.ny > batch.sets.radius[rows], SPEED, INSIDE).astype(np.int8)
+
+
 def _line_search(batch: _Batch, lam: NDArray[np.float64], d: NDArray[np.float64],
                  g: NDArray[np.float64], scale: NDArray[np.float64]
                  ) -> tuple[NDArray[np.float64], _Point]:
@@ -214,17 +243,26 @@ def _line_search(batch: _Batch, lam: NDArray[np.float64], d: NDArray[np.float64]
     dlo, dhi = slope0[over].copy(), slope1[over].copy()
     live = np.arange(over.size)  # positions in ``over`` still searching
     side = np.zeros(over.size, dtype=np.int8)  # the end moved last: +1 lo, -1 hi
-    for _ in range(30):
+    model: LineModel | None = None  # built for the searches a first secant does not end
+    case = np.zeros((over.size, batch.n), dtype=np.int8)  # of the last point evaluated
+    for trial in range(30):
         with np.errstate(divide="ignore", invalid="ignore"):
             t = np.where(dhi[live] != dlo[live],
                          hi[live] - dhi[live] * (hi[live] - lo[live]) / (dhi[live] - dlo[live]),
                          0.5 * (lo[live] + hi[live]))
+        if trial:
+            # the root of phi' for the cases of the last point, where it is in the bracket
+            if model is None:
+                model = _line_model(batch, over, lam, d)
+            root, has = model.root(live, case[live], lo[live], hi[live])
+            t = np.where(has, root, t)
         bad = ~((lo[live] < t) & (t < hi[live]))
         t = np.where(bad, 0.5 * (lo[live] + hi[live]), t)
         rows = over[live]
         ps = batch.point(lam[rows] + t[:, None] * d[rows], rows)
         s[rows] = t
         p1.put(rows, ps)
+        case[live] = _cases(batch, ps, rows)
         ds = _dot(ps.g, d[rows])
         done = np.abs(ds) <= 1e-3 * np.abs(slope0[rows])
         up = ~done & (ds > 0)
