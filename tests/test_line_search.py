@@ -11,6 +11,7 @@ import pytest
 
 from capswarm_qp.backends.balls import VelocitySets, project
 from capswarm_qp.backends.qp.dual_newton import batch as dnb
+from capswarm_qp.backends.qp.dual_newton import line
 
 
 def problem(seed: int, rate: bool, metric: bool
@@ -40,13 +41,13 @@ def derivative(batch: dnb._Batch, lam: np.ndarray, d: np.ndarray, s: float
     with np.errstate(all="ignore"):
         p = batch.point(lam + s * d)
     rows = np.arange(lam.shape[0])
-    return np.einsum("bm,bm->b", p.g, d), dnb._cases(batch, p, rows)
+    return np.einsum("bm,bm->b", p.g, d), line._cases(batch, p, rows)
 
 
 def model_value(model: object, case: np.ndarray, s: float) -> np.ndarray:
-    stack = model.stack  # type: ignore[attr-defined]
-    sel = np.take_along_axis(stack, case[None, None].astype(np.intp), axis=1)[:, 0]
-    A, B, C, kappa, vo, L = sel
+    table = model.table  # type: ignore[attr-defined]
+    rows = np.arange(case.shape[0])[:, None]
+    A, B, C, kappa, vo, L = table[:, case, rows, np.arange(case.shape[1])]
     Q = C - s * A + s * s * B / 4
     out: np.ndarray = (model.const - s * model.lin  # type: ignore[attr-defined]
                        + (vo - s * L + kappa * (A - s * B / 2) / np.sqrt(Q)).sum(axis=1))
@@ -59,7 +60,7 @@ def test_model_equals_the_projected_derivative(rate: bool, metric: bool) -> None
     cases_seen: set[int] = set()
     for seed in range(4):
         batch, lam, d, rows = problem(seed, rate, metric)
-        model = dnb._line_model(batch, rows, lam, d)
+        model = line._line_model(batch, rows, lam, d)
         for s in np.linspace(0.0, 1.5, 13):
             f, case = derivative(batch, lam, d, float(s))
             cases_seen |= set(np.unique(case).tolist())
@@ -74,7 +75,7 @@ def test_model_root_is_a_root_where_the_cases_hold() -> None:
     checked = 0
     for seed in range(6):
         batch, lam, d, rows = problem(seed, True, True)
-        model = dnb._line_model(batch, rows, lam, d)
+        model = line._line_model(batch, rows, lam, d)
         f0, _ = derivative(batch, lam, d, 0.0)
         f1, case1 = derivative(batch, lam, d, 1.0)
         pos = np.flatnonzero((f0 > 0) & (f1 < 0))
@@ -84,7 +85,7 @@ def test_model_root_is_a_root_where_the_cases_hold() -> None:
                 continue
             with np.errstate(all="ignore"):
                 p = batch.point(lam[b:b + 1] + root[i] * d[b:b + 1], np.array([b]))
-            if not np.array_equal(dnb._cases(batch, p, np.array([b]))[0], case1[b]):
+            if not np.array_equal(line._cases(batch, p, np.array([b]))[0], case1[b]):
                 continue  # a unit changed case between the root and s = 1
             fr = float(np.dot(p.g[0], d[b]))
             assert abs(fr) <= 1e-6 * (abs(f0[b]) + abs(f1[b]))
@@ -93,19 +94,20 @@ def test_model_root_is_a_root_where_the_cases_hold() -> None:
 
 
 def test_search_ends_on_the_derivative_test() -> None:
-    """Where the full step overshoots, the accepted step has |phi'(s)| <= 1e-3 phi'(0)
+    """Where the full step overshoots, the accepted step has |phi'(s)| <= tol phi'(0)
     (or the gradient is converged there) and lies in (0, 1)."""
     searched = 0
     for seed in range(6):
         batch, lam, d, rows = problem(seed, True, True)
         with np.errstate(all="ignore"):
             point = batch.point(lam)
-            s, p = dnb._line_search(batch, lam, d, point.g, np.full(rows.size, 1e-12))
+            s, p = line.line_search(batch, lam, d, point.g, np.full(rows.size, 1e-12))
         slope0 = np.einsum("bm,bm->b", point.g, d)
         slope = np.einsum("bm,bm->b", p.g, d)
         inner = s < 1.0
         searched += int(inner.sum())
-        assert np.all((s[inner] > 0) & (np.abs(slope[inner]) <= 1e-3 * np.abs(slope0[inner])))
+        tol = line.SEARCH_TOLERANCE * np.abs(slope0[inner])
+        assert np.all((s[inner] > 0) & (np.abs(slope[inner]) <= tol))
         # the returned points are the points at lam + s d
         y = batch.u - 0.5 * (batch.JT @ (lam + s[:, None] * d)[..., None])[..., 0].reshape(
             rows.size, -1, 3)

@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ...balls import CIRCLE, INSIDE, SPEED, VelocitySets, flat_sets, project, subsets
-from .line import LineModel
+from ...balls import CIRCLE, INSIDE, VelocitySets, flat_sets, project, subsets
+from .line import line_search
 
 
 @dataclass
@@ -190,94 +190,6 @@ def _newton_direction(H: NDArray[np.float64], g: NDArray[np.float64]
     return d
 
 
-def _dot(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-    return np.einsum("bm,bm->b", a, b)
-
-
-def _line_model(batch: _Batch, over: NDArray[np.intp], lam: NDArray[np.float64],
-                d: NDArray[np.float64]) -> LineModel:
-    """The model of phi' along lam + s d for the swarms ``over`` (:mod:`.line`)."""
-    k, n = over.size, batch.n
-    JT, dd, lo = batch.JT[over], d[over], lam[over]
-    V = (JT @ dd[..., None])[..., 0].reshape(k, n, 3)
-    y0 = batch.u[over] - 0.5 * (JT @ lo[..., None])[..., 0].reshape(k, n, 3)
-    const = -_dot(dd, batch.task[over])
-    if batch.R is not None:
-        R = batch.R[over]
-        const -= _dot(dd, (R @ lo[..., None])[..., 0])
-        lin = _dot(dd, (R @ dd[..., None])[..., 0])
-    elif batch.reg is not None:
-        const -= _dot(dd, batch.reg * lo)
-        lin = _dot(dd, batch.reg * dd)
-    else:
-        lin = np.zeros(k)
-    return LineModel(y0, V, subsets(batch.sets, over), const, lin)
-
-
-def _cases(batch: _Batch, p: _Point, rows: NDArray[np.intp]) -> NDArray[np.int8]:
-    """The projection's case of every unit at the point ``p`` of the swarms ``rows``."""
-    if p.case is not None:
-        return p.case
-    assert p.ny is not None
-    return np.where(p.ny > batch.sets.radius[rows], SPEED, INSIDE).astype(np.int8)
-
-
-def _line_search(batch: _Batch, lam: NDArray[np.float64], d: NDArray[np.float64],
-                 g: NDArray[np.float64], scale: NDArray[np.float64]
-                 ) -> tuple[NDArray[np.float64], _Point]:
-    """Step sizes s and the points at lam + s d: the full step unless it overshoots the
-    root of phi'(s) = grad(lam + s d) . d (decreasing, phi'(0) > 0) without converging
-    (|grad|_inf > ``scale`` there); then a safeguarded secant search (regula falsi with
-    the Illinois rule: an end kept twice in a row has its slope halved, so that the
-    bracket shrinks from both sides on the piecewise smooth phi') until
-    |phi'(s)| <= 1e-3 phi'(0) (at most 30 evaluations)."""
-    p1 = batch.point(lam + d)
-    s = np.ones(lam.shape[0])
-    slope0 = _dot(g, d)
-    slope1 = _dot(p1.g, d)
-    over = np.flatnonzero((slope1 < -1e-9 * np.abs(slope0))
-                          & (np.abs(p1.g).max(axis=1, initial=0.0) > scale))
-    if over.size == 0:
-        return s, p1
-    lo, hi = np.zeros(over.size), np.ones(over.size)
-    dlo, dhi = slope0[over].copy(), slope1[over].copy()
-    live = np.arange(over.size)  # positions in ``over`` still searching
-    side = np.zeros(over.size, dtype=np.int8)  # the end moved last: +1 lo, -1 hi
-    model: LineModel | None = None  # built for the searches a first secant does not end
-    case = np.zeros((over.size, batch.n), dtype=np.int8)  # of the last point evaluated
-    for trial in range(30):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.where(dhi[live] != dlo[live],
-                         hi[live] - dhi[live] * (hi[live] - lo[live]) / (dhi[live] - dlo[live]),
-                         0.5 * (lo[live] + hi[live]))
-        if trial:
-            # the root of phi' for the cases of the last point, where it is in the bracket
-            if model is None:
-                model = _line_model(batch, over, lam, d)
-            root, has = model.root(live, case[live], lo[live], hi[live])
-            t = np.where(has, root, t)
-        bad = ~((lo[live] < t) & (t < hi[live]))
-        t = np.where(bad, 0.5 * (lo[live] + hi[live]), t)
-        rows = over[live]
-        ps = batch.point(lam[rows] + t[:, None] * d[rows], rows)
-        s[rows] = t
-        p1.put(rows, ps)
-        case[live] = _cases(batch, ps, rows)
-        ds = _dot(ps.g, d[rows])
-        done = np.abs(ds) <= 1e-3 * np.abs(slope0[rows])
-        up = ~done & (ds > 0)
-        down = ~done & ~(ds > 0)
-        lu, ld = live[up], live[down]
-        dhi[lu[side[lu] == 1]] *= 0.5  # hi kept a second time (Illinois)
-        dlo[ld[side[ld] == -1]] *= 0.5  # lo kept a second time
-        lo[lu], dlo[lu], side[lu] = t[up], ds[up], 1
-        hi[ld], dhi[ld], side[ld] = t[down], ds[down], -1
-        live = live[~done]
-        if live.size == 0:
-            break
-    return s, p1
-
-
 def solve_dual_newton_batch(
     J: NDArray[np.float64],
     task: NDArray[np.float64],
@@ -385,7 +297,7 @@ def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float,
             break
         H = work.hessian(point, ridge)
         d = _newton_direction(H, point.g)
-        s, p1 = _line_search(work, lam_w, d, point.g, scale_w)
+        s, p1 = line_search(work, lam_w, d, point.g, scale_w)
         lam_new = lam_w + s[:, None] * d
         it += 1
         # finite and bounded (a NaN fails both comparisons: max propagates it)
