@@ -47,10 +47,10 @@ def derivative(batch: dnb._Batch, lam: np.ndarray, d: np.ndarray, s: float
 def model_value(model: object, case: np.ndarray, s: float) -> np.ndarray:
     table = model.table  # type: ignore[attr-defined]
     rows = np.arange(case.shape[0])[:, None]
-    A, B, C, kappa, vo, L = table[:, case, rows, np.arange(case.shape[1])]
-    Q = C - s * A + s * s * B / 4
+    S, Q, B, kappa, vo, L = table[:, case, rows, np.arange(case.shape[1])]
+    term = kappa * (B / 2) * (s - S) / np.sqrt(Q + B / 4 * (s - S) ** 2)
     out: np.ndarray = (model.const - s * model.lin  # type: ignore[attr-defined]
-                       + (vo - s * L + kappa * (A - s * B / 2) / np.sqrt(Q)).sum(axis=1))
+                       + (vo - s * L - term).sum(axis=1))
     return out
 
 
@@ -95,7 +95,7 @@ def test_model_root_is_a_root_where_the_cases_hold() -> None:
 
 def test_search_ends_on_the_derivative_test() -> None:
     """Where the full step overshoots, the accepted step has |phi'(s)| <= tol phi'(0)
-    (or the gradient is converged there) and lies in (0, 1)."""
+    and lies in (0, 1)."""
     searched = 0
     for seed in range(6):
         batch, lam, d, rows = problem(seed, True, True)
@@ -116,3 +116,52 @@ def test_search_ends_on_the_derivative_test() -> None:
                                                       batch.sets.rate.reshape(-1)))
         np.testing.assert_allclose(p.x.reshape(-1, 3), proj.x, rtol=0, atol=1e-12)
     assert searched >= 10
+
+
+def test_model_finds_a_near_step_root_the_secant_search_cannot() -> None:
+    """A long search line that passes its unit's rate ball at a distance ``miss`` from
+    the centre makes phi' a near step: the rate sphere term s |V| cos(angle) turns from
+    +s |V| to -s |V| within an s-width ~ miss / |V|. Regula falsi needs many evaluations
+    to land within it; the model's root lands there at the second trial."""
+    B = 12
+    speed = np.logspace(2, 7, B)  # |V| = |J^T d|
+    J = np.zeros((B, 1, 3))
+    J[:, 0, 0] = speed  # one unit, one row, d = 1
+    c = np.zeros((B, 1, 3))
+    c[:, 0, 0] = 0.5  # the rate ball's centre (the previous command)
+    u = c.copy()
+    centre = np.linspace(0.25, 0.45, B)  # the line passes the centre at s = centre
+    u[:, 0, 0] += centre * speed / 2
+    u[:, 0, 1] = 0.15  # outside the rate ball (radius 0.1): the rate-sphere case
+    sets = VelocitySets(np.full((B, 1), 1e9), c, np.full((B, 1), 0.1))
+    lam, d = np.zeros((B, 1)), np.ones((B, 1))
+
+    def evaluations(use_model: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[int, float]:
+        # phi' = |V| (0.1 cos(angle) - 0.05): the root where the angle is 60 degrees
+        task = (J @ c.reshape(B, 3, 1))[..., 0] + 0.05 * speed[:, None]
+        batch = dnb._Batch(J, task, u, sets, None, None)
+        rows = [0]
+        point = batch.point
+
+        def counted(lam_: np.ndarray, which: np.ndarray | None = None) -> dnb._Point:
+            rows[0] += lam_.shape[0]
+            return point(lam_, which)
+
+        monkeypatch.setattr(batch, "point", counted)
+        if not use_model:
+            monkeypatch.setattr(line.LineModel, "root",
+                                lambda self, pos, case, lo, hi: (lo, np.zeros(pos.size, bool)))
+        g = point(lam).g
+        s, p = line.line_search(batch, lam, d, g, np.full(B, 1e-12), 0.1)
+        monkeypatch.undo()
+        slope = np.einsum("bm,bm->b", p.g, d)
+        assert np.all(s < 1.0)  # every line searched
+        return rows[0], float(np.max(np.abs(slope) / np.einsum("bm,bm->b", g, d)))
+
+    with pytest.MonkeyPatch.context() as mp:
+        with_model, worst = evaluations(True, mp)
+    assert worst <= 0.1
+    with pytest.MonkeyPatch.context() as mp:
+        plain, _ = evaluations(False, mp)
+    assert with_model <= 3 * B  # s = 1, the secant, the model's root
+    assert plain >= 8 * B

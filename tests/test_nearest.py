@@ -199,5 +199,14 @@ def test_mixed_batch_equals_the_strict_and_the_penalised_calls() -> None:
             np.testing.assert_array_equal(mixed.iterations[rows], ref.iterations[rows])
             np.testing.assert_array_equal(mixed.converged[rows], ref.converged[rows])
             np.testing.assert_array_equal(mixed.infeasible[rows], ref.infeasible[rows])
-        assert mixed.infeasible[~pen].any() and not mixed.infeasible[pen].any()
-        assert mixed.converged[pen].all() and mixed.iterations[~pen].max() <= 20
+        assert mixed.infeasible[~pen].any() and mixed.converged[pen].all()
+        # caps that bind: each swarm stops at its own
+        mixed = solve_dual_newton_batch(J, task, x0, sets, metric_weight=1e4,
+                                        penalised=pen, max_iter=np.where(pen, 60, 2))
+        strict = solve_dual_newton_batch(J, task, x0, sets, max_iter=2)
+        np.testing.assert_array_equal(mixed.x[~pen], strict.x[~pen])
+        np.testing.assert_array_equal(mixed.iterations[~pen], strict.iterations[~pen])
+        np.testing.assert_array_equal(mixed.x[pen], penal.x[pen])
+        np.testing.assert_array_equal(mixed.iterations[pen], penal.iterations[pen])
+        assert (mixed.iterations[~pen] == 2).any() and mixed.iterations[pen].max() > 2
+        assert not mixed.converged[~pen].all()

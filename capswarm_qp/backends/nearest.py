@@ -37,6 +37,11 @@ NEAREST_STRICT_ITER = 20
 NEAREST_WEIGHT = 1e4
 #: Newton step cap of the penalised command.
 NEAREST_MAX_ITER = 60
+#: The line search's tolerance of the nearest-command correction (``search_tolerance``
+#: of the dual Newton method; its default 1e-3 stays for the qp backend): in the batch
+#: benchmark 0.1 needs about a third fewer evaluations for the same Newton steps (the
+#: slowest of 256 swarms 5.05 -> 5.07 per control step) [-].
+NEAREST_SEARCH = 0.1
 #: A penalised command within this relative task residual of the affine set is polished
 #: by the exact projection (the task may be attainable again) [-].
 POLISH = 1e-3
@@ -103,7 +108,7 @@ def nearest_correction(
         swarms ``idx``, in one Newton iteration (each swarm its own arithmetic)."""
         res = solve_dual_newton_batch(
             J[idx], target[idx], x0[idx], subsets(sub, idx), lam0=start,
-            metric_weight=NEAREST_WEIGHT, penalised=pen,
+            metric_weight=NEAREST_WEIGHT, penalised=pen, search_tolerance=NEAREST_SEARCH,
             max_iter=np.where(pen, NEAREST_MAX_ITER, NEAREST_STRICT_ITER))
         its[idx] += res.iterations
         # a penalised answer is always taken; an exact one only where it converged

@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ...balls import CIRCLE, INSIDE, VelocitySets, flat_sets, project, subsets
-from .line import line_search
+from .line import SEARCH_TOLERANCE, line_search
 
 
 @dataclass
@@ -44,7 +44,8 @@ class BatchDualNewton:
         lam: Final multipliers ``(B, m)``.
         iterations: Newton steps taken ``(B,)``.
         converged: |grad|_inf <= tol max(1, |task|_inf) ``(B,)``.
-        infeasible: The test for an unattainable task fired (strict only) ``(B,)``.
+        infeasible: The test for an unattainable task fired (strict swarms, and rows
+            beside ``weighted_rows``) ``(B,)``.
         residual: |J x - task| [1/s] ``(B,)``.
     """
 
@@ -204,6 +205,7 @@ def solve_dual_newton_batch(
     metric_weight: float | None = None,
     deadline: float | None = None,
     penalised: NDArray[np.bool_] | None = None,
+    search_tolerance: float = SEARCH_TOLERANCE,
 ) -> BatchDualNewton:
     """Semismooth Newton on the dual of B strict or weighted steps at once.
 
@@ -226,6 +228,8 @@ def solve_dual_newton_batch(
         penalised: With ``metric_weight``: the swarms ``(B,)`` that get the penalty; the
             others solve the strict dual (R = 0) in the same iteration, each with its own
             arithmetic (None: all penalised).
+        search_tolerance: The line search ends at |phi'(s)| <= this times phi'(0)
+            (:func:`.line.line_search`).
         deadline: ``time.perf_counter()`` value after which no swarm takes a further
             Newton step (their answers are then not converged).
     """
@@ -252,12 +256,14 @@ def solve_dual_newton_batch(
         # rows beside weighted ones (a penalised dual is strongly concave: its
         # multipliers may legitimately grow to w times the gap)
         return _solve(_Batch(J, task, u, sets, reg, R), lam0, tol, cap, ridge,
-                      strict | (weighted_rows is not None), strict, deadline)
+                      strict | (weighted_rows is not None), strict, deadline,
+                      search_tolerance)
 
 
 def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float,
            max_iter: NDArray[np.intp], ridge: float, watch: NDArray[np.bool_],
-           strict: NDArray[np.bool_], deadline: float | None) -> BatchDualNewton:
+           strict: NDArray[np.bool_], deadline: float | None,
+           search_tolerance: float) -> BatchDualNewton:
     """The Newton iteration of :func:`solve_dual_newton_batch` (see there)."""
     J, task, u = work.J, work.task, work.u
     B, m = work.B, work.m
@@ -297,7 +303,7 @@ def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float,
             break
         H = work.hessian(point, ridge)
         d = _newton_direction(H, point.g)
-        s, p1 = line_search(work, lam_w, d, point.g, scale_w)
+        s, p1 = line_search(work, lam_w, d, point.g, scale_w, search_tolerance)
         lam_new = lam_w + s[:, None] * d
         it += 1
         # finite and bounded (a NaN fails both comparisons: max propagates it)

@@ -10,19 +10,22 @@ y_i(s) = y_i(0) - (s/2) V_i with V = J^T d, and while no unit's projection chang
 a sum of closed-form terms, one per unit:
 
     inside:   V . y(0) - s |V|^2 / 2
-    a sphere: V . o + kappa (A - s B / 2) / sqrt(C - s A + s^2 B / 4)
+    a sphere: V . o - kappa (B / 2) (s - S) / sqrt(Q + (B / 4) (s - S)^2)
 
 with w(s) = P (y(s) - o') the vector whose direction the projection keeps (o' = 0 and
 P = I on the speed sphere, o' = c on the rate sphere, P = I - e e^T on the circle),
-A = P V . w(0), B = |P V|^2, C = |w(0)|^2, kappa the sphere's (or the circle's) radius
+B = |P V|^2, S = 2 (P V . w(0)) / B the s where the line passes nearest the centre and
+Q = |w(0) x P V|^2 / B the squared distance there (from the cross product: no
+cancellation however far the line starts), kappa the sphere's (or the circle's) radius
 and o its centre (0, c, h e); plus the task and regularisation terms
 -d . task - d . R lam - s d . R d. Each sphere term falls from +kappa |PV| to
--kappa |PV| around the point where the line passes nearest its centre: a sharp step
-when it passes close, which is where the secant search needed up to 30 evaluations. The
-model's root is found on a grid (two levels of 32 cells and a secant in the last cell,
-a fixed number of array operations whatever its sharpness) and is then evaluated
-exactly; it is the root of phi' itself when the cases along the way are those of the
-point the model was built from.
+-kappa |PV| within an s-width 2 sqrt(Q / B) around S: a near step when the line is long
+(|V| large: the penalised programs' multipliers) or passes close, which is where the
+secant search needed up to 30 evaluations. The model's root is found on a grid of 32
+cells per level, refined until the cell is within four widths of the sharpest term
+(two to eight levels), then a secant and two Newton steps in the last cell, and is then
+evaluated exactly; it is the root of phi' itself when the cases along the way are those
+of the point the model was built from.
 """
 
 from __future__ import annotations
@@ -37,13 +40,19 @@ from ...balls import CIRCLE, INSIDE, RATE, SPEED, VelocitySets, _circles, flat_s
 if TYPE_CHECKING:  # the Newton iteration's types (batch.py imports this module)
     from .batch import _Batch, _Point
 
-#: Grid cells per level, levels and final Newton steps of the model's root search.
-CELLS, LEVELS, NEWTON = 32, 2, 2
+#: Grid cells per level, the least and most levels, and the final Newton steps of the
+#: model's root search.
+CELLS, LEVELS, MAX_LEVELS, NEWTON = 32, 2, 8, 2
+
+
+def _dot3(p: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.float64]:
+    out: NDArray[np.float64] = np.einsum("kna,kna->kn", p, q)
+    return out
 
 
 class LineModel:
     """phi'(s) of the swarms of a line search for any pattern of cases: per unit and
-    case the constants of the module docstring, in a table ``(6, 4, k, n)`` (A, B, C,
+    case the constants of the module docstring, in a table ``(6, 4, k, n)`` (S, Q, B,
     kappa, V . o, the linear slope; by case)."""
 
     def __init__(self, y0: NDArray[np.float64], V: NDArray[np.float64],
@@ -56,29 +65,36 @@ class LineModel:
         self.const, self.lin = const, lin
         self._units = np.arange(n)
         T = np.zeros((6, 4, k, n))
-        A, B, C, kappa, vo, L = T
-        C[INSIDE] = 1.0  # (unused: kappa = 0 there)
-
-        def dot(p: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.float64]:
-            out: NDArray[np.float64] = np.einsum("kna,kna->kn", p, q)
-            return out
-
-        vv, vy, yy = dot(V, V), dot(V, y0), dot(y0, y0)
-        vo[INSIDE], L[INSIDE] = vy, 0.5 * vv
-        A[SPEED], B[SPEED], C[SPEED], kappa[SPEED] = vy, vv, yy, sets.radius
+        T[1] = 1.0  # Q (unused where kappa = 0)
+        vv = _dot3(V, V)
+        T[4, INSIDE], T[5, INSIDE] = _dot3(V, y0), 0.5 * vv
+        self._sphere(T, SPEED, y0, V, vv, sets.radius)
         if sets.center is not None and sets.rate is not None:
             c = sets.center
-            vc, yc, cc = dot(V, c), dot(y0, c), dot(c, c)
-            # w(0) = y0 - c: A = V . w, C = |w|^2
-            A[RATE], B[RATE], C[RATE] = vy - vc, vv, yy - 2.0 * yc + cc
-            kappa[RATE], vo[RATE] = sets.rate, vc
-            _, _, e, h, rho = _circles(flat_sets(sets))
+            self._sphere(T, RATE, y0 - c, V, vv, sets.rate)
+            T[4, RATE] = _dot3(V, c)
+            _, meet, e, h, rho = _circles(flat_sets(sets))
             e = e.reshape(k, n, 3)
-            ve, ye = dot(V, e), dot(y0, e)
-            # P = I - e e^T: P V . P y0, |P V|^2, |P y0|^2
-            A[CIRCLE], B[CIRCLE], C[CIRCLE] = vy - ve * ye, vv - ve * ve, yy - ye * ye
-            kappa[CIRCLE], vo[CIRCLE] = rho.reshape(k, n), h.reshape(k, n) * ve
+            pv = V - _dot3(V, e)[..., None] * e
+            wc = y0 - _dot3(y0, e)[..., None] * e
+            self._sphere(T, CIRCLE, wc, pv, _dot3(pv, pv), rho.reshape(k, n))
+            # (the circle exists only where the balls meet with |c| > 0: elsewhere h may
+            # be infinite and the case never occurs)
+            h = np.where(meet & np.isfinite(h), h, 0.0).reshape(k, n)
+            T[4, CIRCLE] = h * _dot3(V, e)
         self.table = T
+
+    @staticmethod
+    def _sphere(T: NDArray[np.float64], case: int, w0: NDArray[np.float64],
+                pv: NDArray[np.float64], B: NDArray[np.float64],
+                kappa: NDArray[np.float64]) -> None:
+        """The sphere term of ``case``: w(s) = w0 - (s/2) pv, radius kappa."""
+        flat = B > 0.0
+        safe = np.where(flat, B, 1.0)
+        cross = np.cross(w0, pv)
+        T[0, case] = np.where(flat, 2.0 * _dot3(pv, w0) / safe, 0.0)
+        T[1, case] = np.where(flat, _dot3(cross, cross) / safe, 1.0)
+        T[2, case], T[3, case] = B, kappa
 
     def root(self, pos: NDArray[np.intp], case: NDArray[np.int8],
              lo: NDArray[np.float64], hi: NDArray[np.float64]
@@ -87,44 +103,55 @@ class LineModel:
         ``case`` ``(p, n)``, and where it has one (the model falls through zero in the
         bracket)."""
         p = pos.size
-        sel = self.table[:, case, pos[:, None], self._units]  # (6, p, n)
-        A, B, C, kappa, vo, L = sel
+        S, Q, B, kappa, vo, L = self.table[:, case, pos[:, None], self._units]  # (6, p, n)
         base = self.const[pos] + np.einsum("pn->p", vo)
         slope = self.lin[pos] + np.einsum("pn->p", L)
-        hB, qB = 0.5 * B, 0.25 * B
+        qB, amp = 0.25 * B, 0.5 * kappa * B
+        # the sharpest sphere term's width 2 sqrt(Q / B): the grid is refined to it
+        with np.errstate(divide="ignore"):
+            width = np.where(kappa * B > 0.0, 2.0 * np.sqrt(Q / np.where(B > 0, B, 1.0)),
+                             np.inf).min(axis=1, initial=np.inf)
         # the grid's arrays unit-major (n, p, cells): short reductions over the units
         # are then sums of contiguous blocks
-        A3, C3, kappa3, hB3, qB3 = (v.T[..., None] for v in (A, C, kappa, hB, qB))
+        S3, Q3, qB3, amp3 = (v.T[..., None] for v in (S, Q, qB, amp))
         frac = np.arange(CELLS + 1) / CELLS
         rows = np.arange(p)
         a, b = lo, hi
         fa = fb = has = np.zeros(p)
-        for level in range(LEVELS):
+        refine = np.ones(p, dtype=bool)  # (each swarm's levels are its own)
+        for level in range(MAX_LEVELS):
             t = a[:, None] + (b - a)[:, None] * frac  # (p, CELLS + 1)
-            Q = C3 - t * (A3 - t * qB3)
-            np.maximum(Q, 1e-300, out=Q)
-            np.sqrt(Q, out=Q)
-            N = A3 - t * hB3
-            N *= kappa3
-            N /= Q
-            F = np.einsum("npg->pg", N)
-            F += base[:, None] - t * slope[:, None]
+            t[:, -1] = b  # (a + (b - a) can miss b by an ulp)
+            x = t - S3
+            D = x * x
+            D *= qB3
+            D += Q3
+            np.sqrt(D, out=D)
+            x *= amp3
+            x /= D
+            F = base[:, None] - t * slope[:, None] - np.einsum("npg->pg", x)
             if level == 0:
                 has = (F[:, 0] > 0.0) & (F[:, -1] < 0.0)
             # the first grid point where the decreasing model is <= 0 (1 .. CELLS)
             j = np.maximum(np.argmax(F <= 0.0, axis=1), 1)
-            a, b = t[rows, j - 1], t[rows, j]
-            fa, fb = F[rows, j - 1], F[rows, j]
+            a = np.where(refine, t[rows, j - 1], a)
+            b = np.where(refine, t[rows, j], b)
+            fa = np.where(refine, F[rows, j - 1], fa)
+            fb = np.where(refine, F[rows, j], fb)
+            if level + 1 >= LEVELS:
+                refine &= has & (b - a > 4.0 * width)
+                if not refine.any():
+                    break
         with np.errstate(divide="ignore", invalid="ignore"):
             s = np.where(fa != fb, a - fa * (b - a) / (fb - fa), 0.5 * (a + b))
-            # Newton steps on the model in its last cell (its derivative in closed form:
-            # each sphere term falls by kappa (B C - A^2) / (2 Q^(3/2)))
-            fall = 0.5 * kappa * np.maximum(B * C - A * A, 0.0)
+            s = np.where((a <= s) & (s <= b), s, 0.5 * (a + b))
+            # Newton steps on the model in its last cell (a sphere term's derivative is
+            # -kappa (B / 2) Q / (Q + (B / 4) (s - S)^2)^(3/2))
             for _ in range(NEWTON):
-                ss = s[:, None]
-                rq = 1.0 / np.sqrt(np.maximum(C - ss * (A - ss * qB), 1e-300))
-                F1 = base - s * slope + np.einsum("pn,pn->p", kappa * (A - ss * hB), rq)
-                dF = -slope - np.einsum("pn,pn->p", fall, rq * rq * rq)
+                x2 = s[:, None] - S
+                rq = 1.0 / np.sqrt(Q + qB * x2 * x2)
+                F1 = base - s * slope - np.einsum("pn,pn->p", amp * x2, rq)
+                dF = -slope - np.einsum("pn,pn->p", amp * Q, rq * rq * rq)
                 step = s - F1 / dF
                 s = np.where((a <= step) & (step <= b), step, s)
         return s, np.asarray(has, dtype=bool)
@@ -134,11 +161,10 @@ def dot(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.einsum("bm,bm->b", a, b)
 
 
-#: The line search ends where |phi'(s)| <= SEARCH_TOLERANCE phi'(0) (a strong Wolfe
-#: curvature condition; 1e-3 before: 0.1 needs ~35 % fewer evaluations in the batch
-#: benchmark for the same Newton steps, 5.05 -> 5.07 per control step for the slowest
-#: swarm of 256) [-].
-SEARCH_TOLERANCE = 0.1
+#: The line search ends where |phi'(s)| <= ``tolerance`` phi'(0) (a strong Wolfe
+#: curvature condition without a sufficient-increase test: the dual never fell in
+#: 11,383 searches, checked in review); the default, for the qp backend's solver [-].
+SEARCH_TOLERANCE = 1e-3
 
 
 def _line_model(batch: _Batch, over: NDArray[np.intp], lam: NDArray[np.float64],
@@ -170,12 +196,12 @@ def _cases(batch: _Batch, p: _Point, rows: NDArray[np.intp]) -> NDArray[np.int8]
 
 
 def line_search(batch: _Batch, lam: NDArray[np.float64], d: NDArray[np.float64],
-                 g: NDArray[np.float64], scale: NDArray[np.float64]
-                 ) -> tuple[NDArray[np.float64], _Point]:
+                g: NDArray[np.float64], scale: NDArray[np.float64],
+                tolerance: float = SEARCH_TOLERANCE) -> tuple[NDArray[np.float64], _Point]:
     """Step sizes s and the points at lam + s d: the full step unless it overshoots the
     root of phi'(s) = grad(lam + s d) . d (decreasing, phi'(0) > 0) without converging
     (|grad|_inf > ``scale`` there); then a safeguarded search for that root until
-    |phi'(s)| <= SEARCH_TOLERANCE phi'(0) (at most 30 evaluations). The first trial is
+    |phi'(s)| <= ``tolerance`` phi'(0) (at most 30 evaluations). The first trial is
     the secant between the ends (regula falsi; the Illinois rule halves the slope of an
     end kept twice in a row, so that the bracket shrinks from both sides), the later
     ones the root of the closed-form model of phi' for the cases of the last point
@@ -194,6 +220,7 @@ def line_search(batch: _Batch, lam: NDArray[np.float64], d: NDArray[np.float64],
     live = np.arange(over.size)  # positions in ``over`` still searching
     side = np.zeros(over.size, dtype=np.int8)  # the end moved last: +1 lo, -1 hi
     model: LineModel | None = None  # built for the searches a first secant does not end
+    slot = np.zeros(over.size, dtype=np.intp)  # position in the model of ``over``'s rows
     case = np.zeros((over.size, batch.n), dtype=np.int8)  # of the last point evaluated
     for trial in range(30):
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -203,8 +230,9 @@ def line_search(batch: _Batch, lam: NDArray[np.float64], d: NDArray[np.float64],
         if trial:
             # the root of phi' for the cases of the last point, where it is in the bracket
             if model is None:
-                model = _line_model(batch, over, lam, d)
-            root, has = model.root(live, case[live], lo[live], hi[live])
+                model = _line_model(batch, over[live], lam, d)
+                slot[live] = np.arange(live.size)
+            root, has = model.root(slot[live], case[live], lo[live], hi[live])
             t = np.where(has, root, t)
         bad = ~((lo[live] < t) & (t < hi[live]))
         t = np.where(bad, 0.5 * (lo[live] + hi[live]), t)
@@ -214,7 +242,7 @@ def line_search(batch: _Batch, lam: NDArray[np.float64], d: NDArray[np.float64],
         p1.put(rows, ps)
         case[live] = _cases(batch, ps, rows)
         ds = dot(ps.g, d[rows])
-        done = np.abs(ds) <= SEARCH_TOLERANCE * np.abs(slope0[rows])
+        done = np.abs(ds) <= tolerance * np.abs(slope0[rows])
         up = ~done & (ds > 0)
         down = ~done & ~(ds > 0)
         lu, ld = live[up], live[down]
