@@ -76,7 +76,8 @@ class _Point:
     ny: NDArray[np.float64] | None = None
 
     def take(self, index: NDArray[np.intp]) -> _Point:
-        values: Any = (None if v is None else v[index] for v in self._values())
+        # (take along the first axis: the fancy index's values at a third of its cost)
+        values: Any = (None if v is None else v.take(index, 0) for v in self._values())
         return _Point(*values)
 
     def put(self, index: NDArray[np.intp], other: _Point) -> None:
@@ -105,9 +106,9 @@ class _Batch:
 
     def take(self, index: NDArray[np.intp]) -> _Batch:
         """The swarms ``index`` (compact copies)."""
-        return _Batch(self.J[index], self.task[index], self.u[index],
-                      subsets(self.sets, index), self.reg,
-                      None if self.R is None else self.R[index])
+        return _Batch(self.J.take(index, 0), self.task.take(index, 0),
+                      self.u.take(index, 0), subsets(self.sets, index), self.reg,
+                      None if self.R is None else self.R.take(index, 0))
 
     def point(self, lam: NDArray[np.float64], rows: NDArray[np.intp] | None = None
               ) -> _Point:
@@ -291,9 +292,9 @@ def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float,
         lam[gone], x[gone], g[gone] = lam_w[done], point.x[done], point.g[done]
         iterations[gone] = it
         keep = np.flatnonzero(go)
-        ids, work, point = ids[keep], work.take(keep), point.take(keep)
-        lam_w, scale_w = lam_w[keep], scale_w[keep]
-        hist_l, hist_g = hist_l[keep], hist_g[keep]
+        ids, work, point = ids.take(keep), work.take(keep), point.take(keep)
+        lam_w, scale_w = lam_w.take(keep, 0), scale_w.take(keep)
+        hist_l, hist_g = hist_l.take(keep, 0), hist_g.take(keep, 0)
 
     while True:
         go = (np.abs(point.g).max(axis=1, initial=0.0) > scale_w) & (max_iter[ids] > it)
