@@ -223,19 +223,18 @@ def line_search(batch: _Batch, lam: NDArray[np.float64], d: NDArray[np.float64],
     slot = np.zeros(over.size, dtype=np.intp)  # position in the model of ``over``'s rows
     case = np.zeros((over.size, batch.n), dtype=np.int8)  # of the last point evaluated
     for trial in range(30):
+        l, h, fl, fh = lo[live], hi[live], dlo[live], dhi[live]
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.where(dhi[live] != dlo[live],
-                         hi[live] - dhi[live] * (hi[live] - lo[live]) / (dhi[live] - dlo[live]),
-                         0.5 * (lo[live] + hi[live]))
-        if trial:
-            # the root of phi' for the cases of the last point, where it is in the bracket
-            if model is None:
-                model = _line_model(batch, over[live], lam, d)
-                slot[live] = np.arange(live.size)
-            root, has = model.root(slot[live], case[live], lo[live], hi[live])
-            t = np.where(has, root, t)
-        bad = ~((lo[live] < t) & (t < hi[live]))
-        t = np.where(bad, 0.5 * (lo[live] + hi[live]), t)
+            t = np.where(fh != fl, h - fh * (h - l) / (fh - fl), 0.5 * (l + h))
+            if trial:
+                # the root of phi' for the cases of the last point, where it is in the
+                # bracket
+                if model is None:
+                    model = _line_model(batch, over[live], lam, d)
+                    slot[live] = np.arange(live.size)
+                root, has = model.root(slot[live], case[live], l, h)
+                t = np.where(has, root, t)
+        t = np.where((l < t) & (t < h), t, 0.5 * (l + h))
         rows = over[live]
         ps = batch.point(lam[rows] + t[:, None] * d[rows], rows)
         s[rows] = t
