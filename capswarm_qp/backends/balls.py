@@ -78,31 +78,67 @@ class Projection:
     b: NDArray[np.float64]
 
 
+try:  # np.einsum without its argument handling (the same kernel: the same bits)
+    from numpy._core.multiarray import c_einsum as _einsum
+except ImportError:  # pragma: no cover - other numpy layouts
+    _einsum = np.einsum
+
+
 def _norm(v: NDArray[np.float64]) -> NDArray[np.float64]:
-    return np.sqrt(np.einsum("na,na->n", v, v))
+    out: NDArray[np.float64] = np.sqrt(_einsum("na,na->n", v, v))
+    return out
 
 
-Circles = tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64],
-                NDArray[np.float64], NDArray[np.float64]]
+@dataclass(frozen=True)
+class _Circles:
+    """The static geometry of rate-limited sets, per unit (leading shape of the sets).
+
+    Attributes:
+        reach: s where the two balls meet, +inf where they do not (a unit outside its
+            rate ball by more than +inf is never projected onto it) ``(...)`` [m/s].
+        pack: One row per unit, gathered at once for the units outside their rate ball:
+            columns c (0:3), e = c / |c| (3:6), s (6), r (1 + 1e-12) (7), the circle's
+            offset h along e (8) and radius rho (9) ``(..., 10)``.
+    """
+
+    reach: NDArray[np.float64]
+    pack: NDArray[np.float64]
+
+    def take(self, index: NDArray[np.intp]) -> _Circles:
+        return _Circles(self.reach[index], self.pack[index])
+
+    def flat(self) -> _Circles:
+        return _Circles(self.reach.reshape(-1), self.pack.reshape(-1, _PACK))
 
 
-def _circles(sets: VelocitySets) -> Circles:
-    """Per unit: |c|, whether the two balls meet, and the circle where their spheres meet
+_PACK = 10
+
+
+def _circles(sets: VelocitySets) -> _Circles:
+    """Per unit: whether the two balls meet, and the circle where their spheres meet
     (axis e = c / |c|, offset h along it, radius rho); computed once per set object (a
-    Newton solve projects onto the same sets dozens of times)."""
-    cached: Circles | None = sets.__dict__.get("_circles")
+    Newton solve projects onto the same sets dozens of times) and handed on by
+    :func:`subsets` and :func:`flat_sets`. Evaluated on the flat list of units whatever
+    the leading shape (the same arithmetic per unit)."""
+    cached: _Circles | None = sets.__dict__.get("_circles")
     if cached is not None:
         return cached
     assert sets.center is not None and sets.rate is not None
-    r, c, s = sets.radius, sets.center, sets.rate
+    shape = sets.radius.shape
+    r, c, s = sets.radius.reshape(-1), sets.center.reshape(-1, 3), sets.rate.reshape(-1)
     nc = _norm(c)
-    meet = nc <= r + s  # the two balls share a point
+    pack = np.empty((r.shape[0], _PACK))
     with np.errstate(over="ignore", invalid="ignore"):  # |c| ~ 0: never on a circle
         ncc = np.maximum(nc, 1e-300)
-        e = c / ncc[:, None]
-        h = (r * r - s * s + nc * nc) / (2.0 * ncc)
-        rho: NDArray[np.float64] = np.sqrt(np.maximum(r * r - h * h, 0.0))
-    out: Circles = (nc, meet, e, h, rho)
+        pack[:, 0:3] = c
+        np.divide(c, ncc[:, None], out=pack[:, 3:6])
+        pack[:, 6] = s
+        np.multiply(r, 1.0 + 1e-12, out=pack[:, 7])
+        h = pack[:, 8]
+        np.divide(r * r - s * s + nc * nc, 2.0 * ncc, out=h)
+        np.sqrt(np.maximum(r * r - h * h, 0.0), out=pack[:, 9])
+    reach = np.where(nc <= r + s, s, np.inf)  # the two balls share a point
+    out = _Circles(reach.reshape(shape), pack.reshape(*shape, _PACK))
     object.__setattr__(sets, "_circles", out)  # a cache, not a field: frozen stays true
     return out
 
@@ -111,60 +147,63 @@ def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False
             ) -> Projection:
     """Project velocities ``y`` ``(n, 3)`` [m/s] onto the sets (closed form).
 
-    Every case is evaluated for every unit and the right one selected (no index sets):
-    a few dozen array operations whatever the number of units, the hot kernel of the
-    speed corrections and of the dual Newton method."""
+    The speed-ball projection is evaluated for every unit; the rate-ball and circle cases
+    only for the units outside their rate ball (gathered with one index), so that a call
+    costs a few dozen array operations whatever the number of units: the hot kernel of
+    the speed corrections and of the dual Newton method."""
     r = sets.radius
     ny = _norm(y)
     k = r / np.maximum(ny, r)  # 1 inside the speed ball
     x = y * k[:, None]
     speed = ny > r
-    case = np.where(speed, SPEED, INSIDE).astype(np.int8)
-    n = y.shape[0]
+    case = speed.astype(np.int8)  # SPEED where outside the speed ball, else INSIDE
     if jacobian:
+        n = y.shape[0]
         a = np.divide(y, ny[:, None], out=np.zeros((n, 3)), where=speed[:, None])
         b = np.zeros((n, 3))
     else:
         a = b = np.empty((0, 3))
-    if not sets.rate_limited:
+    if sets.center is None or sets.rate is None:
         return Projection(x, case, k, a, b)
-    assert sets.center is not None and sets.rate is not None
-    c, s = sets.center, sets.rate
-    nc, meet, e, h, rho = _circles(sets)
-    outside = (_norm(x - c) > s) & meet
-    if not outside.any():
+    circles = _circles(sets)
+    idx = (_norm(x - sets.center) > circles.reach).nonzero()[0]
+    if idx.size == 0:
+        return Projection(x, case, k, a, b)
+    # the projection onto the rate ball, where the speed-ball projection leaves it (no
+    # division by zero: a unit outside with w = 0 lies outside the speed ball, s > 0)
+    P = circles.pack.take(idx, 0)
+    c, s = P[:, 0:3], P[:, 6]
+    yo = y.take(idx, 0)
+    w = yo - c
+    nw = _norm(w)
+    kw = s / np.maximum(nw, s)
+    p2 = c + w * kw[:, None]
+    # on the rate sphere inside the speed ball, y itself outside the rate ball
+    rate = (_norm(p2) <= P[:, 7]) > (nw <= s)
+    if np.count_nonzero(rate) == idx.size:
+        x[idx], case[idx], k[idx] = p2, RATE, kw
+        if jacobian:
+            a[idx] = w / nw[:, None]
         return Projection(x, case, k, a, b)
     with np.errstate(divide="ignore", invalid="ignore"):
-        # the projection onto the rate ball, where the speed-ball projection leaves it
-        w = y - c
-        nw = _norm(w)
-        kw = s / np.maximum(nw, s)
-        p2 = c + w * kw[:, None]
-        in_speed = _norm(p2) <= r * (1.0 + 1e-12)
-        inside_rate = nw <= s  # y itself inside the rate ball (then outside the speed ball)
-        rate_case = outside & in_speed & ~inside_rate
-        circ = outside & ~rate_case
-        x = np.where(rate_case[:, None], p2, x)
-        case[rate_case] = RATE
-        k = np.where(rate_case, kw, k)
+        # the circle where both spheres meet
+        e = P[:, 3:6]
+        perp = yo - _einsum("na,na->n", yo, e)[:, None] * e
+        npp = _norm(perp)
+        t = perp / np.maximum(npp, 1e-300)[:, None]
+        on_axis = (npp <= 1e-15) > rate
+        if on_axis.any():  # y on the axis: any direction perpendicular to e
+            ea = e[on_axis]
+            fallback = np.cross(ea, np.where(np.abs(ea[:, :1]) < 0.9, [[1.0, 0.0, 0.0]],
+                                             [[0.0, 1.0, 0.0]]))
+            t[on_axis] = fallback / _norm(fallback)[:, None]
+        rc = rate[:, None]
+        x[idx] = np.where(rc, p2, P[:, 8:9] * e + P[:, 9:10] * t)
+        case[idx] = np.where(rate, RATE, CIRCLE)
+        k[idx] = np.where(rate, kw, P[:, 9] / np.maximum(npp, 1e-300))
         if jacobian:
-            a = np.where(rate_case[:, None], w / nw[:, None], a)
-        if circ.any():  # the circle where both spheres meet
-            perp = y - np.einsum("na,na->n", y, e)[:, None] * e
-            npp = _norm(perp)
-            t = perp / np.maximum(npp, 1e-300)[:, None]
-            on_axis = circ & (npp <= 1e-15)
-            if on_axis.any():  # y on the axis: any direction perpendicular to e
-                ea = e[on_axis]
-                fallback = np.cross(ea, np.where(np.abs(ea[:, :1]) < 0.9, [[1.0, 0.0, 0.0]],
-                                                 [[0.0, 1.0, 0.0]]))
-                t[on_axis] = fallback / _norm(fallback)[:, None]
-            x = np.where(circ[:, None], h[:, None] * e + rho[:, None] * t, x)
-            case[circ] = CIRCLE
-            k = np.where(circ, rho / np.maximum(npp, 1e-300), k)
-            if jacobian:
-                a = np.where(circ[:, None], e, a)
-                b = np.where(circ[:, None], t, b)
+            a[idx] = np.where(rc, w / nw[:, None], e)
+            b[idx] = np.where(rc, 0.0, t)
     return Projection(x, case, k, a, b)
 
 
@@ -180,14 +219,24 @@ def outside(q3: NDArray[np.float64], sets: VelocitySets, tolerance: float
 
 
 def subsets(sets: VelocitySets, index: NDArray[np.intp]) -> VelocitySets:
-    """The sets of the swarms ``index`` of a batch (leading axis)."""
-    return VelocitySets(sets.radius[index],
-                        None if sets.center is None else sets.center[index],
-                        None if sets.rate is None else sets.rate[index])
+    """The sets of the swarms ``index`` of a batch (leading axis), with the circle
+    geometry sliced from the cache of ``sets`` if it holds one."""
+    out = VelocitySets(sets.radius[index],
+                       None if sets.center is None else sets.center[index],
+                       None if sets.rate is None else sets.rate[index])
+    cached: _Circles | None = sets.__dict__.get("_circles")
+    if cached is not None:
+        object.__setattr__(out, "_circles", cached.take(index))
+    return out
 
 
 def flat_sets(sets: VelocitySets) -> VelocitySets:
-    """The sets of a batch ``(B, n)`` as one list of units ``(B n,)`` (views)."""
-    return VelocitySets(sets.radius.reshape(-1),
-                        None if sets.center is None else sets.center.reshape(-1, 3),
-                        None if sets.rate is None else sets.rate.reshape(-1))
+    """The sets of a batch ``(B, n)`` as one list of units ``(B n,)`` (views). With rate
+    limits the circle geometry is computed on ``sets`` (once) and shared as a view, so
+    that :func:`subsets` of ``sets`` hand it on too."""
+    out = VelocitySets(sets.radius.reshape(-1),
+                       None if sets.center is None else sets.center.reshape(-1, 3),
+                       None if sets.rate is None else sets.rate.reshape(-1))
+    if sets.rate_limited:
+        object.__setattr__(out, "_circles", _circles(sets).flat())
+    return out
