@@ -22,6 +22,7 @@ rate ball is dropped for that unit (recorded by the caller).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -89,8 +90,7 @@ def _norm(v: NDArray[np.float64]) -> NDArray[np.float64]:
     return out
 
 
-@dataclass(frozen=True)
-class _Circles:
+class _Circles(NamedTuple):
     """The static geometry of rate-limited sets, per unit (leading shape of the sets).
 
     Attributes:
@@ -105,7 +105,7 @@ class _Circles:
     pack: NDArray[np.float64]
 
     def take(self, index: NDArray[np.intp]) -> _Circles:
-        return _Circles(self.reach[index], self.pack[index])
+        return _Circles(self.reach.take(index, 0), self.pack.take(index, 0))
 
     def flat(self) -> _Circles:
         return _Circles(self.reach.reshape(-1), self.pack.reshape(-1, _PACK))
@@ -219,11 +219,13 @@ def outside(q3: NDArray[np.float64], sets: VelocitySets, tolerance: float
 
 
 def subsets(sets: VelocitySets, index: NDArray[np.intp]) -> VelocitySets:
-    """The sets of the swarms ``index`` of a batch (leading axis), with the circle
-    geometry sliced from the cache of ``sets`` if it holds one."""
-    out = VelocitySets(sets.radius[index],
-                       None if sets.center is None else sets.center[index],
-                       None if sets.rate is None else sets.rate[index])
+    """The sets of the swarms ``index`` (integers) of a batch (leading axis), with the
+    circle geometry sliced from the cache of ``sets`` if it holds one."""
+    if index.dtype == np.bool_:
+        index = index.nonzero()[0]
+    c, s = sets.center, sets.rate
+    out = VelocitySets(sets.radius.take(index, 0), None if c is None else c.take(index, 0),
+                       None if s is None else s.take(index, 0))
     cached: _Circles | None = sets.__dict__.get("_circles")
     if cached is not None:
         object.__setattr__(out, "_circles", cached.take(index))
