@@ -180,30 +180,32 @@ def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False
     p2 = c + w * kw[:, None]
     # on the rate sphere inside the speed ball, y itself outside the rate ball
     rate = (_norm(p2) <= P[:, 7]) > (nw <= s)
+    x[idx], case[idx], k[idx] = p2, RATE, kw  # every outside unit, then the circle ones
     if np.count_nonzero(rate) == idx.size:
-        x[idx], case[idx], k[idx] = p2, RATE, kw
         if jacobian:
             a[idx] = w / nw[:, None]
         return Projection(x, case, k, a, b)
     with np.errstate(divide="ignore", invalid="ignore"):
+        if jacobian:  # (w = 0 on a circle unit with y = c)
+            a[idx] = w / nw[:, None]
         # the circle where both spheres meet
-        e = P[:, 3:6]
-        perp = yo - _einsum("na,na->n", yo, e)[:, None] * e
+        j = (~rate).nonzero()[0]
+        ic, Pc, yc = idx.take(j), P.take(j, 0), yo.take(j, 0)
+        e = Pc[:, 3:6]
+        perp = yc - _einsum("na,na->n", yc, e)[:, None] * e
         npp = _norm(perp)
         t = perp / np.maximum(npp, 1e-300)[:, None]
-        on_axis = (npp <= 1e-15) > rate
-        if on_axis.any():  # y on the axis: any direction perpendicular to e
+        on_axis = npp <= 1e-15
+        if np.count_nonzero(on_axis):  # y on the axis: any direction perpendicular to e
             ea = e[on_axis]
             fallback = np.cross(ea, np.where(np.abs(ea[:, :1]) < 0.9, [[1.0, 0.0, 0.0]],
                                              [[0.0, 1.0, 0.0]]))
             t[on_axis] = fallback / _norm(fallback)[:, None]
-        rc = rate[:, None]
-        x[idx] = np.where(rc, p2, P[:, 8:9] * e + P[:, 9:10] * t)
-        case[idx] = np.where(rate, RATE, CIRCLE)
-        k[idx] = np.where(rate, kw, P[:, 9] / np.maximum(npp, 1e-300))
+        x[ic] = Pc[:, 8:9] * e + Pc[:, 9:10] * t
+        case[ic] = CIRCLE
+        k[ic] = Pc[:, 9] / np.maximum(npp, 1e-300)
         if jacobian:
-            a[idx] = np.where(rc, w / nw[:, None], e)
-            b[idx] = np.where(rc, 0.0, t)
+            a[ic], b[ic] = e, t
     return Projection(x, case, k, a, b)
 
 
