@@ -115,9 +115,12 @@ class _Batch:
             J, JT, u, task, flat = self.J, self.JT, self.u, self.task, self.flat
             R = self.R
         else:
-            J, JT, u, task = self.J[rows], self.JT[rows], self.u[rows], self.task[rows]
+            # (take: the values of the fancy index at a third of its cost; the same layouts
+            # for the C-contiguous arrays the callers pass)
+            J, u, task = self.J.take(rows, 0), self.u.take(rows, 0), self.task.take(rows, 0)
+            JT = np.swapaxes(J, -1, -2)
             flat = flat_sets(subsets(self.sets, rows))
-            R = None if self.R is None else self.R[rows]
+            R = None if self.R is None else self.R.take(rows, 0)
         k, n = J.shape[0], self.n
         # (the caller holds np.errstate(over="ignore", invalid="ignore"))
         y = u - 0.5 * (JT @ lam[..., None])[..., 0].reshape(k, n, 3)
