@@ -91,27 +91,30 @@ def _norm(v: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 class _Circles(NamedTuple):
-    """The static geometry of rate-limited sets, per unit (leading shape of the sets).
+    """The static geometry of rate-limited sets, per unit (leading shape ``...`` of the
+    sets), in C-contiguous arrays that are gathered for the units outside their rate ball.
 
     Attributes:
+        center: c ``(..., 3)`` [m/s] (the sets' own array when C-contiguous).
+        axis: e = c / |c| ``(..., 3)``.
         reach: s where the two balls meet, +inf where they do not (a unit outside its
             rate ball by more than +inf is never projected onto it) ``(...)`` [m/s].
-        pack: One row per unit, gathered at once for the units outside their rate ball:
-            columns c (0:3), e = c / |c| (3:6), s (6), r (1 + 1e-12) (7), the circle's
-            offset h along e (8) and radius rho (9) ``(..., 10)``.
+        scalars: s, r (1 + 1e-12), the circle's offset h along e and its radius rho
+            ``(4, ...)`` [m/s].
     """
 
+    center: NDArray[np.float64]
+    axis: NDArray[np.float64]
     reach: NDArray[np.float64]
-    pack: NDArray[np.float64]
+    scalars: NDArray[np.float64]
 
     def take(self, index: NDArray[np.intp]) -> _Circles:
-        return _Circles(self.reach.take(index, 0), self.pack.take(index, 0))
+        return _Circles(self.center.take(index, 0), self.axis.take(index, 0),
+                        self.reach.take(index, 0), self.scalars.take(index, 1))
 
     def flat(self) -> _Circles:
-        return _Circles(self.reach.reshape(-1), self.pack.reshape(-1, _PACK))
-
-
-_PACK = 10
+        return _Circles(self.center.reshape(-1, 3), self.axis.reshape(-1, 3),
+                        self.reach.reshape(-1), self.scalars.reshape(4, -1))
 
 
 def _circles(sets: VelocitySets) -> _Circles:
@@ -125,20 +128,21 @@ def _circles(sets: VelocitySets) -> _Circles:
         return cached
     assert sets.center is not None and sets.rate is not None
     shape = sets.radius.shape
-    r, c, s = sets.radius.reshape(-1), sets.center.reshape(-1, 3), sets.rate.reshape(-1)
+    r, s = sets.radius.reshape(-1), sets.rate.reshape(-1)
+    c = np.ascontiguousarray(sets.center.reshape(-1, 3))
     nc = _norm(c)
-    pack = np.empty((r.shape[0], _PACK))
+    scalars = np.empty((4, r.shape[0]))
     with np.errstate(over="ignore", invalid="ignore"):  # |c| ~ 0: never on a circle
         ncc = np.maximum(nc, 1e-300)
-        pack[:, 0:3] = c
-        np.divide(c, ncc[:, None], out=pack[:, 3:6])
-        pack[:, 6] = s
-        np.multiply(r, 1.0 + 1e-12, out=pack[:, 7])
-        h = pack[:, 8]
+        e = c / ncc[:, None]
+        scalars[0] = s
+        np.multiply(r, 1.0 + 1e-12, out=scalars[1])
+        h = scalars[2]
         np.divide(r * r - s * s + nc * nc, 2.0 * ncc, out=h)
-        np.sqrt(np.maximum(r * r - h * h, 0.0), out=pack[:, 9])
+        np.sqrt(np.maximum(r * r - h * h, 0.0), out=scalars[3])
     reach = np.where(nc <= r + s, s, np.inf)  # the two balls share a point
-    out = _Circles(reach.reshape(shape), pack.reshape(*shape, _PACK))
+    out = _Circles(c.reshape(*shape, 3), e.reshape(*shape, 3), reach.reshape(shape),
+                   scalars.reshape(4, *shape))
     object.__setattr__(sets, "_circles", out)  # a cache, not a field: frozen stays true
     return out
 
@@ -150,7 +154,10 @@ def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False
     The speed-ball projection is evaluated for every unit; the rate-ball and circle cases
     only for the units outside their rate ball (gathered with one index), so that a call
     costs a few dozen array operations whatever the number of units: the hot kernel of
-    the speed corrections and of the dual Newton method."""
+    the speed corrections and of the dual Newton method. The same bits whatever the
+    memory layout of ``y`` and of the sets (the sums of squares run in the order of C
+    layout)."""
+    y = np.ascontiguousarray(y)
     r = sets.radius
     ny = _norm(y)
     k = r / np.maximum(ny, r)  # 1 inside the speed ball
@@ -166,20 +173,19 @@ def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False
     if sets.center is None or sets.rate is None:
         return Projection(x, case, k, a, b)
     circles = _circles(sets)
-    idx = (_norm(x - sets.center) > circles.reach).nonzero()[0]
+    idx = (_norm(x - circles.center) > circles.reach).nonzero()[0]
     if idx.size == 0:
         return Projection(x, case, k, a, b)
     # the projection onto the rate ball, where the speed-ball projection leaves it (no
     # division by zero: a unit outside with w = 0 lies outside the speed ball, s > 0)
-    P = circles.pack.take(idx, 0)
-    c, s = P[:, 0:3], P[:, 6]
-    yo = y.take(idx, 0)
+    c, (s, r12, h, rho), yo = circles.center.take(idx, 0), circles.scalars.take(idx, 1), \
+        y.take(idx, 0)
     w = yo - c
     nw = _norm(w)
     kw = s / np.maximum(nw, s)
     p2 = c + w * kw[:, None]
     # on the rate sphere inside the speed ball, y itself outside the rate ball
-    rate = (_norm(p2) <= P[:, 7]) > (nw <= s)
+    rate = (_norm(p2) <= r12) > (nw <= s)
     x[idx], case[idx], k[idx] = p2, RATE, kw  # every outside unit, then the circle ones
     if np.count_nonzero(rate) == idx.size:
         if jacobian:
@@ -190,8 +196,8 @@ def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False
             a[idx] = w / nw[:, None]
         # the circle where both spheres meet
         j = (~rate).nonzero()[0]
-        ic, Pc, yc = idx.take(j), P.take(j, 0), yo.take(j, 0)
-        e = Pc[:, 3:6]
+        ic, yc = idx.take(j), yo.take(j, 0)
+        e = circles.axis.take(ic, 0)
         perp = yc - _einsum("na,na->n", yc, e)[:, None] * e
         npp = _norm(perp)
         t = perp / np.maximum(npp, 1e-300)[:, None]
@@ -201,9 +207,10 @@ def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False
             fallback = np.cross(ea, np.where(np.abs(ea[:, :1]) < 0.9, [[1.0, 0.0, 0.0]],
                                              [[0.0, 1.0, 0.0]]))
             t[on_axis] = fallback / _norm(fallback)[:, None]
-        x[ic] = Pc[:, 8:9] * e + Pc[:, 9:10] * t
+        rhoc = rho.take(j)
+        x[ic] = h.take(j)[:, None] * e + rhoc[:, None] * t
         case[ic] = CIRCLE
-        k[ic] = Pc[:, 9] / np.maximum(npp, 1e-300)
+        k[ic] = rhoc / np.maximum(npp, 1e-300)
         if jacobian:
             a[ic], b[ic] = e, t
     return Projection(x, case, k, a, b)
