@@ -10,7 +10,16 @@ import numpy as np
 import pytest
 
 import capswarm_qp as cq
-from capswarm_qp.backends.balls import CIRCLE, INSIDE, RATE, SPEED, VelocitySets, project
+from capswarm_qp.backends.balls import (
+    CIRCLE,
+    INSIDE,
+    RATE,
+    SPEED,
+    VelocitySets,
+    flat_sets,
+    project,
+    subsets,
+)
 from capswarm_qp.backends.pinv import solve_pinv
 from capswarm_qp.settings import ShadowSettings
 from capswarm_qp.sim.smoothness import smoothness
@@ -78,6 +87,40 @@ def test_two_ball_jacobian_equals_finite_differences(rng: np.random.Generator) -
         np.testing.assert_allclose(D, fd, atol=1e-6)
         checked += 1
     assert checked > 350
+
+
+def test_subsets_of_batched_sets_project_like_fresh_sets(rng: np.random.Generator) -> None:
+    """The circle geometry cached on a batch of sets and handed on by subsets/flat_sets
+    (the dual Newton working sets) gives what sets built afresh from the same rows give,
+    bit for bit, and so does any memory layout of y and of the centres."""
+    B, n = 60, 5
+    y, flat = random_sets(rng, B * n)
+    assert flat.center is not None and flat.rate is not None
+    batch = VelocitySets(flat.radius.reshape(B, n), flat.center.reshape(B, n, 3),
+                         flat.rate.reshape(B, n))
+
+    def fresh(rows: np.ndarray) -> tuple[np.ndarray, VelocitySets]:
+        units = (rows[:, None] * n + np.arange(n)).reshape(-1)
+        assert flat.center is not None and flat.rate is not None
+        return y[units], VelocitySets(flat.radius[units].copy(), flat.center[units].copy(),
+                                      flat.rate[units].copy())
+
+    def assert_same(a: object, b: object) -> None:
+        for f in ("x", "case", "k", "a", "b"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+
+    rows = rng.permutation(B)[:40]
+    sub_before = subsets(batch, rows)  # taken before the batch holds its cache
+    assert_same(project(y, flat_sets(batch), jacobian=True), project(y, flat, jacobian=True))
+    sub = subsets(batch, rows)  # taken after: slices of the cache
+    inner = rng.permutation(40)[:25]
+    for sets, which in ((sub_before, rows), (sub, rows), (subsets(sub, inner), rows[inner])):
+        yy, ref = fresh(which)
+        assert_same(project(yy, flat_sets(sets), jacobian=True), project(yy, ref, jacobian=True))
+        assert set(np.unique(project(yy, ref).case)) == {INSIDE, SPEED, RATE, CIRCLE}
+    yf = np.asfortranarray(y)
+    cf = VelocitySets(flat.radius, np.asfortranarray(flat.center), flat.rate)
+    assert_same(project(yf, cf, jacobian=True), project(y, flat, jacobian=True))
 
 
 def test_dual_newton_with_rate_balls_equals_clarabel(binding_family: Family,
