@@ -147,6 +147,16 @@ def _circles(sets: VelocitySets) -> _Circles:
     return out
 
 
+def circle(sets: VelocitySets
+           ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The circle where the two spheres of rate-limited sets meet, per unit (the leading
+    shape of the sets, cached like :func:`project`'s): its axis e = c / |c| ``(..., 3)``,
+    offset h along e and radius rho ``(...)`` [m/s] (meaningful where the balls meet and
+    |c| > 0)."""
+    circles = _circles(sets)
+    return circles.axis, circles.scalars[2], circles.scalars[3]
+
+
 def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False
             ) -> Projection:
     """Project velocities ``y`` ``(n, 3)`` [m/s] onto the sets (closed form).

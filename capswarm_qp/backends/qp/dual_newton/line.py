@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ...balls import CIRCLE, INSIDE, RATE, SPEED, VelocitySets, _circles, flat_sets
+from ...balls import CIRCLE, INSIDE, RATE, SPEED, VelocitySets, circle
 
 #: Grid cells per level, levels and final Newton steps of the model's root search.
 CELLS, LEVELS, NEWTON = 32, 2, 2
@@ -64,9 +64,7 @@ class LineModel:
             A[RATE], B[RATE], C[RATE] = (np.einsum("kna,kna->kn", V, w), vv,
                                          np.einsum("kna,kna->kn", w, w))
             kappa[RATE], vo[RATE] = sets.rate, np.einsum("kna,kna->kn", V, c)
-            flat = flat_sets(sets)
-            _, _, e, h, rho = _circles(flat)
-            e = e.reshape(k, n, 3)
+            e, h, rho = circle(sets)
             ve = np.einsum("kna,kna->kn", V, e)
             pv = V - ve[..., None] * e
             wc = y0 - np.einsum("kna,kna->kn", y0, e)[..., None] * e
