@@ -34,7 +34,8 @@ INSIDE, SPEED, RATE, CIRCLE = 0, 1, 2, 3
 @dataclass(frozen=True)
 class VelocitySets:
     """The velocity sets of one step (treat as immutable: the projection caches the
-    circle geometry of the rate-limited sets on the instance).
+    circle geometry of the rate-limited sets on the instance, and :func:`subsets` and
+    :func:`flat_sets` hand slices or views of it to the sets they make).
 
     Attributes:
         radius: Speed limits r ``(n,)`` [m/s].
