@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from ...balls import CIRCLE, INSIDE, RATE, SPEED, VelocitySets, _circles, flat_sets, subsets
+from ...balls import CIRCLE, INSIDE, RATE, SPEED, VelocitySets, circle, subsets
 
 if TYPE_CHECKING:  # the Newton iteration's types (batch.py imports this module)
     from .batch import _Batch, _Point
@@ -73,15 +73,14 @@ class LineModel:
             c = sets.center
             self._sphere(T, RATE, y0 - c, V, vv, sets.rate)
             T[4, RATE] = _dot3(V, c)
-            _, meet, e, h, rho = _circles(flat_sets(sets))
-            e = e.reshape(k, n, 3)
+            e, h, rho = circle(sets)
             pv = V - _dot3(V, e)[..., None] * e
             wc = y0 - _dot3(y0, e)[..., None] * e
-            self._sphere(T, CIRCLE, wc, pv, _dot3(pv, pv), rho.reshape(k, n))
+            self._sphere(T, CIRCLE, wc, pv, _dot3(pv, pv), rho)
             # (the circle exists only where the balls meet with |c| > 0: elsewhere h may
             # be infinite and the case never occurs)
-            h = np.where(meet & np.isfinite(h), h, 0.0).reshape(k, n)
-            T[4, CIRCLE] = h * _dot3(V, e)
+            meet = np.sqrt(_dot3(c, c)) <= sets.radius + sets.rate
+            T[4, CIRCLE] = np.where(meet & np.isfinite(h), h, 0.0) * _dot3(V, e)
         self.table = T
 
     @staticmethod
