@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ...balls import CIRCLE, INSIDE, VelocitySets, flat_sets, project, subsets
-from .line import line_search
+from .line import SEARCH_TOLERANCE, line_search
 
 
 @dataclass
@@ -44,7 +44,8 @@ class BatchDualNewton:
         lam: Final multipliers ``(B, m)``.
         iterations: Newton steps taken ``(B,)``.
         converged: |grad|_inf <= tol max(1, |task|_inf) ``(B,)``.
-        infeasible: The test for an unattainable task fired (strict only) ``(B,)``.
+        infeasible: The test for an unattainable task fired (strict swarms, and rows
+            beside ``weighted_rows``) ``(B,)``.
         residual: |J x - task| [1/s] ``(B,)``.
     """
 
@@ -75,7 +76,8 @@ class _Point:
     ny: NDArray[np.float64] | None = None
 
     def take(self, index: NDArray[np.intp]) -> _Point:
-        values: Any = (None if v is None else v[index] for v in self._values())
+        # (take along the first axis: the fancy index's values at a third of its cost)
+        values: Any = (None if v is None else v.take(index, 0) for v in self._values())
         return _Point(*values)
 
     def put(self, index: NDArray[np.intp], other: _Point) -> None:
@@ -104,9 +106,9 @@ class _Batch:
 
     def take(self, index: NDArray[np.intp]) -> _Batch:
         """The swarms ``index`` (compact copies)."""
-        return _Batch(self.J[index], self.task[index], self.u[index],
-                      subsets(self.sets, index), self.reg,
-                      None if self.R is None else self.R[index])
+        return _Batch(self.J.take(index, 0), self.task.take(index, 0),
+                      self.u.take(index, 0), subsets(self.sets, index), self.reg,
+                      None if self.R is None else self.R.take(index, 0))
 
     def point(self, lam: NDArray[np.float64], rows: NDArray[np.intp] | None = None
               ) -> _Point:
@@ -207,6 +209,7 @@ def solve_dual_newton_batch(
     metric_weight: float | None = None,
     deadline: float | None = None,
     penalised: NDArray[np.bool_] | None = None,
+    search_tolerance: float = SEARCH_TOLERANCE,
 ) -> BatchDualNewton:
     """Semismooth Newton on the dual of B strict or weighted steps at once.
 
@@ -229,6 +232,8 @@ def solve_dual_newton_batch(
         penalised: With ``metric_weight``: the swarms ``(B,)`` that get the penalty; the
             others solve the strict dual (R = 0) in the same iteration, each with its own
             arithmetic (None: all penalised).
+        search_tolerance: The line search ends at |phi'(s)| <= this times phi'(0)
+            (:func:`.line.line_search`).
         deadline: ``time.perf_counter()`` value after which no swarm takes a further
             Newton step (their answers are then not converged).
     """
@@ -255,12 +260,14 @@ def solve_dual_newton_batch(
         # rows beside weighted ones (a penalised dual is strongly concave: its
         # multipliers may legitimately grow to w times the gap)
         return _solve(_Batch(J, task, u, sets, reg, R), lam0, tol, cap, ridge,
-                      strict | (weighted_rows is not None), strict, deadline)
+                      strict | (weighted_rows is not None), strict, deadline,
+                      search_tolerance)
 
 
 def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float,
            max_iter: NDArray[np.intp], ridge: float, watch: NDArray[np.bool_],
-           strict: NDArray[np.bool_], deadline: float | None) -> BatchDualNewton:
+           strict: NDArray[np.bool_], deadline: float | None,
+           search_tolerance: float) -> BatchDualNewton:
     """The Newton iteration of :func:`solve_dual_newton_batch` (see there)."""
     J, task, u = work.J, work.task, work.u
     B, m = work.B, work.m
@@ -288,9 +295,9 @@ def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float,
         lam[gone], x[gone], g[gone] = lam_w[done], point.x[done], point.g[done]
         iterations[gone] = it
         keep = np.flatnonzero(go)
-        ids, work, point = ids[keep], work.take(keep), point.take(keep)
-        lam_w, scale_w = lam_w[keep], scale_w[keep]
-        hist_l, hist_g = hist_l[keep], hist_g[keep]
+        ids, work, point = ids.take(keep), work.take(keep), point.take(keep)
+        lam_w, scale_w = lam_w.take(keep, 0), scale_w.take(keep)
+        hist_l, hist_g = hist_l.take(keep, 0), hist_g.take(keep, 0)
 
     while True:
         go = (np.abs(point.g).max(axis=1, initial=0.0) > scale_w) & (max_iter[ids] > it)
@@ -300,7 +307,7 @@ def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float,
             break
         H = work.hessian(point, ridge)
         d = _newton_direction(H, point.g)
-        s, p1 = line_search(work, lam_w, d, point.g, scale_w)
+        s, p1 = line_search(work, lam_w, d, point.g, scale_w, search_tolerance)
         lam_new = lam_w + s[:, None] * d
         it += 1
         # finite and bounded (a NaN fails both comparisons: max propagates it)
