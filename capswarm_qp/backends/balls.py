@@ -148,14 +148,17 @@ def _circles(sets: VelocitySets) -> _Circles:
     return out
 
 
-def circle(sets: VelocitySets
-           ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+def circle(sets: VelocitySets) -> tuple[NDArray[np.bool_], NDArray[np.float64],
+                                        NDArray[np.float64], NDArray[np.float64]]:
     """The circle where the two spheres of rate-limited sets meet, per unit (the leading
-    shape of the sets, cached like :func:`project`'s): its axis e = c / |c| ``(..., 3)``,
-    offset h along e and radius rho ``(...)`` [m/s] (meaningful where the balls meet and
-    |c| > 0)."""
+    shape of the sets; the geometry cached like :func:`project`'s): whether the two
+    balls meet, the axis e = c / |c| ``(..., 3)``, the offset h along e and the radius
+    rho ``(...)`` [m/s] (meaningful where the balls meet and |c| > 0)."""
+    assert sets.rate is not None
     circles = _circles(sets)
-    return circles.axis, circles.scalars[2], circles.scalars[3]
+    shape = sets.radius.shape
+    nc = _norm(circles.center.reshape(-1, 3)).reshape(shape)
+    return nc <= sets.radius + sets.rate, circles.axis, circles.scalars[2], circles.scalars[3]
 
 
 def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False

@@ -73,13 +73,12 @@ class LineModel:
             c = sets.center
             self._sphere(T, RATE, y0 - c, V, vv, sets.rate)
             T[4, RATE] = _dot3(V, c)
-            e, h, rho = circle(sets)
+            meet, e, h, rho = circle(sets)
             pv = V - _dot3(V, e)[..., None] * e
             wc = y0 - _dot3(y0, e)[..., None] * e
             self._sphere(T, CIRCLE, wc, pv, _dot3(pv, pv), rho)
             # (the circle exists only where the balls meet with |c| > 0: elsewhere h may
             # be infinite and the case never occurs)
-            meet = np.sqrt(_dot3(c, c)) <= sets.radius + sets.rate
             T[4, CIRCLE] = np.where(meet & np.isfinite(h), h, 0.0) * _dot3(V, e)
         self.table = T
 
