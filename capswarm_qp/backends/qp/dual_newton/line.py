@@ -40,6 +40,11 @@ from ...balls import CIRCLE, INSIDE, RATE, SPEED, VelocitySets, circle, subsets
 if TYPE_CHECKING:  # the Newton iteration's types (batch.py imports this module)
     from .batch import _Batch, _Point
 
+#: Trials of a search that use the model's root (from the second on): one model root
+#: costs about what two evaluations do; a search along a non-ascent direction (from a
+#: near-singular Hessian, cold unattainable qp tasks) bisects 30 times and had paid a
+#: root at each trial (the qp backend's cylinder tests ran 2.7x slower).
+MODEL_TRIALS = 3
 #: Grid cells per level, the least and most levels, and the final Newton steps of the
 #: model's root search.
 CELLS, LEVELS, MAX_LEVELS, NEWTON = 32, 2, 8, 2
@@ -224,9 +229,10 @@ def line_search(batch: _Batch, lam: NDArray[np.float64], d: NDArray[np.float64],
         l, h, fl, fh = lo[live], hi[live], dlo[live], dhi[live]
         with np.errstate(divide="ignore", invalid="ignore"):
             t = np.where(fh != fl, h - fh * (h - l) / (fh - fl), 0.5 * (l + h))
-            if trial:
+            if 1 <= trial <= MODEL_TRIALS:
                 # the root of phi' for the cases of the last point, where it is in the
-                # bracket
+                # bracket (a few times: a search that needs more, e.g. along a direction
+                # that is not an ascent one, is left to the secant and bisection)
                 if model is None:
                     model = _line_model(batch, over[live], lam, d)
                     slot[live] = np.arange(live.size)
