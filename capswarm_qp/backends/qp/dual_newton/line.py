@@ -79,12 +79,13 @@ class LineModel:
             self._sphere(T, RATE, y0 - c, V, vv, sets.rate)
             T[4, RATE] = _dot3(V, c)
             meet, e, h, rho = circle(sets)
-            pv = V - _dot3(V, e)[..., None] * e
+            ve = _dot3(V, e)
+            pv = V - ve[..., None] * e
             wc = y0 - _dot3(y0, e)[..., None] * e
             self._sphere(T, CIRCLE, wc, pv, _dot3(pv, pv), rho)
             # (the circle exists only where the balls meet with |c| > 0: elsewhere h may
             # be infinite and the case never occurs)
-            T[4, CIRCLE] = np.where(meet & np.isfinite(h), h, 0.0) * _dot3(V, e)
+            T[4, CIRCLE] = np.where(meet & np.isfinite(h), h, 0.0) * ve
         self.table = T
 
     @staticmethod
