@@ -70,6 +70,52 @@ def test_infeasible_task_handed_to_clarabel(infeasible_family: Family) -> None:
         np.testing.assert_allclose(sol.qdot, ref.qdot, atol=1e-12)
 
 
+def _parallel_rows(rng: np.random.Generator, B: int, n: int, consistent: bool
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Strict duals whose two rows are parallel (J J^T singular), every unit well inside
+    its speed ball: the task is met (``consistent``) or the rows contradict each other
+    (the qp backend's task row against a distance row along the same axis)."""
+    e = rng.normal(size=(B, 3 * n))
+    e /= np.linalg.norm(e, axis=1, keepdims=True)
+    a = rng.uniform(0.1, 2.0, B)
+    J = np.stack([a[:, None] * e, -e], axis=1)
+    x = 0.3 * rng.uniform(-1, 1, (B, 3 * n)) / np.sqrt(n)
+    task = (J @ x[..., None])[..., 0]
+    if not consistent:
+        task[:, 1] += rng.uniform(0.05, 0.3, B) * rng.choice([-1.0, 1.0], B)
+    u = np.zeros((B, n, 3))
+    return J, task, u, np.ones((B, n))
+
+
+@pytest.mark.parametrize("consistent", [True, False])
+def test_singular_rows_stop_at_once(consistent: bool, monkeypatch: pytest.MonkeyPatch
+                                    ) -> None:
+    """Parallel rows with no unit clipped (no ridge): the Newton direction of a singular
+    H is not an ascent one. Before the ascent guard (batch.py ``_ascent``) the
+    contradicting rows took 60 Newton steps of 31-evaluation line searches on a slope of
+    ~1e-34 and ended neither converged nor flagged (the qp cylinder test, 130 s); now the
+    unattainable-task test fires within a few steps. Rows that agree still converge."""
+    from capswarm_qp.backends.balls import VelocitySets
+    from capswarm_qp.backends.qp.dual_newton import batch as dnb
+    calls = [0]
+    point = dnb._Batch.point
+
+    def counted(self: dnb._Batch, *args: object, **kwargs: object) -> object:
+        calls[0] += 1
+        return point(self, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(dnb._Batch, "point", counted)
+    J, task, u, r = _parallel_rows(np.random.default_rng(11), 40, 2, consistent)
+    res = dnb.solve_dual_newton_batch(J, task, u, VelocitySets(r))
+    if consistent:
+        assert res.converged.all() and not res.infeasible.any()
+        assert res.residual.max() <= 1e-10 and res.iterations.max() <= 3
+    else:
+        assert res.infeasible.all() and not res.converged.any()
+        assert res.iterations.max() <= 10
+    assert calls[0] <= 3 * (res.iterations.max() + 1)  # no long line searches
+
+
 def test_weighted_dual(free_family: Family, binding_family: Family) -> None:
     w = 1e4
     for sc, prob in free_family[:40]:

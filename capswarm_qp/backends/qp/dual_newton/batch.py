@@ -32,7 +32,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ...balls import CIRCLE, INSIDE, VelocitySets, flat_sets, project, subsets
-from .line import SEARCH_TOLERANCE, line_search
+from .line import SEARCH_TOLERANCE, dot, line_search
+
+#: A Newton direction d is taken as an ascent direction of the concave dual where
+#: g . d >= ASCENT |g|^2 / trace(H): an exact solve of a positive definite H gives
+#: g . H^-1 g >= |g|^2 / lambda_max >= |g|^2 / trace(H) [-].
+ASCENT = 1e-3
 
 
 @dataclass
@@ -187,11 +192,35 @@ def _newton_direction(H: NDArray[np.float64], g: NDArray[np.float64]
     except np.linalg.LinAlgError:
         pass
     d = np.empty_like(g)
-    for i in range(g.shape[0]):  # only after LAPACK refused the stack
+    for i in range(g.shape[0]):  # only after LAPACK refused the stack (never seen)
         try:
             d[i] = np.linalg.solve(H[i], g[i])
         except np.linalg.LinAlgError:
             d[i] = np.linalg.lstsq(H[i], g[i], rcond=None)[0]
+    return d
+
+
+def _ascent(H: NDArray[np.float64], g: NDArray[np.float64], d: NDArray[np.float64],
+            ridge: float) -> NDArray[np.float64]:
+    """``d``, except for the swarms where it is not an ascent direction (``ASCENT``):
+    H numerically singular along g, e.g. the strict dual of rows J cannot meet together
+    with no unit clipped (parallel rows: J J^T singular, no ridge). Their step is the
+    ridged one, (H + ridge trace(H)/m I) d = g, which follows g's component in the null
+    space of H with a step of 1 / (ridge trace/m) and so runs into the unattainable-task
+    test within a few Newton steps (before: 60 steps of 31-evaluation line searches on a
+    slope of 1e-34); the gradient itself where even that is not one."""
+    m = H.shape[-1]
+    tr = np.trace(H, axis1=1, axis2=2)
+    flat = ~(dot(g, d) * tr >= ASCENT * dot(g, g))  # (a NaN is flat)
+    if not flat.any():
+        return d
+    i = np.flatnonzero(flat)
+    mu = ridge * np.maximum(tr[i] / max(m, 1), 1e-300)
+    Hr = H[i] + mu[:, None, None] * np.eye(m)
+    dr = _newton_direction(Hr, g[i])
+    good = dot(g[i], dr) * np.trace(Hr, axis1=1, axis2=2) >= ASCENT * dot(g[i], g[i])
+    d = d.copy()
+    d[i] = np.where(good[:, None], dr, g[i])
     return d
 
 
@@ -306,7 +335,7 @@ def _solve(work: _Batch, lam0: NDArray[np.float64] | None, tol: float,
         if ids.size == 0 or (deadline is not None and time.perf_counter() > deadline):
             break
         H = work.hessian(point, ridge)
-        d = _newton_direction(H, point.g)
+        d = _ascent(H, point.g, _newton_direction(H, point.g), ridge)
         s, p1 = line_search(work, lam_w, d, point.g, scale_w, search_tolerance)
         lam_new = lam_w + s[:, None] * d
         it += 1
