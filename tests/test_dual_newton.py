@@ -88,32 +88,24 @@ def _parallel_rows(rng: np.random.Generator, B: int, n: int, consistent: bool
 
 
 @pytest.mark.parametrize("consistent", [True, False])
-def test_singular_rows_stop_at_once(consistent: bool, monkeypatch: pytest.MonkeyPatch
-                                    ) -> None:
+def test_singular_rows_stop_at_once(consistent: bool) -> None:
     """Parallel rows with no unit clipped (no ridge): the Newton direction of a singular
-    H is not an ascent one. Before the ascent guard (batch.py ``_ascent``) the
+    H is not an ascent one. Before the ascent guard (kernel.py ``_direction``) the
     contradicting rows took 60 Newton steps of 31-evaluation line searches on a slope of
     ~1e-34 and ended neither converged nor flagged (the qp cylinder test, 130 s); now the
     unattainable-task test fires within a few steps. Rows that agree still converge."""
     from capswarm_qp.backends.balls import VelocitySets
-    from capswarm_qp.backends.qp.dual_newton import batch as dnb
-    calls = [0]
-    point = dnb._Batch.point
-
-    def counted(self: dnb._Batch, *args: object, **kwargs: object) -> object:
-        calls[0] += 1
-        return point(self, *args, **kwargs)  # type: ignore[arg-type]
-
-    monkeypatch.setattr(dnb._Batch, "point", counted)
+    from capswarm_qp.backends.qp.dual_newton.batch import solve_dual_newton_batch
     J, task, u, r = _parallel_rows(np.random.default_rng(11), 40, 2, consistent)
-    res = dnb.solve_dual_newton_batch(J, task, u, VelocitySets(r))
+    res = solve_dual_newton_batch(J, task, u, VelocitySets(r))
     if consistent:
         assert res.converged.all() and not res.infeasible.any()
         assert res.residual.max() <= 1e-10 and res.iterations.max() <= 3
     else:
         assert res.infeasible.all() and not res.converged.any()
         assert res.iterations.max() <= 10
-    assert calls[0] <= 3 * (res.iterations.max() + 1)  # no long line searches
+    # no long line searches: the full step (or one trial more) per Newton step
+    assert np.all(res.evaluations <= 2 * res.iterations + 1)
 
 
 def test_weighted_dual(free_family: Family, binding_family: Family) -> None:
