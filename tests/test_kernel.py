@@ -103,3 +103,21 @@ def test_deadline_stops_every_swarm_between_newton_steps() -> None:
     far = solve_dual_newton_batch(*args, deadline=time.perf_counter() + 60.0)
     for field in ("x", "lam", "iterations", "converged", "infeasible"):
         np.testing.assert_array_equal(getattr(far, field), getattr(free, field))
+
+
+def test_one_compiled_variant_whatever_the_arguments() -> None:
+    """numba compiles a variant per argument layout and read-only flag (~15 s each on
+    first use): every kind of call (int or per-swarm caps, read-only or strided inputs,
+    with and without rate limits, R or reg) must reach the same one."""
+    p = problems(8, 4)
+    J = np.asfortranarray(p["J"])
+    ro = p["u"].copy()
+    ro.flags.writeable = False
+    cap = p["max_iter"].copy()
+    cap.flags.writeable = False
+    speed = VelocitySets(np.broadcast_to(1.5, (8, 5)))
+    for kw in ({}, {"max_iter": cap}, {"metric_weight": 1e4, "penalised": p["penalised"]},
+               {"weight": 10.0, "weighted_rows": 2}, {"metric_weight": 1e4}):
+        for sets in (p["sets"], speed):
+            solve_dual_newton_batch(J, p["task"][:, ::1], ro, sets, **kw)
+    assert len(kernel.newton_steps.signatures) == 1

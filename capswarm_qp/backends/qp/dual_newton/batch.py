@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -123,14 +124,19 @@ def solve_dual_newton_batch(
         if penalised is not None:
             strict = ~np.asarray(penalised, dtype=bool)
             R = np.where(strict[:, None, None], 0.0, R)
-    cap = np.ascontiguousarray(np.broadcast_to(np.asarray(max_iter, dtype=np.int64), (B,)))
+    cap = _arg(np.broadcast_to(np.asarray(max_iter), (B,)), np.int64)
     # the runaway test only where the dual can be unbounded: the strict dual, or hard
     # rows beside weighted ones (a penalised dual is strongly concave: its multipliers
     # may legitimately grow to w times the gap)
     watch = strict | (weighted_rows is not None)
-    return _run(np.ascontiguousarray(J, dtype=float), np.ascontiguousarray(task, dtype=float),
-                np.ascontiguousarray(u), sets, R, reg, lam0, tol, cap, watch, strict, ridge,
-                search_tolerance, deadline)
+    return _run(_arg(J), _arg(task), _arg(u), sets, R, reg, lam0, tol, cap, watch, strict,
+                ridge, search_tolerance, deadline)
+
+
+def _arg(a: NDArray[Any], dtype: Any = np.float64) -> NDArray[Any]:
+    """``a`` as the kernel's one signature takes it: C-contiguous and writeable (numba
+    compiles a variant per layout and per read-only flag, ~15 s each on first use)."""
+    return np.require(a, dtype, ("C", "W"))
 
 
 def _run(J: NDArray[np.float64], task: NDArray[np.float64], u: NDArray[np.float64],
@@ -145,12 +151,10 @@ def _run(J: NDArray[np.float64], task: NDArray[np.float64], u: NDArray[np.float6
            else np.array(lam0, dtype=float))
     scale = tol * np.maximum(1.0, np.abs(task).max(axis=1, initial=0.0))
     rate_limited = sets.rate_limited
-    center = (np.ascontiguousarray(sets.center, dtype=float) if rate_limited
-              else np.zeros((1, n, 3)))
-    rate = (np.ascontiguousarray(sets.rate, dtype=float) if rate_limited
-            else np.zeros((1, n)))
-    radius = np.ascontiguousarray(np.broadcast_to(sets.radius, (B, n)), dtype=float)
-    Rc = np.zeros((1, m, m)) if R is None else np.ascontiguousarray(R)
+    center = _arg(sets.center) if sets.center is not None and rate_limited else np.zeros((1, n, 3))
+    rate = _arg(sets.rate) if sets.rate is not None and rate_limited else np.zeros((1, n))
+    radius = _arg(np.broadcast_to(sets.radius, (B, n)))
+    Rc = np.zeros((1, m, m)) if R is None else _arg(R)
     regc = np.zeros(m) if reg is None else reg
     x, g = np.zeros((B, n, 3)), np.zeros((B, m))
     it = np.zeros(B, dtype=np.int64)
