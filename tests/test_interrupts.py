@@ -11,7 +11,9 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -19,6 +21,24 @@ import pytest
 import capswarm_qp as cq
 from capswarm_qp.backends.qp.solvers import SOLVERS
 from capswarm_qp.interfaces.cli import main
+
+
+@pytest.fixture(autouse=True)
+def deliverable_stop_signals() -> Iterator[None]:
+    """Stop signals at their default disposition in this process during each test: the
+    command line keeps an inherited SIG_IGN (a test runner started as a background job
+    of a non-interactive shell inherits SIGINT ignored), so the in-process tests would
+    otherwise see the run ignore the Ctrl-C they send and finish (exit 0)."""
+    defaults: dict[signal.Signals, Any] = {signal.SIGINT: signal.default_int_handler,
+                                           signal.SIGTERM: signal.SIG_DFL,
+                                           signal.SIGHUP: signal.SIG_DFL}
+    previous = {s: signal.getsignal(s) for s in defaults}
+    for s, handler in defaults.items():
+        if previous[s] == signal.SIG_IGN:
+            signal.signal(s, handler)
+    yield
+    for s, handler in previous.items():
+        signal.signal(s, handler)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])

@@ -1,7 +1,7 @@
-"""The compiled dual Newton kernel (capswarm_qp/backends/qp/dual_newton/kernel.py): its
-ball projection against the vectorised one of capswarm_qp/backends/balls.py (written
-independently, case by case), the independence of a swarm's answer from its batch, and
-the deadline."""
+"""The compiled kernels: the ball projection (capswarm_qp/backends/balls.py,
+``project_units``) against its optimality conditions and its Jacobian against finite
+differences; the dual Newton iteration (capswarm_qp/backends/qp/dual_newton/kernel.py):
+a swarm's answer independent of its batch, the deadline, one compiled variant."""
 
 from __future__ import annotations
 
@@ -11,7 +11,15 @@ from typing import Any
 import numpy as np
 import pytest
 
-from capswarm_qp.backends.balls import CIRCLE, INSIDE, RATE, SPEED, VelocitySets, project
+from capswarm_qp.backends.balls import (
+    CIRCLE,
+    INSIDE,
+    RATE,
+    SPEED,
+    VelocitySets,
+    project,
+    project_units,
+)
 from capswarm_qp.backends.qp.dual_newton import kernel
 from capswarm_qp.backends.qp.dual_newton.batch import solve_dual_newton_batch
 
@@ -34,31 +42,79 @@ def units(rng: np.random.Generator, n: int) -> tuple[np.ndarray, VelocitySets]:
     return y, VelocitySets(r, c, s)
 
 
+def _project(y: np.ndarray, sets: VelocitySets) -> tuple[np.ndarray, ...]:
+    n = y.shape[0]
+    x, k, a, b = (np.empty((n, 3)), np.empty(n), np.empty((n, 3)), np.empty((n, 3)))
+    case = np.empty(n, dtype=np.int8)
+    rate = sets.rate_limited
+    c = sets.center if rate else np.zeros((1, 3))
+    s = sets.rate if rate else np.zeros(1)
+    project_units(y, sets.radius, c, s, rate, x, k, a, b, case)
+    return x, k, a, b, case
+
+
 @pytest.mark.parametrize("rate", [False, True])
-def test_projection_equals_the_vectorised_one(rate: bool) -> None:
+def test_projection_meets_its_optimality_conditions(rate: bool) -> None:
+    """x = Proj(y) onto {|x| <= r} n {|x - c| <= s} iff x is in both balls and
+    y - x = mu1 x + mu2 (x - c) with mu >= 0 and mu_k = 0 where ball k is not tight (the
+    KKT conditions: an optimality certificate, independent of the closed form). Where
+    the balls do not meet, the rate ball is dropped (the speed clip)."""
     rng = np.random.default_rng(5)
     y, sets = units(rng, 4000)
     if not rate:
         sets = VelocitySets(sets.radius)
-    ref = project(y, sets, jacobian=True)
-    n = y.shape[0]
-    x, k, a, b = (np.empty((n, 3)), np.empty(n), np.empty((n, 3)), np.empty((n, 3)))
-    case = np.empty(n, dtype=np.int8)
-    c = sets.center if rate else np.zeros((n, 3))
-    s = sets.rate if rate else np.zeros(n)
-    kernel._project(y, sets.radius, c, s, rate, x, k, a, b, case)
+    x, _, _, _, case = _project(y, sets)
+    np.testing.assert_array_equal(project(y, sets).x, x)  # the array interface
+    r = sets.radius
+    c = sets.center if rate else np.zeros_like(y)
+    s = sets.rate if rate else np.full(len(y), np.inf)
+    meet = np.linalg.norm(c, axis=1) <= r + s
     seen = set(np.unique(case).tolist())
     assert seen == ({INSIDE, SPEED, RATE, CIRCLE} if rate else {INSIDE, SPEED})
-    # the same case, except for ties: a unit on its speed sphere to the last bit (the sums
-    # of squares round in another order), where the two cases give the same x
-    tie = case != ref.case
-    ny = np.linalg.norm(y, axis=1)
-    assert tie.sum() <= 0.01 * n
-    assert np.all(np.abs(ny[tie] / sets.radius[tie] - 1.0) <= 4e-16)
-    np.testing.assert_allclose(x, ref.x, rtol=0, atol=1e-13)
-    same = ~tie
-    for mine, theirs in ((k, ref.k), (a, ref.a), (b, ref.b)):
-        np.testing.assert_allclose(mine[same], theirs[same], rtol=0, atol=1e-13)
+    apart = ~meet
+    clip = y * np.minimum(1.0, r / np.linalg.norm(y, axis=1))[:, None]
+    np.testing.assert_allclose(x[apart], clip[apart], rtol=0, atol=1e-14)
+    nx, nw = np.linalg.norm(x, axis=1), np.linalg.norm(x - c, axis=1)
+    assert np.all(nx[meet] <= r[meet] * (1 + 1e-12))
+    assert np.all(nw[meet] <= s[meet] * (1 + 1e-12))
+    # the multipliers by least squares on the tight constraints
+    t1 = nx >= r * (1 - 1e-9)
+    t2 = (nw >= s * (1 - 1e-9)) & meet
+    G = np.stack([x * t1[:, None], (x - c) * t2[:, None]], axis=2)  # (n, 3, 2)
+    rhs = y - x
+    loose = ~np.stack([t1, t2], axis=1)  # (their columns are zero: 1 on the diagonal)
+    A = np.swapaxes(G, 1, 2) @ G + loose[:, :, None] * np.eye(2)
+    mu = np.linalg.solve(A, np.swapaxes(G, 1, 2) @ rhs[..., None])
+    res = rhs - (G @ mu)[..., 0]
+    scale = 1.0 + np.linalg.norm(y, axis=1)
+    assert np.all(np.linalg.norm(res[meet], axis=1) <= 1e-9 * scale[meet])
+    assert np.all(mu[meet][..., 0] >= -1e-9 * scale[meet, None])
+
+
+@pytest.mark.parametrize("rate", [False, True])
+def test_projection_jacobian_matches_finite_differences(rate: bool) -> None:
+    """D = k (I - a a^T - b b^T) equals the central difference of the projection for
+    units away from a change of case."""
+    rng = np.random.default_rng(6)
+    y, sets = units(rng, 3000)
+    if not rate:
+        sets = VelocitySets(sets.radius)
+    x, k, a, b, case = _project(y, sets)
+    D = k[:, None, None] * (np.eye(3) - a[:, :, None] * a[:, None, :]
+                            - b[:, :, None] * b[:, None, :])
+    h = 1e-6
+    fd = np.empty_like(D)
+    stable = np.ones(len(y), dtype=bool)
+    for j in range(3):  # (the three coordinate directions)
+        e = np.zeros(3)
+        e[j] = h
+        xp, *_, cp = _project(y + e, sets)
+        xm, *_, cm = _project(y - e, sets)
+        fd[:, :, j] = (xp - xm) / (2 * h)
+        stable &= (cp == case) & (cm == case)
+    assert stable.mean() > 0.8  # (an eighth of the units lie on their sphere by design)
+    err = np.abs(fd - D).max(axis=(1, 2))[stable]
+    assert np.all(err <= 1e-5 * (1.0 + np.abs(D).max(axis=(1, 2))[stable]))
 
 
 def problems(B: int, seed: int) -> dict[str, Any]:

@@ -22,8 +22,8 @@ rate ball is dropped for that unit (recorded by the caller).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -33,9 +33,7 @@ INSIDE, SPEED, RATE, CIRCLE = 0, 1, 2, 3
 
 @dataclass(frozen=True)
 class VelocitySets:
-    """The velocity sets of one step (treat as immutable: the projection caches the
-    circle geometry of the rate-limited sets on the instance, and :func:`subsets` and
-    :func:`flat_sets` hand slices or views of it to the sets they make).
+    """The velocity sets of one step.
 
     Attributes:
         radius: Speed limits r ``(n,)`` [m/s].
@@ -80,154 +78,96 @@ class Projection:
     b: NDArray[np.float64]
 
 
-try:  # np.einsum without its argument handling (the same kernel: the same bits)
-    from numpy._core.multiarray import c_einsum as _einsum
-except ImportError:  # pragma: no cover - other numpy layouts
-    _einsum = np.einsum
+#: The compiler of this package's kernels (numba): cached on disk, so a process loads the
+#: machine code compiled by an earlier one; numpy's semantics for division by zero.
+jit = numba.njit(cache=True, error_model="numpy", nogil=True)
+
+F64 = NDArray[np.float64]
 
 
-def _norm(v: NDArray[np.float64]) -> NDArray[np.float64]:
-    out: NDArray[np.float64] = np.sqrt(_einsum("na,na->n", v, v))
-    return out
+@jit
+def project_units(y: F64, r: F64, c: F64, s: F64, rate_limited: bool, x: F64, kk: F64,
+                  a: F64, bb: F64, case: NDArray[np.int8]) -> None:
+    """x = Proj(y) per unit ``(n, 3)`` into ``x`` and D's data into ``kk``, ``a``, ``bb``,
+    ``case`` (compiled; :func:`project` is the array interface, the dual Newton kernel
+    calls it per swarm). The cases in order: the speed ball; where its answer leaves the
+    rate ball (by more than ``s`` where the balls meet, else never), the rate ball; where
+    that leaves the speed ball or y is inside the rate ball, the circle."""
+    for i in range(y.shape[0]):
+        y0, y1, y2 = y[i, 0], y[i, 1], y[i, 2]
+        ny = np.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+        ri = r[i]
+        k = ri / (ny if ny > ri else ri)
+        x0, x1, x2 = y0 * k, y1 * k, y2 * k
+        cs = INSIDE
+        a0 = a1 = a2 = b0 = b1 = b2 = 0.0
+        if ny > ri:
+            cs = SPEED
+            a0, a1, a2 = y0 / ny, y1 / ny, y2 / ny
+        if rate_limited:
+            c0, c1, c2, si = c[i, 0], c[i, 1], c[i, 2], s[i]
+            nc = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+            reach = si if nc <= ri + si else np.inf  # the two balls share a point
+            d0, d1, d2 = x0 - c0, x1 - c1, x2 - c2
+            if np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) > reach:
+                w0, w1, w2 = y0 - c0, y1 - c1, y2 - c2
+                nw = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+                kw = si / (nw if nw > si else si)
+                p0, p1, p2 = c0 + w0 * kw, c1 + w1 * kw, c2 + w2 * kw
+                x0, x1, x2, k, cs = p0, p1, p2, kw, RATE
+                a0, a1, a2 = w0 / nw, w1 / nw, w2 / nw
+                if not (np.sqrt(p0 * p0 + p1 * p1 + p2 * p2) <= ri * (1.0 + 1e-12)
+                        and not nw <= si):
+                    # the circle: x = h e + rho t, t the unit part of y normal to e
+                    ncc = nc if nc > 1e-300 else 1e-300
+                    e0, e1, e2 = c0 / ncc, c1 / ncc, c2 / ncc
+                    h = (ri * ri - si * si + nc * nc) / (2.0 * ncc)
+                    rho2 = ri * ri - h * h
+                    rho = np.sqrt(rho2 if rho2 > 0.0 else 0.0)
+                    ye = y0 * e0 + y1 * e1 + y2 * e2
+                    t0, t1, t2 = y0 - ye * e0, y1 - ye * e1, y2 - ye * e2
+                    npp = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+                    if npp <= 1e-15:  # y on the axis: any direction normal to e
+                        if abs(e0) < 0.9:  # e x (1, 0, 0)
+                            t0, t1, t2 = 0.0, e2, -e1
+                        else:  # e x (0, 1, 0)
+                            t0, t1, t2 = -e2, 0.0, e0
+                        nt = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+                    else:
+                        nt = npp
+                    t0, t1, t2 = t0 / nt, t1 / nt, t2 / nt
+                    x0, x1, x2 = h * e0 + rho * t0, h * e1 + rho * t1, h * e2 + rho * t2
+                    k = rho / (npp if npp > 1e-300 else 1e-300)
+                    cs = CIRCLE
+                    a0, a1, a2, b0, b1, b2 = e0, e1, e2, t0, t1, t2
+        x[i, 0], x[i, 1], x[i, 2], kk[i], case[i] = x0, x1, x2, k, cs
+        a[i, 0], a[i, 1], a[i, 2] = a0, a1, a2
+        bb[i, 0], bb[i, 1], bb[i, 2] = b0, b1, b2
 
-
-class _Circles(NamedTuple):
-    """The static geometry of rate-limited sets, per unit (leading shape ``...`` of the
-    sets), in C-contiguous arrays that are gathered for the units outside their rate ball.
-
-    Attributes:
-        center: c ``(..., 3)`` [m/s] (the sets' own array when C-contiguous).
-        axis: e = c / |c| ``(..., 3)``.
-        reach: s where the two balls meet, +inf where they do not (a unit outside its
-            rate ball by more than +inf is never projected onto it) ``(...)`` [m/s].
-        scalars: s, r (1 + 1e-12), the circle's offset h along e and its radius rho
-            ``(4, ...)`` [m/s].
-    """
-
-    center: NDArray[np.float64]
-    axis: NDArray[np.float64]
-    reach: NDArray[np.float64]
-    scalars: NDArray[np.float64]
-
-    def take(self, index: NDArray[np.intp]) -> _Circles:
-        return _Circles(self.center.take(index, 0), self.axis.take(index, 0),
-                        self.reach.take(index, 0), self.scalars.take(index, 1))
-
-    def flat(self) -> _Circles:
-        return _Circles(self.center.reshape(-1, 3), self.axis.reshape(-1, 3),
-                        self.reach.reshape(-1), self.scalars.reshape(4, -1))
-
-
-def _circles(sets: VelocitySets) -> _Circles:
-    """Per unit: whether the two balls meet, and the circle where their spheres meet
-    (axis e = c / |c|, offset h along it, radius rho); computed once per set object (a
-    Newton solve projects onto the same sets dozens of times) and handed on by
-    :func:`subsets` and :func:`flat_sets`. Evaluated on the flat list of units whatever
-    the leading shape (the same arithmetic per unit)."""
-    cached: _Circles | None = sets.__dict__.get("_circles")
-    if cached is not None:
-        return cached
-    assert sets.center is not None and sets.rate is not None
-    shape = sets.radius.shape
-    r, s = sets.radius.reshape(-1), sets.rate.reshape(-1)
-    c = np.ascontiguousarray(sets.center.reshape(-1, 3))
-    nc = _norm(c)
-    scalars = np.empty((4, r.shape[0]))
-    with np.errstate(over="ignore", invalid="ignore"):  # |c| ~ 0: never on a circle
-        ncc = np.maximum(nc, 1e-300)
-        e = c / ncc[:, None]
-        scalars[0] = s
-        np.multiply(r, 1.0 + 1e-12, out=scalars[1])
-        h = scalars[2]
-        np.divide(r * r - s * s + nc * nc, 2.0 * ncc, out=h)
-        np.sqrt(np.maximum(r * r - h * h, 0.0), out=scalars[3])
-    reach = np.where(nc <= r + s, s, np.inf)  # the two balls share a point
-    out = _Circles(c.reshape(*shape, 3), e.reshape(*shape, 3), reach.reshape(shape),
-                   scalars.reshape(4, *shape))
-    object.__setattr__(sets, "_circles", out)  # a cache, not a field: frozen stays true
-    return out
-
-
-def circle(sets: VelocitySets) -> tuple[NDArray[np.bool_], NDArray[np.float64],
-                                        NDArray[np.float64], NDArray[np.float64]]:
-    """The circle where the two spheres of rate-limited sets meet, per unit (the leading
-    shape of the sets; the geometry cached like :func:`project`'s): whether the two
-    balls meet, the axis e = c / |c| ``(..., 3)``, the offset h along e and the radius
-    rho ``(...)`` [m/s] (meaningful where the balls meet and |c| > 0)."""
-    assert sets.rate is not None
-    circles = _circles(sets)
-    shape = sets.radius.shape
-    nc = _norm(circles.center.reshape(-1, 3)).reshape(shape)
-    return nc <= sets.radius + sets.rate, circles.axis, circles.scalars[2], circles.scalars[3]
 
 
 def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False
             ) -> Projection:
-    """Project velocities ``y`` ``(n, 3)`` [m/s] onto the sets (closed form).
-
-    The speed-ball projection is evaluated for every unit; the rate-ball and circle cases
-    only for the units outside their rate ball (gathered with one index), so that a call
-    costs a few dozen array operations whatever the number of units: the hot kernel of
-    the speed corrections and of the dual Newton method. The same bits whatever the
-    memory layout of ``y`` and of the sets (the sums of squares run in the order of C
-    layout)."""
-    y = np.ascontiguousarray(y)
-    r = sets.radius
-    ny = _norm(y)
-    k = r / np.maximum(ny, r)  # 1 inside the speed ball
-    x = y * k[:, None]
-    speed = ny > r
-    case = speed.astype(np.int8)  # SPEED where outside the speed ball, else INSIDE
-    if jacobian:
-        n = y.shape[0]
-        a = np.divide(y, ny[:, None], out=np.zeros((n, 3)), where=speed[:, None])
-        b = np.zeros((n, 3))
-    else:
-        a = b = np.empty((0, 3))
-    if sets.center is None or sets.rate is None:
-        return Projection(x, case, k, a, b)
-    circles = _circles(sets)
-    idx = (_norm(x - circles.center) > circles.reach).nonzero()[0]
-    if idx.size == 0:
-        return Projection(x, case, k, a, b)
-    # the projection onto the rate ball, where the speed-ball projection leaves it (no
-    # division by zero: a unit outside with w = 0 lies outside the speed ball, s > 0)
-    c, (s, r12, h, rho), yo = circles.center.take(idx, 0), circles.scalars.take(idx, 1), \
-        y.take(idx, 0)
-    w = yo - c
-    nw = _norm(w)
-    kw = s / np.maximum(nw, s)
-    p2 = c + w * kw[:, None]
-    # on the rate sphere inside the speed ball, y itself outside the rate ball
-    rate = (_norm(p2) <= r12) > (nw <= s)
-    x[idx], case[idx], k[idx] = p2, RATE, kw  # every outside unit, then the circle ones
-    if np.count_nonzero(rate) == idx.size:
-        if jacobian:
-            a[idx] = w / nw[:, None]
-        return Projection(x, case, k, a, b)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        if jacobian:  # (w = 0 on a circle unit with y = c)
-            a[idx] = w / nw[:, None]
-        # the circle where both spheres meet
-        j = (~rate).nonzero()[0]
-        ic, yc = idx.take(j), yo.take(j, 0)
-        e = circles.axis.take(ic, 0)
-        perp = yc - _einsum("na,na->n", yc, e)[:, None] * e
-        npp = _norm(perp)
-        t = perp / np.maximum(npp, 1e-300)[:, None]
-        on_axis = npp <= 1e-15
-        if np.count_nonzero(on_axis):  # y on the axis: any direction perpendicular to e
-            ea = e[on_axis]
-            fallback = np.cross(ea, np.where(np.abs(ea[:, :1]) < 0.9, [[1.0, 0.0, 0.0]],
-                                             [[0.0, 1.0, 0.0]]))
-            t[on_axis] = fallback / _norm(fallback)[:, None]
-        rhoc = rho.take(j)
-        x[ic] = h.take(j)[:, None] * e + rhoc[:, None] * t
-        case[ic] = CIRCLE
-        k[ic] = rhoc / np.maximum(npp, 1e-300)
-        if jacobian:
-            a[ic], b[ic] = e, t
+    """Project velocities ``y`` ``(n, 3)`` [m/s] onto the sets (closed form, unit by unit
+    in compiled code: :func:`project_units`, the one implementation the dual Newton
+    kernel uses too). The same bits whatever the memory layout of ``y`` and of the sets.
+    ``jacobian`` is accepted for the callers' clarity: k, a and b are always filled."""
+    del jacobian  # (they cost a few flops per unit)
+    y = _arg(y)
+    n = y.shape[0]
+    x, a, b = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+    k, case = np.empty(n), np.empty(n, dtype=np.int8)
+    rate_limited = sets.center is not None and sets.rate is not None
+    c = _arg(sets.center) if sets.center is not None and rate_limited else np.zeros((1, 3))
+    s = _arg(sets.rate) if sets.rate is not None and rate_limited else np.zeros(1)
+    project_units(y, _arg(sets.radius), c, s, rate_limited, x, k, a, b, case)
     return Projection(x, case, k, a, b)
+
+
+def _arg(v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """C-contiguous, writeable float64: the one signature compiled (numba compiles a
+    variant per layout and read-only flag, seconds each on first use)."""
+    return np.require(v, np.float64, ("C", "W"))
 
 
 def outside(q3: NDArray[np.float64], sets: VelocitySets, tolerance: float
@@ -242,26 +182,16 @@ def outside(q3: NDArray[np.float64], sets: VelocitySets, tolerance: float
 
 
 def subsets(sets: VelocitySets, index: NDArray[np.intp]) -> VelocitySets:
-    """The sets of the swarms ``index`` (integers) of a batch (leading axis), with the
-    circle geometry sliced from the cache of ``sets`` if it holds one."""
+    """The sets of the swarms ``index`` (integers or a mask) of a batch (leading axis)."""
     if index.dtype == np.bool_:
         index = index.nonzero()[0]
     c, s = sets.center, sets.rate
-    out = VelocitySets(sets.radius.take(index, 0), None if c is None else c.take(index, 0),
-                       None if s is None else s.take(index, 0))
-    cached: _Circles | None = sets.__dict__.get("_circles")
-    if cached is not None:
-        object.__setattr__(out, "_circles", cached.take(index))
-    return out
+    return VelocitySets(sets.radius.take(index, 0), None if c is None else c.take(index, 0),
+                        None if s is None else s.take(index, 0))
 
 
 def flat_sets(sets: VelocitySets) -> VelocitySets:
-    """The sets of a batch ``(B, n)`` as one list of units ``(B n,)`` (views). With rate
-    limits the circle geometry is computed on ``sets`` (once) and shared as a view, so
-    that :func:`subsets` of ``sets`` hand it on too."""
-    out = VelocitySets(sets.radius.reshape(-1),
-                       None if sets.center is None else sets.center.reshape(-1, 3),
-                       None if sets.rate is None else sets.rate.reshape(-1))
-    if sets.rate_limited:
-        object.__setattr__(out, "_circles", _circles(sets).flat())
-    return out
+    """The sets of a batch ``(B, n)`` as one list of units ``(B n,)`` (views)."""
+    return VelocitySets(sets.radius.reshape(-1),
+                        None if sets.center is None else sets.center.reshape(-1, 3),
+                        None if sets.rate is None else sets.rate.reshape(-1))

@@ -27,10 +27,9 @@ why it needed a model of phi' to keep searches short).
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
-from ...balls import CIRCLE, INSIDE, RATE, SPEED
+from ...balls import INSIDE, jit, project_units
 
 #: A Newton direction d is taken as an ascent direction of the concave dual where
 #: g . d >= ASCENT |g|^2 / trace(H): an exact solve of a positive definite H gives
@@ -39,67 +38,7 @@ ASCENT = 1e-3
 #: Evaluations of one line search at most (after the full step).
 SEARCH_TRIALS = 30
 
-_jit = numba.njit(cache=True, error_model="numpy", nogil=True)
-
-
-@_jit
-def _project(y, r, c, s, rate_limited, x, kk, a, bb, case):
-    """x = Proj(y) per unit ``(n, 3)`` and D's data k, a, b, case (balls.project's cases
-    in its order: the speed ball; where the result leaves the rate ball, the rate ball;
-    where that leaves the speed ball, the circle where the spheres meet)."""
-    for i in range(y.shape[0]):
-        y0, y1, y2 = y[i, 0], y[i, 1], y[i, 2]
-        ny = np.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
-        ri = r[i]
-        k = ri / (ny if ny > ri else ri)
-        x0, x1, x2 = y0 * k, y1 * k, y2 * k
-        cs = INSIDE
-        a0 = a1 = a2 = b0 = b1 = b2 = 0.0
-        if ny > ri:
-            cs = SPEED
-            a0, a1, a2 = y0 / ny, y1 / ny, y2 / ny
-        if rate_limited:
-            c0, c1, c2, si = c[i, 0], c[i, 1], c[i, 2], s[i]
-            nc = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
-            reach = si if nc <= ri + si else np.inf  # the two balls share a point
-            d0, d1, d2 = x0 - c0, x1 - c1, x2 - c2
-            if np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) > reach:
-                w0, w1, w2 = y0 - c0, y1 - c1, y2 - c2
-                nw = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-                kw = si / (nw if nw > si else si)
-                p0, p1, p2 = c0 + w0 * kw, c1 + w1 * kw, c2 + w2 * kw
-                x0, x1, x2, k, cs = p0, p1, p2, kw, RATE
-                a0, a1, a2 = w0 / nw, w1 / nw, w2 / nw
-                if not (np.sqrt(p0 * p0 + p1 * p1 + p2 * p2) <= ri * (1.0 + 1e-12)
-                        and not nw <= si):
-                    # the circle: x = h e + rho t, t the unit part of y normal to e
-                    ncc = nc if nc > 1e-300 else 1e-300
-                    e0, e1, e2 = c0 / ncc, c1 / ncc, c2 / ncc
-                    h = (ri * ri - si * si + nc * nc) / (2.0 * ncc)
-                    rho2 = ri * ri - h * h
-                    rho = np.sqrt(rho2 if rho2 > 0.0 else 0.0)
-                    ye = y0 * e0 + y1 * e1 + y2 * e2
-                    t0, t1, t2 = y0 - ye * e0, y1 - ye * e1, y2 - ye * e2
-                    npp = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-                    if npp <= 1e-15:  # y on the axis: any direction normal to e
-                        if abs(e0) < 0.9:  # e x (1, 0, 0)
-                            t0, t1, t2 = 0.0, e2, -e1
-                        else:  # e x (0, 1, 0)
-                            t0, t1, t2 = -e2, 0.0, e0
-                        nt = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-                    else:
-                        nt = npp
-                    t0, t1, t2 = t0 / nt, t1 / nt, t2 / nt
-                    x0, x1, x2 = h * e0 + rho * t0, h * e1 + rho * t1, h * e2 + rho * t2
-                    k = rho / (npp if npp > 1e-300 else 1e-300)
-                    cs = CIRCLE
-                    a0, a1, a2, b0, b1, b2 = e0, e1, e2, t0, t1, t2
-        x[i, 0], x[i, 1], x[i, 2], kk[i], case[i] = x0, x1, x2, k, cs
-        a[i, 0], a[i, 1], a[i, 2] = a0, a1, a2
-        bb[i, 0], bb[i, 1], bb[i, 2] = b0, b1, b2
-
-
-@_jit
+@jit
 def _point(J, task, u, r, c, s, rl, R, has_R, reg, lam, y, x, kk, a, bb, case, g
            ):
     """The primal point and the dual gradient of one swarm at ``lam`` (into the
@@ -111,7 +50,7 @@ def _point(J, task, u, r, c, s, rl, R, has_R, reg, lam, y, x, kk, a, bb, case, g
             for j in range(m):
                 acc += J[j, 3 * i + q] * lam[j]
             y[i, q] = u[i, q] - 0.5 * acc
-    _project(y, r, c, s, rl, x, kk, a, bb, case)
+    project_units(y, r, c, s, rl, x, kk, a, bb, case)
     for j in range(m):
         acc = 0.0
         for i in range(n):
@@ -126,7 +65,7 @@ def _point(J, task, u, r, c, s, rl, R, has_R, reg, lam, y, x, kk, a, bb, case, g
         g[j] = acc
 
 
-@_jit
+@jit
 def _hessian(J, kk, a, bb, case, R, has_R, reg, ridge, H):
     """H = (1/2) J D J^T + R (+ the ridge where a unit is not inside), into ``H``."""
     m, n = J.shape[0], kk.shape[0]
@@ -163,7 +102,7 @@ def _hessian(J, kk, a, bb, case, R, has_R, reg, ridge, H):
         H[j, j] += extra
 
 
-@_jit
+@jit
 def _solve(H, g, d, A):
     """d = H^-1 g by Gaussian elimination with partial pivoting (A: workspace); False
     where a pivot is zero or the answer is not finite."""
@@ -196,7 +135,7 @@ def _solve(H, g, d, A):
     return True
 
 
-@_jit
+@jit
 def _dot(p, q):
     acc = 0.0
     for j in range(p.shape[0]):
@@ -204,7 +143,7 @@ def _dot(p, q):
     return acc
 
 
-@_jit
+@jit
 def _maxabs(p):
     out = 0.0
     for j in range(p.shape[0]):
@@ -214,7 +153,7 @@ def _maxabs(p):
     return out
 
 
-@_jit
+@jit
 def _direction(H, g, d, A, ridge):
     """The Newton direction, or the ridged one, or g (module docstring)."""
     m = g.shape[0]
@@ -234,7 +173,7 @@ def _direction(H, g, d, A, ridge):
     d[:] = g
 
 
-@_jit
+@jit
 def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
                  lam, x_out, g_out, it, done, infeasible, evaluations, hist_l, hist_g,
                  scale, cap, watch, strict, ridge, tolerance, steps
