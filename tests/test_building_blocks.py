@@ -63,6 +63,43 @@ def test_row_space_truncates_a_rank_deficient_jacobian(rng: np.random.Generator)
     assert zero.rank == 0 and np.all(zero.pinv(np.ones(2)) == 0.0)
 
 
+def test_gram_inverse_decides_each_matrix_on_its_own(rng: np.random.Generator) -> None:
+    """A stack of Gram matrices of every kind: well conditioned (the compiled Cholesky
+    inverse, against numpy's inverse), nearly singular (the pivot test sends it to the
+    truncated eigen-decomposition), rank deficient, zero, non-finite."""
+    from capswarm_qp.backends.row_space import gram_inverse
+    m = 4
+    J = rng.normal(size=(60, m, 9))
+    J[10:20, 3] = J[10:20, 0] + 1e-9 * rng.normal(size=(10, 9))  # pivot ~1e-9
+    J[20:30, 2] = J[20:30, 0] - J[20:30, 1]  # rank 3
+    J[30:33] = 0.0
+    J[33, 0, 0] = np.inf
+    J[34, 1, 1] = np.nan
+    gram = J @ np.swapaxes(J, 1, 2)
+    with np.errstate(invalid="ignore"):
+        inv, chol, rank = gram_inverse(gram.copy(), 1e-12)
+    # the rule, from numpy's factor
+    expect = np.zeros(60, dtype=bool)
+    for b in range(60):
+        tr = np.trace(gram[b])
+        if np.isfinite(tr) and tr > 0:
+            try:
+                L = np.linalg.cholesky(gram[b])
+            except np.linalg.LinAlgError:
+                continue
+            expect[b] = np.diag(L).min() ** 2 > 1e-12 * tr * 1e3
+    np.testing.assert_array_equal(chol, expect)
+    assert chol[:10].all() and not chol[10:35].any()
+    np.testing.assert_allclose(inv[chol], np.linalg.inv(gram[chol]), rtol=1e-10, atol=1e-12)
+    np.testing.assert_array_equal(rank[chol], m)
+    np.testing.assert_array_equal(rank[20:30], 3)
+    np.testing.assert_array_equal(rank[30:35], 0)
+    np.testing.assert_array_equal(inv[30:35], 0.0)
+    for b in range(20, 30):  # the truncated pseudoinverse
+        np.testing.assert_allclose(inv[b], np.linalg.pinv(gram[b], rcond=1e-12, hermitian=True),
+                                   rtol=1e-8, atol=1e-10)
+
+
 def test_block_matvec_stack_and_csc_cache(rng: np.random.Generator) -> None:
     M1, M2 = rng.normal(size=(3, 5)), rng.normal(size=(2, 4))
     b = stack_blocks([dense_block(M1), dense_block(M2, col0=1, sign=-1.0)])

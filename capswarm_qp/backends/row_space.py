@@ -20,13 +20,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .balls import jit
+
 
 def gram_inverse(gram: NDArray[np.float64], rcond: float
                  ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.intp]]:
     """(J J^T)^+ of a stack of Gram matrices ``(B, m, m)``, each decided on its own: the
     inverse from the Cholesky factor where it is safely positive definite (squared
-    smallest pivot above ``1e3 * rcond * trace``), else the eigen-decomposition truncated
-    at ``rcond * lambda_max`` (zero for a zero or non-finite Gram matrix).
+    smallest pivot above ``1e3 * rcond * trace``; compiled, :func:`_cholesky_inverse`),
+    else the eigen-decomposition truncated at ``rcond * lambda_max`` (zero for a zero or
+    non-finite Gram matrix).
 
     Returns:
         ``(inverse (B, m, m), cholesky (B,), rank (B,))``.
@@ -37,22 +40,11 @@ def gram_inverse(gram: NDArray[np.float64], rcond: float
     rank = np.zeros(count, dtype=np.intp)
     if m == 0 or count == 0:
         return inv, chol, rank
-    scale = np.trace(gram, axis1=-2, axis2=-1)
-    usable = np.flatnonzero(np.isfinite(scale) & (scale > 0.0))
-    if usable.size == 0:
-        return inv, chol, rank
-    factor, ok = _cholesky(gram[usable])
-    if ok.any():
-        good = usable[ok]
-        L = factor[ok]
-        pivot = np.abs(np.diagonal(L, axis1=-2, axis2=-1)).min(axis=-1)
-        safe = pivot**2 > rcond * scale[good] * 1e3
-        if safe.any():
-            Linv = np.linalg.inv(L[safe])  # triangular, well conditioned (checked above)
-            inv[good[safe]] = np.swapaxes(Linv, -1, -2) @ Linv
-            chol[good[safe]] = True
-            rank[good[safe]] = m
-    rest = usable[~chol[usable]]
+    gram = np.require(gram, np.float64, ("C", "W"))
+    usable = np.zeros(count, dtype=bool)
+    _cholesky_inverse(gram, rcond, inv, chol, usable)
+    rank[chol] = m
+    rest = np.flatnonzero(usable & ~chol)
     if rest.size:
         w, U = np.linalg.eigh(gram[rest])
         keep = w > rcond * w.max(axis=-1, keepdims=True)
@@ -62,24 +54,59 @@ def gram_inverse(gram: NDArray[np.float64], rcond: float
     return inv, chol, rank
 
 
-def _cholesky(gram: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Cholesky factors of a stack ``(k, m, m)`` and which succeeded (LAPACK refuses the
-    whole stack when one matrix is not positive definite: those are then factored one
-    by one, a rare path)."""
-    try:
-        factor: NDArray[np.float64] = np.asarray(np.linalg.cholesky(gram), dtype=float)
-        return factor, np.ones(gram.shape[0], dtype=bool)
-    except np.linalg.LinAlgError:
-        pass
-    out = np.zeros_like(gram)
-    ok = np.zeros(gram.shape[0], dtype=bool)
-    for i in range(gram.shape[0]):  # only after a refusal: the stack's failing members
-        try:
-            out[i] = np.linalg.cholesky(gram[i])
-            ok[i] = True
-        except np.linalg.LinAlgError:
-            pass
-    return out, ok
+@jit
+def _cholesky_inverse(gram: NDArray[np.float64], rcond: float, inv: NDArray[np.float64],
+                      chol: NDArray[np.bool_], usable: NDArray[np.bool_]) -> None:
+    """Per Gram matrix: ``usable`` where its trace is finite and > 0; where its Cholesky
+    factor L exists and its squared smallest pivot exceeds ``1e3 * rcond * trace``,
+    ``inv`` = L^-T L^-1 and ``chol`` True (the others are left to the caller)."""
+    m = gram.shape[1]
+    L = np.empty((m, m))
+    Li = np.empty((m, m))
+    for b in range(gram.shape[0]):
+        G = gram[b]
+        scale = 0.0
+        for i in range(m):
+            scale += G[i, i]
+        if not (scale > 0.0 and scale < np.inf):
+            continue
+        usable[b] = True
+        ok = True
+        pivot = np.inf
+        L[:, :] = 0.0
+        for j in range(m):
+            acc = G[j, j]
+            for q in range(j):
+                acc -= L[j, q] * L[j, q]
+            if not acc > 0.0:
+                ok = False
+                break
+            L[j, j] = np.sqrt(acc)
+            pivot = min(pivot, L[j, j])
+            for i in range(j + 1, m):
+                acc = G[i, j]
+                for q in range(j):
+                    acc -= L[i, q] * L[j, q]
+                L[i, j] = acc / L[j, j]
+        if not ok or not pivot * pivot > rcond * scale * 1e3:
+            continue
+        # L^-1 (lower triangular, well conditioned by the test above)
+        Li[:, :] = 0.0
+        for j in range(m):
+            Li[j, j] = 1.0 / L[j, j]
+            for i in range(j + 1, m):
+                acc = 0.0
+                for q in range(j, i):
+                    acc -= L[i, q] * Li[q, j]
+                Li[i, j] = acc / L[i, i]
+        for i in range(m):
+            for j in range(i + 1):
+                acc = 0.0
+                for q in range(i, m):
+                    acc += Li[q, i] * Li[q, j]
+                inv[b, i, j] = acc
+                inv[b, j, i] = acc
+        chol[b] = True
 
 
 class RowSpace:
