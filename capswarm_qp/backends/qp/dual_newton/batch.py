@@ -139,6 +139,20 @@ def _arg(a: NDArray[Any], dtype: Any = np.float64) -> NDArray[Any]:
     return np.require(a, dtype, ("C", "W"))
 
 
+def _check_shapes(J: NDArray[np.float64], task: NDArray[np.float64],
+                  u: NDArray[np.float64], sets: VelocitySets) -> None:
+    """The kernel indexes without bounds checks: an array shorter than the batch's shape
+    (e.g. rate-limited sets without the leading batch axis) would be read past its end."""
+    B, m, n = J.shape[0], J.shape[1], u.shape[1]
+    want = {"J": (J.shape, (B, m, 3 * n)), "task": (task.shape, (B, m))}
+    if sets.center is not None and sets.rate is not None:
+        want["sets.center"] = (sets.center.shape, (B, n, 3))
+        want["sets.rate"] = (sets.rate.shape, (B, n))
+    for key, (got, shape) in want.items():
+        if got != shape:
+            raise ValueError(f"{key}: shape {got}, expected {shape} (B, m, n = {B}, {m}, {n})")
+
+
 def _run(J: NDArray[np.float64], task: NDArray[np.float64], u: NDArray[np.float64],
          sets: VelocitySets, R: NDArray[np.float64] | None, reg: NDArray[np.float64] | None,
          lam0: NDArray[np.float64] | None, tol: float, cap: NDArray[np.int64],
@@ -147,6 +161,7 @@ def _run(J: NDArray[np.float64], task: NDArray[np.float64], u: NDArray[np.float6
     """The compiled iteration (:func:`.kernel.newton_steps`): all steps in one call, or,
     with a ``deadline``, one Newton step of every swarm per call until it passes."""
     B, m, n = J.shape[0], J.shape[1], u.shape[1]
+    _check_shapes(J, task, u, sets)
     lam = (np.zeros((B, m)) if lam0 is None or lam0.shape != (B, m)
            else np.array(lam0, dtype=float))
     scale = tol * np.maximum(1.0, np.abs(task).max(axis=1, initial=0.0))
@@ -154,6 +169,13 @@ def _run(J: NDArray[np.float64], task: NDArray[np.float64], u: NDArray[np.float6
     center = _arg(sets.center) if sets.center is not None and rate_limited else np.zeros((1, n, 3))
     rate = _arg(sets.rate) if sets.rate is not None and rate_limited else np.zeros((1, n))
     radius = _arg(np.broadcast_to(sets.radius, (B, n)))
+    # a swarm with an infinite task or a non-finite rate ball stops at once, not converged
+    # (a NaN scale fails every test): an infinite task had passed |g|_inf <= inf, and a
+    # NaN or infinite centre or a NaN rate had dropped the rate ball without a word
+    bad = ~np.isfinite(scale)
+    if rate_limited:
+        bad |= ~np.isfinite(center).all(axis=(1, 2)) | np.isnan(rate).any(axis=1)
+    scale[bad] = np.nan
     Rc = np.zeros((1, m, m)) if R is None else _arg(R)
     regc = np.zeros(m) if reg is None else reg
     x, g = np.zeros((B, n, 3)), np.zeros((B, m))

@@ -39,7 +39,18 @@ ASCENT = 1e-3
 #: Evaluations of one line search at most (after the full step).
 SEARCH_TRIALS = 30
 
-_jit = numba.njit(cache=True, error_model="numpy", nogil=True)
+
+
+def _jit(f):
+    """numba.njit with the on-disk cache where numba finds a writable place for it
+    (beside the module, else NUMBA_CACHE_DIR or the user's cache directory); without
+    one, compiled per process: numba refuses ``cache=True`` at decoration time with a
+    RuntimeError, which made ``import capswarm_qp`` fail on a read-only install whose
+    HOME is not writable either."""
+    try:
+        return numba.njit(cache=True, error_model="numpy", nogil=True)(f)
+    except RuntimeError:  # "cannot cache function ...: no locator available"
+        return numba.njit(cache=False, error_model="numpy", nogil=True)(f)
 
 
 @_jit
@@ -209,7 +220,9 @@ def _maxabs(p):
     out = 0.0
     for j in range(p.shape[0]):
         v = abs(p[j])
-        if not v <= out:  # (a NaN propagates)
+        if v != v:  # a NaN is the answer (a later finite entry must not replace it)
+            return v
+        if v > out:
             out = v
     return out
 
