@@ -86,3 +86,15 @@ def test_imports_where_numba_cannot_cache() -> None:
                          env=env, cwd=root, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == "ok"
+
+
+def test_integer_ridge_or_tolerance_use_the_one_compiled_variant() -> None:
+    """ridge=0 or search_tolerance=1 (Python ints) had compiled a second and a third
+    variant of the kernel (9.4 s and 3.9 s, measured under load)."""
+    p = problems(4, 9)
+    args = (p["J"], p["task"], p["u"], p["sets"])
+    solve_dual_newton_batch(*args)
+    zero = solve_dual_newton_batch(*args, ridge=0)
+    np.testing.assert_array_equal(zero.x, solve_dual_newton_batch(*args, ridge=0.0).x)
+    solve_dual_newton_batch(*args, search_tolerance=1)
+    assert len(kernel.newton_steps.signatures) == 1

@@ -129,8 +129,9 @@ def solve_dual_newton_batch(
     # rows beside weighted ones (a penalised dual is strongly concave: its multipliers
     # may legitimately grow to w times the gap)
     watch = strict | (weighted_rows is not None)
+    # (float: an int ridge or tolerance, e.g. ridge=0, would compile another variant)
     return _run(_arg(J), _arg(task), _arg(u), sets, R, reg, lam0, tol, cap, watch, strict,
-                ridge, search_tolerance, deadline)
+                float(ridge), float(search_tolerance), deadline)
 
 
 def _arg(a: NDArray[Any], dtype: Any = np.float64) -> NDArray[Any]:
