@@ -145,10 +145,14 @@ def _check_shapes(J: NDArray[np.float64], task: NDArray[np.float64],
     """The kernel indexes without bounds checks: an array shorter than the batch's shape
     (e.g. rate-limited sets without the leading batch axis) would be read past its end."""
     B, m, n = J.shape[0], J.shape[1], u.shape[1]
+    c, s = sets.center, sets.rate
+    if (J.shape == (B, m, 3 * n) and task.shape == (B, m)
+            and (c is None or s is None or (c.shape == (B, n, 3) and s.shape == (B, n)))):
+        return
     want = {"J": (J.shape, (B, m, 3 * n)), "task": (task.shape, (B, m))}
-    if sets.center is not None and sets.rate is not None:
-        want["sets.center"] = (sets.center.shape, (B, n, 3))
-        want["sets.rate"] = (sets.rate.shape, (B, n))
+    if c is not None and s is not None:
+        want["sets.center"] = (c.shape, (B, n, 3))
+        want["sets.rate"] = (s.shape, (B, n))
     for key, (got, shape) in want.items():
         if got != shape:
             raise ValueError(f"{key}: shape {got}, expected {shape} (B, m, n = {B}, {m}, {n})")
@@ -170,13 +174,6 @@ def _run(J: NDArray[np.float64], task: NDArray[np.float64], u: NDArray[np.float6
     center = _arg(sets.center) if sets.center is not None and rate_limited else np.zeros((1, n, 3))
     rate = _arg(sets.rate) if sets.rate is not None and rate_limited else np.zeros((1, n))
     radius = _arg(np.broadcast_to(sets.radius, (B, n)))
-    # a swarm with an infinite task or a non-finite rate ball stops at once, not converged
-    # (a NaN scale fails every test): an infinite task had passed |g|_inf <= inf, and a
-    # NaN or infinite centre or a NaN rate had dropped the rate ball without a word
-    bad = ~np.isfinite(scale)
-    if rate_limited:
-        bad |= ~np.isfinite(center).all(axis=(1, 2)) | np.isnan(rate).any(axis=1)
-    scale[bad] = np.nan
     Rc = np.zeros((1, m, m)) if R is None else _arg(R)
     regc = np.zeros(m) if reg is None else reg
     x, g = np.zeros((B, n, 3)), np.zeros((B, m))

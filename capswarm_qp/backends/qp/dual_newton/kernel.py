@@ -248,6 +248,24 @@ def _direction(H, g, d, A, ridge):
 
 
 @_jit
+def _finite_data(task, c, s, rate_limited):
+    """False where a task entry is not finite or, with rate limits, a centre is not
+    finite or a rate is NaN (an infinite task had passed |g|_inf <= inf at once; a
+    non-finite rate ball is dropped by the projection without a word)."""
+    for j in range(task.shape[0]):
+        if not abs(task[j]) < np.inf:
+            return False
+    if rate_limited:
+        for i in range(s.shape[0]):
+            if s[i] != s[i]:
+                return False
+            for q in range(3):
+                if not abs(c[i, q]) < np.inf:
+                    return False
+    return True
+
+
+@_jit
 def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
                  lam, x_out, g_out, it, done, infeasible, evaluations, hist_l, hist_g,
                  scale, cap, watch, strict, ridge, tolerance, steps
@@ -258,7 +276,9 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
     the runaway history ``hist_l``, ``hist_g`` ``(B, horizon)``). A swarm is done when
     |g|_inf <= ``scale`` or at its ``cap``, when its multipliers leave the finite range
     (keeping the last iterate; ``infeasible`` where ``strict``), or, where ``watch``,
-    when |lam| grew more than 4 times in 6 steps while |g| fell by less than half."""
+    when |lam| grew more than 4 times in 6 steps while |g| fell by less than half; at
+    once, its ``scale`` set to NaN (not converged), where its task or rate balls are not
+    finite (:func:`_finite_data`)."""
     B, m, n = J.shape[0], J.shape[1], u.shape[1]
     horizon = hist_l.shape[1]
     y = np.empty((n, 3))
@@ -277,6 +297,8 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
             continue
         Jb, tb, ub, Rb = J[b], task[b], u[b], R[b if has_R else 0]
         cb, sb = center[b if rate_limited else 0], rate[b if rate_limited else 0]
+        if not _finite_data(tb, cb, sb, rate_limited):
+            scale[b] = np.nan  # stops at once and is not converged (a NaN fails both)
         cur = 0
         _point(Jb, tb, ub, radius[b], cb, sb, rate_limited, Rb, has_R, reg, lam[b], y,
                xs[cur], kks[cur], As[cur], Bs[cur], cases[cur], gs[cur])
