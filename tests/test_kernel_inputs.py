@@ -89,12 +89,15 @@ def test_imports_where_numba_cannot_cache() -> None:
 
 
 def test_integer_ridge_or_tolerance_use_the_one_compiled_variant() -> None:
-    """ridge=0 or search_tolerance=1 (Python ints) had compiled a second and a third
-    variant of the kernel (9.4 s and 3.9 s, measured under load)."""
+    """ridge=0 or search_tolerance=1 (Python ints) or a Fortran-ordered lam0 had each
+    compiled another variant of the kernel (4-9 s each, measured under load)."""
     p = problems(4, 9)
     args = (p["J"], p["task"], p["u"], p["sets"])
     solve_dual_newton_batch(*args)
     zero = solve_dual_newton_batch(*args, ridge=0)
     np.testing.assert_array_equal(zero.x, solve_dual_newton_batch(*args, ridge=0.0).x)
     solve_dual_newton_batch(*args, search_tolerance=1)
+    # a Fortran-ordered warm start (np.array keeps the order) had compiled an 'F' variant
+    warm = np.asfortranarray(solve_dual_newton_batch(*args, max_iter=2).lam)
+    solve_dual_newton_batch(*args, lam0=warm)
     assert len(kernel.newton_steps.signatures) == 1

@@ -168,7 +168,7 @@ def _run(J: NDArray[np.float64], task: NDArray[np.float64], u: NDArray[np.float6
     B, m, n = J.shape[0], J.shape[1], u.shape[1]
     _check_shapes(J, task, u, sets)
     lam = (np.zeros((B, m)) if lam0 is None or lam0.shape != (B, m)
-           else np.array(lam0, dtype=float))
+           else np.array(lam0, dtype=float, order="C"))  # (a copy: never written back)
     scale = tol * np.maximum(1.0, np.abs(task).max(axis=1, initial=0.0))
     rate_limited = sets.rate_limited
     center = _arg(sets.center) if sets.center is not None and rate_limited else np.zeros((1, n, 3))
