@@ -40,7 +40,6 @@ ASCENT = 1e-3
 SEARCH_TRIALS = 30
 
 
-
 def _jit(f):
     """numba.njit with the on-disk cache where numba finds a writable place for it
     (beside the module, else NUMBA_CACHE_DIR or the user's cache directory); without
