@@ -90,7 +90,7 @@ def _parallel_rows(rng: np.random.Generator, B: int, n: int, consistent: bool
 @pytest.mark.parametrize("consistent", [True, False])
 def test_singular_rows_stop_at_once(consistent: bool) -> None:
     """Parallel rows with no unit clipped (no ridge): the Newton direction of a singular
-    H is not an ascent one. Before the ascent guard (kernel.py ``_direction``) the
+    H is not an ascent one. Before the ascent guard (compiled.py ``_direction``) the
     contradicting rows took 60 Newton steps of 31-evaluation line searches on a slope of
     ~1e-34 and ended neither converged nor flagged (the qp cylinder test, 130 s); now the
     unattainable-task test fires within a few steps. Rows that agree still converge."""

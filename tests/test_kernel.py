@@ -1,6 +1,6 @@
 """The compiled kernels: the ball projection (capswarm_qp/backends/balls.py,
 ``project_units``) against its optimality conditions and its Jacobian against finite
-differences; the dual Newton iteration (capswarm_qp/backends/qp/dual_newton/kernel.py):
+differences; the dual Newton iteration (capswarm_qp/backends/compiled.py):
 a swarm's answer independent of its batch, the deadline, one compiled variant."""
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from capswarm_qp.backends import compiled as kernel
 from capswarm_qp.backends.balls import (
     CIRCLE,
     INSIDE,
@@ -20,7 +21,6 @@ from capswarm_qp.backends.balls import (
     project,
     project_units,
 )
-from capswarm_qp.backends.qp.dual_newton import kernel
 from capswarm_qp.backends.qp.dual_newton.batch import solve_dual_newton_batch
 
 

@@ -23,12 +23,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
-#: Case codes of :class:`Projection`.
-INSIDE, SPEED, RATE, CIRCLE = 0, 1, 2, 3
+from .compiled import CIRCLE, INSIDE, RATE, SPEED, project_units
+
+__all__ = ["CIRCLE", "INSIDE", "RATE", "SPEED", "Projection", "VelocitySets", "flat_sets",
+           "outside", "project", "project_units", "subsets"]
+
 
 
 @dataclass(frozen=True)
@@ -76,74 +78,6 @@ class Projection:
     k: NDArray[np.float64]
     a: NDArray[np.float64]
     b: NDArray[np.float64]
-
-
-#: The compiler of this package's kernels (numba): cached on disk, so a process loads the
-#: machine code compiled by an earlier one; numpy's semantics for division by zero.
-jit = numba.njit(cache=True, error_model="numpy", nogil=True)
-
-F64 = NDArray[np.float64]
-
-
-@jit
-def project_units(y: F64, r: F64, c: F64, s: F64, rate_limited: bool, x: F64, kk: F64,
-                  a: F64, bb: F64, case: NDArray[np.int8]) -> None:
-    """x = Proj(y) per unit ``(n, 3)`` into ``x`` and D's data into ``kk``, ``a``, ``bb``,
-    ``case`` (compiled; :func:`project` is the array interface, the dual Newton kernel
-    calls it per swarm). The cases in order: the speed ball; where its answer leaves the
-    rate ball (by more than ``s`` where the balls meet, else never), the rate ball; where
-    that leaves the speed ball or y is inside the rate ball, the circle."""
-    for i in range(y.shape[0]):
-        y0, y1, y2 = y[i, 0], y[i, 1], y[i, 2]
-        ny = np.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
-        ri = r[i]
-        k = ri / (ny if ny > ri else ri)
-        x0, x1, x2 = y0 * k, y1 * k, y2 * k
-        cs = INSIDE
-        a0 = a1 = a2 = b0 = b1 = b2 = 0.0
-        if ny > ri:
-            cs = SPEED
-            a0, a1, a2 = y0 / ny, y1 / ny, y2 / ny
-        if rate_limited:
-            c0, c1, c2, si = c[i, 0], c[i, 1], c[i, 2], s[i]
-            nc = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
-            reach = si if nc <= ri + si else np.inf  # the two balls share a point
-            d0, d1, d2 = x0 - c0, x1 - c1, x2 - c2
-            if np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) > reach:
-                w0, w1, w2 = y0 - c0, y1 - c1, y2 - c2
-                nw = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-                kw = si / (nw if nw > si else si)
-                p0, p1, p2 = c0 + w0 * kw, c1 + w1 * kw, c2 + w2 * kw
-                x0, x1, x2, k, cs = p0, p1, p2, kw, RATE
-                a0, a1, a2 = w0 / nw, w1 / nw, w2 / nw
-                if not (np.sqrt(p0 * p0 + p1 * p1 + p2 * p2) <= ri * (1.0 + 1e-12)
-                        and not nw <= si):
-                    # the circle: x = h e + rho t, t the unit part of y normal to e
-                    ncc = nc if nc > 1e-300 else 1e-300
-                    e0, e1, e2 = c0 / ncc, c1 / ncc, c2 / ncc
-                    h = (ri * ri - si * si + nc * nc) / (2.0 * ncc)
-                    rho2 = ri * ri - h * h
-                    rho = np.sqrt(rho2 if rho2 > 0.0 else 0.0)
-                    ye = y0 * e0 + y1 * e1 + y2 * e2
-                    t0, t1, t2 = y0 - ye * e0, y1 - ye * e1, y2 - ye * e2
-                    npp = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-                    if npp <= 1e-15:  # y on the axis: any direction normal to e
-                        if abs(e0) < 0.9:  # e x (1, 0, 0)
-                            t0, t1, t2 = 0.0, e2, -e1
-                        else:  # e x (0, 1, 0)
-                            t0, t1, t2 = -e2, 0.0, e0
-                        nt = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-                    else:
-                        nt = npp
-                    t0, t1, t2 = t0 / nt, t1 / nt, t2 / nt
-                    x0, x1, x2 = h * e0 + rho * t0, h * e1 + rho * t1, h * e2 + rho * t2
-                    k = rho / (npp if npp > 1e-300 else 1e-300)
-                    cs = CIRCLE
-                    a0, a1, a2, b0, b1, b2 = e0, e1, e2, t0, t1, t2
-        x[i, 0], x[i, 1], x[i, 2], kk[i], case[i] = x0, x1, x2, k, cs
-        a[i, 0], a[i, 1], a[i, 2] = a0, a1, a2
-        bb[i, 0], bb[i, 1], bb[i, 2] = b0, b1, b2
-
 
 
 def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .balls import jit
+from .compiled import jit
 
 
 def gram_inverse(gram: NDArray[np.float64], rcond: float

@@ -16,10 +16,10 @@ J x(lam) - task - R lam, generalised Hessian -(1/2) J D J^T - R (module
 scale-free ``J J^T / (2 w)``: the penalty w dist(x, {J x = task})^2 on the affine set's
 Euclidean distance, so that H = (1/2) J (D + I / w) J^T never turns singular.
 
-The iteration is compiled (:mod:`.kernel`): one call runs every swarm's Newton steps,
-projections and line searches, swarm after swarm, so a batch pays the call once and a
-swarm that converges early costs nothing more. Every swarm gets exactly the arithmetic
-it gets alone.
+The iteration is compiled (:mod:`capswarm_qp.backends.compiled`): one call runs every
+swarm's Newton steps, projections and line searches, swarm after swarm, so a batch pays
+the call once and a swarm that converges early costs nothing more. Every swarm gets
+exactly the arithmetic it gets alone.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ...balls import VelocitySets
-from .kernel import newton_steps
+from ...compiled import newton_steps
 
 #: The line search ends where |phi'(s)| <= ``tolerance`` phi'(0) (a strong Wolfe
 #: curvature condition without a sufficient-increase test: the dual never fell in
@@ -103,7 +103,7 @@ def solve_dual_newton_batch(
             others solve the strict dual (R = 0) in the same iteration, each with its own
             arithmetic (None: all penalised).
         search_tolerance: The line search ends at |phi'(s)| <= this times phi'(0)
-            (the kernel's line search, :mod:`.kernel`).
+            (the kernel's line search, :mod:`capswarm_qp.backends.compiled`).
         deadline: ``time.perf_counter()`` value after which no swarm takes a further
             Newton step (their answers are then not converged).
     """
@@ -129,8 +129,9 @@ def solve_dual_newton_batch(
     # rows beside weighted ones (a penalised dual is strongly concave: its multipliers
     # may legitimately grow to w times the gap)
     watch = strict | (weighted_rows is not None)
+    # (float: an int ridge or tolerance, e.g. ridge=0, would compile another variant)
     return _run(_arg(J), _arg(task), _arg(u), sets, R, reg, lam0, tol, cap, watch, strict,
-                ridge, search_tolerance, deadline)
+                float(ridge), float(search_tolerance), deadline)
 
 
 def _arg(a: NDArray[Any], dtype: Any = np.float64) -> NDArray[Any]:
@@ -139,16 +140,36 @@ def _arg(a: NDArray[Any], dtype: Any = np.float64) -> NDArray[Any]:
     return np.require(a, dtype, ("C", "W"))
 
 
+def _check_shapes(J: NDArray[np.float64], task: NDArray[np.float64],
+                  u: NDArray[np.float64], sets: VelocitySets) -> None:
+    """The kernel indexes without bounds checks: an array shorter than the batch's shape
+    (e.g. rate-limited sets without the leading batch axis) would be read past its end."""
+    B, m, n = J.shape[0], J.shape[1], u.shape[1]
+    c, s = sets.center, sets.rate
+    if (J.shape == (B, m, 3 * n) and task.shape == (B, m)
+            and (c is None or s is None or (c.shape == (B, n, 3) and s.shape == (B, n)))):
+        return
+    want = {"J": (J.shape, (B, m, 3 * n)), "task": (task.shape, (B, m))}
+    if c is not None and s is not None:
+        want["sets.center"] = (c.shape, (B, n, 3))
+        want["sets.rate"] = (s.shape, (B, n))
+    for key, (got, shape) in want.items():
+        if got != shape:
+            raise ValueError(f"{key}: shape {got}, expected {shape} (B, m, n = {B}, {m}, {n})")
+
+
 def _run(J: NDArray[np.float64], task: NDArray[np.float64], u: NDArray[np.float64],
          sets: VelocitySets, R: NDArray[np.float64] | None, reg: NDArray[np.float64] | None,
          lam0: NDArray[np.float64] | None, tol: float, cap: NDArray[np.int64],
          watch: NDArray[np.bool_], strict: NDArray[np.bool_], ridge: float,
          tolerance: float, deadline: float | None) -> BatchDualNewton:
-    """The compiled iteration (:func:`.kernel.newton_steps`): all steps in one call, or,
-    with a ``deadline``, one Newton step of every swarm per call until it passes."""
+    """The compiled iteration (:func:`capswarm_qp.backends.compiled.newton_steps`): all
+    steps in one call, or, with a ``deadline``, one Newton step of every swarm per call
+    until it passes."""
     B, m, n = J.shape[0], J.shape[1], u.shape[1]
+    _check_shapes(J, task, u, sets)
     lam = (np.zeros((B, m)) if lam0 is None or lam0.shape != (B, m)
-           else np.array(lam0, dtype=float))
+           else np.array(lam0, dtype=float, order="C"))  # (a copy: never written back)
     scale = tol * np.maximum(1.0, np.abs(task).max(axis=1, initial=0.0))
     rate_limited = sets.rate_limited
     center = _arg(sets.center) if sets.center is not None and rate_limited else np.zeros((1, n, 3))

@@ -1,9 +1,16 @@
-"""The dual Newton iteration of a batch of swarms, compiled (numba): every swarm's
-Newton steps, ball projections and line-search evaluations in one call.
+"""The package's compiled kernels (numba): the ball projection and the dual Newton
+iteration of a batch of swarms, every Newton step, projection and line-search
+evaluation of every swarm in one call.
 
-Formulation document: ``formulations/dual_newton.md`` (sections "The method", "Line
-search, ridge, warm start" and "In a batch"). :func:`newton_steps` is what
-:func:`~capswarm_qp.backends.qp.dual_newton.batch.solve_dual_newton_batch` runs; the
+Every compiled function that a cached one calls lives in this file: numba's on-disk
+cache of a function is invalidated by its own file's timestamp only, so a callee in
+another module could change under a stale cached caller.
+
+Formulation documents: ``formulations/smooth_commands.md`` (section "Rate limits": the
+projection) and ``formulations/dual_newton.md`` (sections "The method", "Line search,
+ridge, warm start" and "In a batch"). :func:`newton_steps` is what
+:func:`~capswarm_qp.backends.qp.dual_newton.batch.solve_dual_newton_batch` runs and
+:func:`project_units` what :func:`~capswarm_qp.backends.balls.project` runs; the
 arithmetic of a swarm depends on nothing but its own data, so a swarm gets the same bits
 alone and in any batch.
 
@@ -27,9 +34,91 @@ why it needed a model of phi' to keep searches short).
 
 from __future__ import annotations
 
-import numpy as np
+from collections.abc import Callable
+from typing import Any
 
-from ...balls import INSIDE, jit, project_units
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+#: Case codes of :class:`~capswarm_qp.backends.balls.Projection`.
+INSIDE, SPEED, RATE, CIRCLE = 0, 1, 2, 3
+
+F64 = NDArray[np.float64]
+
+
+def jit(f: Callable[..., Any]) -> Any:
+    """numba.njit with numpy's semantics for division by zero and the on-disk cache
+    where numba finds a writable place for it (beside the module, else NUMBA_CACHE_DIR
+    or the user's cache directory); without one, compiled per process: numba refuses
+    ``cache=True`` at decoration time with a RuntimeError, which made ``import
+    capswarm_qp`` fail on a read-only install whose HOME is not writable either."""
+    try:
+        return numba.njit(cache=True, error_model="numpy", nogil=True)(f)
+    except RuntimeError:  # "cannot cache function ...: no locator available"
+        return numba.njit(cache=False, error_model="numpy", nogil=True)(f)
+
+
+@jit
+def project_units(y: F64, r: F64, c: F64, s: F64, rate_limited: bool, x: F64, kk: F64,
+                  a: F64, bb: F64, case: NDArray[np.int8]) -> None:
+    """x = Proj(y) per unit ``(n, 3)`` into ``x`` and D's data into ``kk``, ``a``, ``bb``,
+    ``case`` (compiled; :func:`project` is the array interface, the dual Newton kernel
+    calls it per swarm). The cases in order: the speed ball; where its answer leaves the
+    rate ball (by more than ``s`` where the balls meet, else never), the rate ball; where
+    that leaves the speed ball or y is inside the rate ball, the circle."""
+    for i in range(y.shape[0]):
+        y0, y1, y2 = y[i, 0], y[i, 1], y[i, 2]
+        ny = np.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+        ri = r[i]
+        k = ri / (ny if ny > ri else ri)
+        x0, x1, x2 = y0 * k, y1 * k, y2 * k
+        cs = INSIDE
+        a0 = a1 = a2 = b0 = b1 = b2 = 0.0
+        if ny > ri:
+            cs = SPEED
+            a0, a1, a2 = y0 / ny, y1 / ny, y2 / ny
+        if rate_limited:
+            c0, c1, c2, si = c[i, 0], c[i, 1], c[i, 2], s[i]
+            nc = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+            reach = si if nc <= ri + si else np.inf  # the two balls share a point
+            d0, d1, d2 = x0 - c0, x1 - c1, x2 - c2
+            if np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) > reach:
+                w0, w1, w2 = y0 - c0, y1 - c1, y2 - c2
+                nw = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+                kw = si / (nw if nw > si else si)
+                p0, p1, p2 = c0 + w0 * kw, c1 + w1 * kw, c2 + w2 * kw
+                x0, x1, x2, k, cs = p0, p1, p2, kw, RATE
+                a0, a1, a2 = w0 / nw, w1 / nw, w2 / nw
+                if not (np.sqrt(p0 * p0 + p1 * p1 + p2 * p2) <= ri * (1.0 + 1e-12)
+                        and not nw <= si):
+                    # the circle: x = h e + rho t, t the unit part of y normal to e
+                    ncc = nc if nc > 1e-300 else 1e-300
+                    e0, e1, e2 = c0 / ncc, c1 / ncc, c2 / ncc
+                    h = (ri * ri - si * si + nc * nc) / (2.0 * ncc)
+                    rho2 = ri * ri - h * h
+                    rho = np.sqrt(rho2 if rho2 > 0.0 else 0.0)
+                    ye = y0 * e0 + y1 * e1 + y2 * e2
+                    t0, t1, t2 = y0 - ye * e0, y1 - ye * e1, y2 - ye * e2
+                    npp = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+                    if npp <= 1e-15:  # y on the axis: any direction normal to e
+                        if abs(e0) < 0.9:  # e x (1, 0, 0)
+                            t0, t1, t2 = 0.0, e2, -e1
+                        else:  # e x (0, 1, 0)
+                            t0, t1, t2 = -e2, 0.0, e0
+                        nt = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+                    else:
+                        nt = npp
+                    t0, t1, t2 = t0 / nt, t1 / nt, t2 / nt
+                    x0, x1, x2 = h * e0 + rho * t0, h * e1 + rho * t1, h * e2 + rho * t2
+                    k = rho / (npp if npp > 1e-300 else 1e-300)
+                    cs = CIRCLE
+                    a0, a1, a2, b0, b1, b2 = e0, e1, e2, t0, t1, t2
+        x[i, 0], x[i, 1], x[i, 2], kk[i], case[i] = x0, x1, x2, k, cs
+        a[i, 0], a[i, 1], a[i, 2] = a0, a1, a2
+        bb[i, 0], bb[i, 1], bb[i, 2] = b0, b1, b2
+
+
 
 #: A Newton direction d is taken as an ascent direction of the concave dual where
 #: g . d >= ASCENT |g|^2 / trace(H): an exact solve of a positive definite H gives
@@ -148,7 +237,9 @@ def _maxabs(p):
     out = 0.0
     for j in range(p.shape[0]):
         v = abs(p[j])
-        if not v <= out:  # (a NaN propagates)
+        if v != v:  # a NaN is the answer (a later finite entry must not replace it)
+            return v
+        if v > out:
             out = v
     return out
 
@@ -174,6 +265,24 @@ def _direction(H, g, d, A, ridge):
 
 
 @jit
+def _finite_data(task, c, s, rate_limited):
+    """False where a task entry is not finite or, with rate limits, a centre is not
+    finite or a rate is NaN (an infinite task had passed |g|_inf <= inf at once; a
+    non-finite rate ball is dropped by the projection without a word)."""
+    for j in range(task.shape[0]):
+        if not abs(task[j]) < np.inf:
+            return False
+    if rate_limited:
+        for i in range(s.shape[0]):
+            if s[i] != s[i]:
+                return False
+            for q in range(3):
+                if not abs(c[i, q]) < np.inf:
+                    return False
+    return True
+
+
+@jit
 def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
                  lam, x_out, g_out, it, done, infeasible, evaluations, hist_l, hist_g,
                  scale, cap, watch, strict, ridge, tolerance, steps
@@ -184,7 +293,9 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
     the runaway history ``hist_l``, ``hist_g`` ``(B, horizon)``). A swarm is done when
     |g|_inf <= ``scale`` or at its ``cap``, when its multipliers leave the finite range
     (keeping the last iterate; ``infeasible`` where ``strict``), or, where ``watch``,
-    when |lam| grew more than 4 times in 6 steps while |g| fell by less than half."""
+    when |lam| grew more than 4 times in 6 steps while |g| fell by less than half; at
+    once, its ``scale`` set to NaN (not converged), where its task or rate balls are not
+    finite (:func:`_finite_data`)."""
     B, m, n = J.shape[0], J.shape[1], u.shape[1]
     horizon = hist_l.shape[1]
     y = np.empty((n, 3))
@@ -203,6 +314,8 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
             continue
         Jb, tb, ub, Rb = J[b], task[b], u[b], R[b if has_R else 0]
         cb, sb = center[b if rate_limited else 0], rate[b if rate_limited else 0]
+        if not _finite_data(tb, cb, sb, rate_limited):
+            scale[b] = np.nan  # stops at once and is not converged (a NaN fails both)
         cur = 0
         _point(Jb, tb, ub, radius[b], cb, sb, rate_limited, Rb, has_R, reg, lam[b], y,
                xs[cur], kks[cur], As[cur], Bs[cur], cases[cur], gs[cur])
