@@ -157,7 +157,9 @@ def test_deadline_stops_every_swarm_between_newton_steps() -> None:
     np.testing.assert_array_equal(past.iterations, 0)
     assert not past.converged.any()
     far = solve_dual_newton_batch(*args, deadline=time.perf_counter() + 60.0)
-    for field in ("x", "lam", "iterations", "converged", "infeasible"):
+    # one Newton step per call, each starting from the point the last one left: the same
+    # bits and the same evaluations as one call (the start point is not evaluated again)
+    for field in ("x", "lam", "iterations", "converged", "infeasible", "evaluations"):
         np.testing.assert_array_equal(getattr(far, field), getattr(free, field))
 
 

@@ -285,8 +285,8 @@ def _finite_data(task, c, s, rate_limited):
 @jit
 def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
                  lam, x_out, g_out, it, done, infeasible, evaluations, hist_l, hist_g,
-                 scale, cap, watch, strict, ridge, tolerance, steps
-                 ):
+                 scale, cap, watch, strict, ridge, tolerance, steps,
+                 keep, held, kk_h, a_h, b_h, case_h):
     """Up to ``steps`` Newton steps of every swarm not ``done`` (in place: ``lam``
     ``(B, m)``, the point ``x_out`` ``(B, n, 3)`` and gradient ``g_out`` ``(B, m)``,
     Newton steps ``it``, ``done``, ``infeasible`` and point ``evaluations`` ``(B,)``,
@@ -295,7 +295,11 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
     (keeping the last iterate; ``infeasible`` where ``strict``), or, where ``watch``,
     when |lam| grew more than 4 times in 6 steps while |g| fell by less than half; at
     once, its ``scale`` set to NaN (not converged), where its task or rate balls are not
-    finite (:func:`_finite_data`)."""
+    finite (:func:`_finite_data`). With ``keep`` (calls of one Newton step each, under a
+    deadline) the point's projection data ``kk_h``, ``a_h``, ``b_h``, ``case_h`` are kept
+    per swarm (``held``), so that the next call starts from them instead of evaluating
+    the point at ``lam`` again (the same values: the review measured +37 % per solve
+    for the re-evaluation at (4, 2))."""
     B, m, n = J.shape[0], J.shape[1], u.shape[1]
     horizon = hist_l.shape[1]
     y = np.empty((n, 3))
@@ -317,9 +321,13 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
         if not _finite_data(tb, cb, sb, rate_limited):
             scale[b] = np.nan  # stops at once and is not converged (a NaN fails both)
         cur = 0
-        _point(Jb, tb, ub, radius[b], cb, sb, rate_limited, Rb, has_R, reg, lam[b], y,
-               xs[cur], kks[cur], As[cur], Bs[cur], cases[cur], gs[cur])
-        evaluations[b] += 1
+        if keep and held[b]:  # the point at lam[b], as the previous call left it
+            xs[cur], gs[cur], kks[cur] = x_out[b], g_out[b], kk_h[b]
+            As[cur], Bs[cur], cases[cur] = a_h[b], b_h[b], case_h[b]
+        else:
+            _point(Jb, tb, ub, radius[b], cb, sb, rate_limited, Rb, has_R, reg, lam[b], y,
+                   xs[cur], kks[cur], As[cur], Bs[cur], cases[cur], gs[cur])
+            evaluations[b] += 1
         taken = 0
         while True:
             g = gs[cur]
@@ -381,3 +389,6 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
                     break
         x_out[b] = xs[cur]
         g_out[b] = gs[cur]
+        if keep:
+            kk_h[b], a_h[b], b_h[b], case_h[b] = kks[cur], As[cur], Bs[cur], cases[cur]
+            held[b] = True

@@ -184,12 +184,18 @@ def _run(J: NDArray[np.float64], task: NDArray[np.float64], u: NDArray[np.float6
     infeasible = np.zeros(B, dtype=bool)
     horizon = int(cap.max(initial=0)) if watch.any() else 0
     hist_l, hist_g = np.zeros((B, horizon)), np.zeros((B, horizon))
+    keep = deadline is not None
+    size = B if keep else 1
+    held = np.zeros(size, dtype=bool)
+    kk_h, case_h = np.zeros((size, n)), np.zeros((size, n), dtype=np.int8)
+    a_h, b_h = np.zeros((size, n, 3)), np.zeros((size, n, 3))
     while True:
         steps = (1 << 30 if deadline is None
                  else 0 if time.perf_counter() > deadline else 1)
         newton_steps(J, task, u, radius, center, rate, rate_limited, Rc, R is not None, regc,
                      lam, x, g, it, done, infeasible, evaluations, hist_l, hist_g, scale,
-                     cap, watch, strict, ridge, tolerance, steps)
+                     cap, watch, strict, ridge, tolerance, steps,
+                     keep, held, kk_h, a_h, b_h, case_h)
         if steps != 1 or done.all():
             break
     r = (J @ x.reshape(B, -1, 1))[..., 0] - task
