@@ -190,3 +190,21 @@ def simulate_failing(scenario: Scenario, backend: str = "pinv", *, fail_K: float
     if scenario.controller.K == fail_K and scenario.max_speed[0] == fail_speed:
         raise RuntimeError(f"injected failure at K = {fail_K}")
     return simulate(scenario, backend, **options)
+
+
+def dual_problems(B: int, seed: int) -> dict[str, Any]:
+    """B random dual Newton problems of (n, m) = (5, 3) with rate-limited sets, half of
+    them penalised and caps of 3 or 60 Newton steps (keyword arguments of
+    :func:`~capswarm_qp.backends.qp.dual_newton.batch.solve_dual_newton_batch`, plus
+    ``penalised`` and ``max_iter``)."""
+    from .backends.balls import VelocitySets
+
+    rng = np.random.default_rng(seed)
+    n, m = 5, 3
+    J = rng.normal(size=(B, m, 3 * n))
+    u = rng.normal(size=(B, n, 3))
+    task = (J @ u.reshape(B, -1, 1))[..., 0] * rng.uniform(0.3, 3.0, (B, 1))
+    sets = VelocitySets(rng.uniform(0.5, 2.0, (B, n)), rng.normal(size=(B, n, 3)) * 0.7,
+                        rng.uniform(0.05, 0.5, (B, n)))
+    return {"J": J, "task": task, "u": u, "sets": sets,
+            "penalised": rng.random(B) < 0.5, "max_iter": rng.choice([3, 60], B)}

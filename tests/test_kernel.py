@@ -6,7 +6,6 @@ a swarm's answer independent of its batch, the deadline, one compiled variant.""
 from __future__ import annotations
 
 import time
-from typing import Any
 
 import numpy as np
 import pytest
@@ -22,6 +21,7 @@ from capswarm_qp.backends.balls import (
     project_units,
 )
 from capswarm_qp.backends.qp.dual_newton.batch import solve_dual_newton_batch
+from capswarm_qp.testing import dual_problems
 
 
 def units(rng: np.random.Generator, n: int) -> tuple[np.ndarray, VelocitySets]:
@@ -117,20 +117,8 @@ def test_projection_jacobian_matches_finite_differences(rate: bool) -> None:
     assert np.all(err <= 1e-5 * (1.0 + np.abs(D).max(axis=(1, 2))[stable]))
 
 
-def problems(B: int, seed: int) -> dict[str, Any]:
-    rng = np.random.default_rng(seed)
-    n, m = 5, 3
-    J = rng.normal(size=(B, m, 3 * n))
-    u = rng.normal(size=(B, n, 3))
-    task = (J @ u.reshape(B, -1, 1))[..., 0] * rng.uniform(0.3, 3.0, (B, 1))
-    sets = VelocitySets(rng.uniform(0.5, 2.0, (B, n)), rng.normal(size=(B, n, 3)) * 0.7,
-                        rng.uniform(0.05, 0.5, (B, n)))
-    return {"J": J, "task": task, "u": u, "sets": sets,
-            "penalised": rng.random(B) < 0.5, "max_iter": rng.choice([3, 60], B)}
-
-
 def test_a_swarm_gets_the_same_bits_alone_and_in_any_batch() -> None:
-    p = problems(64, 2)
+    p = dual_problems(64, 2)
     full = solve_dual_newton_batch(p["J"], p["task"], p["u"], p["sets"],
                                    metric_weight=1e4, penalised=p["penalised"],
                                    max_iter=p["max_iter"])
@@ -149,7 +137,7 @@ def test_a_swarm_gets_the_same_bits_alone_and_in_any_batch() -> None:
 
 
 def test_deadline_stops_every_swarm_between_newton_steps() -> None:
-    p = problems(32, 3)
+    p = dual_problems(32, 3)
     args = (p["J"], p["task"], p["u"], p["sets"])
     free = solve_dual_newton_batch(*args)
     assert free.iterations.max() >= 2
@@ -167,7 +155,7 @@ def test_one_compiled_variant_whatever_the_arguments() -> None:
     """numba compiles a variant per argument layout and read-only flag (~15 s each on
     first use): every kind of call (int or per-swarm caps, read-only or strided inputs,
     with and without rate limits, R or reg) must reach the same one."""
-    p = problems(8, 4)
+    p = dual_problems(8, 4)
     J = np.asfortranarray(p["J"])
     ro = p["u"].copy()
     ro.flags.writeable = False

@@ -12,11 +12,11 @@ import sys
 
 import numpy as np
 import pytest
-from test_kernel import problems
 
 from capswarm_qp.backends import compiled as kernel
 from capswarm_qp.backends.balls import VelocitySets
 from capswarm_qp.backends.qp.dual_newton.batch import solve_dual_newton_batch
+from capswarm_qp.testing import dual_problems
 
 
 @pytest.mark.parametrize("p, want", [([np.nan, 1.0], np.nan), ([1.0, np.nan], np.nan),
@@ -36,7 +36,7 @@ def test_non_finite_task_or_rate_ball_ends_not_converged(kw: dict[str, float]) -
     or infinite rate-ball centre, or a NaN rate, had dropped that unit's rate ball and
     converged; now those swarms stop at once, not converged, and the others get the bits
     of a clean batch."""
-    p = problems(32, 7)
+    p = dual_problems(32, 7)
     J, u, sets = p["J"], p["u"], p["sets"]
     task0 = 0.05 * p["task"]
     clean = solve_dual_newton_batch(J, task0, u, sets, **kw)
@@ -59,7 +59,7 @@ def test_non_finite_task_or_rate_ball_ends_not_converged(kw: dict[str, float]) -
 def test_wrong_shapes_raise_naming_the_key() -> None:
     """The kernel has no bounds checks: sets without the leading batch axis had been read
     past their end (answers from whatever memory followed, reported converged)."""
-    p = problems(4, 8)
+    p = dual_problems(4, 8)
     J, task, u, s = p["J"], p["task"], p["u"], p["sets"]
     cases = {"sets.center": (J, task, VelocitySets(s.radius, s.center[:1], s.rate)),
              "sets.rate": (J, task, VelocitySets(s.radius, s.center, s.rate[:1])),
@@ -91,7 +91,7 @@ def test_imports_where_numba_cannot_cache() -> None:
 def test_integer_ridge_or_tolerance_use_the_one_compiled_variant() -> None:
     """ridge=0 or search_tolerance=1 (Python ints) or a Fortran-ordered lam0 had each
     compiled another variant of the kernel (4-9 s each, measured under load)."""
-    p = problems(4, 9)
+    p = dual_problems(4, 9)
     args = (p["J"], p["task"], p["u"], p["sets"])
     solve_dual_newton_batch(*args)
     zero = solve_dual_newton_batch(*args, ridge=0)

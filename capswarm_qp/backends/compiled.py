@@ -6,13 +6,9 @@ Every compiled function that a cached one calls lives in this file: numba's on-d
 cache of a function is invalidated by its own file's timestamp only, so a callee in
 another module could change under a stale cached caller.
 
-Formulation documents: ``formulations/smooth_commands.md`` (section "Rate limits": the
-projection) and ``formulations/dual_newton.md`` (sections "The method", "Line search,
-ridge, warm start" and "In a batch"). :func:`newton_steps` is what
-:func:`~capswarm_qp.backends.qp.dual_newton.batch.solve_dual_newton_batch` runs and
-:func:`project_units` what :func:`~capswarm_qp.backends.balls.project` runs; the
-arithmetic of a swarm depends on nothing but its own data, so a swarm gets the same bits
-alone and in any batch.
+Formulation documents: ``formulations/smooth_commands.md`` ("Rate limits") and
+``formulations/dual_newton.md``. A swarm's arithmetic depends on its own data only: the
+same bits alone and in any batch.
 
 Per swarm b, with multipliers lam ``(m,)``:
 
@@ -27,36 +23,20 @@ with partial pivoting; m is the number of objectives plus active rows); it must 
 ascent one (g.d >= ``ASCENT`` |g|^2 / trace H), else the ridged system's, else g. The
 step is 1 unless phi'(s) = g(lam + s d).d turns negative there without convergence; then
 the root of phi' is searched by regula falsi with the Illinois rule and bisection as the
-safeguard, until |phi'(s)| <= ``tolerance`` phi'(0) or 30 evaluations. An evaluation
-costs O(m n) flops here (a numpy version paid ~40 array calls of 1.5-5 us each, which is
-why it needed a model of phi' to keep searches short).
+safeguard, until |phi'(s)| <= ``tolerance`` phi'(0) or 30 evaluations (O(m n) each).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any
-
-import numba
 import numpy as np
 from numpy.typing import NDArray
+
+from .jit import jit
 
 #: Case codes of :class:`~capswarm_qp.backends.balls.Projection`.
 INSIDE, SPEED, RATE, CIRCLE = 0, 1, 2, 3
 
 F64 = NDArray[np.float64]
-
-
-def jit(f: Callable[..., Any]) -> Any:
-    """numba.njit with numpy's semantics for division by zero and the on-disk cache
-    where numba finds a writable place for it (beside the module, else NUMBA_CACHE_DIR
-    or the user's cache directory); without one, compiled per process: numba refuses
-    ``cache=True`` at decoration time with a RuntimeError, which made ``import
-    capswarm_qp`` fail on a read-only install whose HOME is not writable either."""
-    try:
-        return numba.njit(cache=True, error_model="numpy", nogil=True)(f)
-    except RuntimeError:  # "cannot cache function ...: no locator available"
-        return numba.njit(cache=False, error_model="numpy", nogil=True)(f)
 
 
 @jit
@@ -286,20 +266,22 @@ def _finite_data(task, c, s, rate_limited):
 def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
                  lam, x_out, g_out, it, done, infeasible, evaluations, hist_l, hist_g,
                  scale, cap, watch, strict, ridge, tolerance, steps,
-                 keep, held, kk_h, a_h, b_h, case_h):
-    """Up to ``steps`` Newton steps of every swarm not ``done`` (in place: ``lam``
-    ``(B, m)``, the point ``x_out`` ``(B, n, 3)`` and gradient ``g_out`` ``(B, m)``,
-    Newton steps ``it``, ``done``, ``infeasible`` and point ``evaluations`` ``(B,)``,
-    the runaway history ``hist_l``, ``hist_g`` ``(B, horizon)``). A swarm is done when
-    |g|_inf <= ``scale`` or at its ``cap``, when its multipliers leave the finite range
-    (keeping the last iterate; ``infeasible`` where ``strict``), or, where ``watch``,
-    when |lam| grew more than 4 times in 6 steps while |g| fell by less than half; at
-    once, its ``scale`` set to NaN (not converged), where its task or rate balls are not
-    finite (:func:`_finite_data`). With ``keep`` (calls of one Newton step each, under a
-    deadline) the point's projection data ``kk_h``, ``a_h``, ``b_h``, ``case_h`` are kept
-    per swarm (``held``), so that the next call starts from them instead of evaluating
-    the point at ``lam`` again (the same values: the review measured +37 % per solve
-    for the re-evaluation at (4, 2))."""
+                 keep, held, kk_h, a_h, b_h, case_h, tol, converged, residual, final):
+    """Up to ``steps`` Newton steps of every swarm not ``done``, in place:
+    - per swarm: ``lam`` ``(B, m)``, the point ``x_out`` ``(B, n, 3)`` and gradient
+      ``g_out`` ``(B, m)``; Newton steps ``it``, ``done``, ``infeasible``, point
+      ``evaluations``, ``scale`` = ``tol`` max(1, |task|_inf), ``converged``
+      (|g|_inf <= scale) and ``residual`` (|J x - task|) ``(B,)``, these two where the
+      swarm is done or the call ``final``; the runaway history ``hist_l``, ``hist_g``
+      ``(B, horizon)``.
+    - A swarm is done when |g|_inf <= ``scale`` or at its ``cap``; when its multipliers
+      leave the finite range (keeping the last iterate; ``infeasible`` where
+      ``strict``); where ``watch``, when |lam| grew more than 4 times in 6 steps while
+      |g| fell by less than half; at once, its ``scale`` set to NaN (not converged),
+      where its task or rate balls are not finite (:func:`_finite_data`).
+    - With ``keep`` (calls of one Newton step each, under a deadline) the point's
+      projection data ``kk_h``, ``a_h``, ``b_h``, ``case_h`` are kept per swarm
+      (``held``): the next call starts from them, not from a new evaluation."""
     B, m, n = J.shape[0], J.shape[1], u.shape[1]
     horizon = hist_l.shape[1]
     y = np.empty((n, 3))
@@ -318,6 +300,8 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
             continue
         Jb, tb, ub, Rb = J[b], task[b], u[b], R[b if has_R else 0]
         cb, sb = center[b if rate_limited else 0], rate[b if rate_limited else 0]
+        top = _maxabs(tb)
+        scale[b] = tol * (top if top > 1.0 else 1.0)
         if not _finite_data(tb, cb, sb, rate_limited):
             scale[b] = np.nan  # stops at once and is not converged (a NaN fails both)
         cur = 0
@@ -392,3 +376,14 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
         if keep:
             kk_h[b], a_h[b], b_h[b], case_h[b] = kks[cur], As[cur], Bs[cur], cases[cur]
             held[b] = True
+        if not (final or done[b]):
+            continue
+        converged[b] = _maxabs(gs[cur]) <= scale[b]
+        acc2 = 0.0
+        for j in range(m):  # |J x - task|
+            acc = -tb[j]
+            for i in range(n):
+                for q in range(3):
+                    acc += Jb[j, 3 * i + q] * xs[cur, i, q]
+            acc2 += acc * acc
+        residual[b] = np.sqrt(acc2)

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .compiled import jit
+from .jit import jit
 
 
 def gram_inverse(gram: NDArray[np.float64], rcond: float

@@ -124,7 +124,8 @@ def solve_dual_newton_batch(
         if penalised is not None:
             strict = ~np.asarray(penalised, dtype=bool)
             R = np.where(strict[:, None, None], 0.0, R)
-    cap = _arg(np.broadcast_to(np.asarray(max_iter), (B,)), np.int64)
+    cap = (np.full(B, max_iter, dtype=np.int64) if isinstance(max_iter, int | np.integer)
+           else _arg(np.broadcast_to(np.asarray(max_iter), (B,)), np.int64))
     # the runaway test only where the dual can be unbounded: the strict dual, or hard
     # rows beside weighted ones (a penalised dual is strongly concave: its multipliers
     # may legitimately grow to w times the gap)
@@ -137,6 +138,8 @@ def solve_dual_newton_batch(
 def _arg(a: NDArray[Any], dtype: Any = np.float64) -> NDArray[Any]:
     """``a`` as the kernel's one signature takes it: C-contiguous and writeable (numba
     compiles a variant per layout and per read-only flag, ~15 s each on first use)."""
+    if a.dtype == dtype and a.flags.c_contiguous and a.flags.writeable:
+        return a
     return np.require(a, dtype, ("C", "W"))
 
 
@@ -170,11 +173,11 @@ def _run(J: NDArray[np.float64], task: NDArray[np.float64], u: NDArray[np.float6
     _check_shapes(J, task, u, sets)
     lam = (np.zeros((B, m)) if lam0 is None or lam0.shape != (B, m)
            else np.array(lam0, dtype=float, order="C"))  # (a copy: never written back)
-    scale = tol * np.maximum(1.0, np.abs(task).max(axis=1, initial=0.0))
     rate_limited = sets.rate_limited
     center = _arg(sets.center) if sets.center is not None and rate_limited else np.zeros((1, n, 3))
     rate = _arg(sets.rate) if sets.rate is not None and rate_limited else np.zeros((1, n))
-    radius = _arg(np.broadcast_to(sets.radius, (B, n)))
+    radius = _arg(sets.radius if sets.radius.shape == (B, n)
+                  else np.broadcast_to(sets.radius, (B, n)))
     Rc = np.zeros((1, m, m)) if R is None else _arg(R)
     regc = np.zeros(m) if reg is None else reg
     x, g = np.zeros((B, n, 3)), np.zeros((B, m))
@@ -182,6 +185,7 @@ def _run(J: NDArray[np.float64], task: NDArray[np.float64], u: NDArray[np.float6
     evaluations = np.zeros(B, dtype=np.int64)
     done = np.zeros(B, dtype=bool)
     infeasible = np.zeros(B, dtype=bool)
+    scale, converged, residual = np.empty(B), np.zeros(B, dtype=bool), np.empty(B)
     horizon = int(cap.max(initial=0)) if watch.any() else 0
     hist_l, hist_g = np.zeros((B, horizon)), np.zeros((B, horizon))
     keep = deadline is not None
@@ -190,16 +194,16 @@ def _run(J: NDArray[np.float64], task: NDArray[np.float64], u: NDArray[np.float6
     kk_h, case_h = np.zeros((size, n)), np.zeros((size, n), dtype=np.int8)
     a_h, b_h = np.zeros((size, n, 3)), np.zeros((size, n, 3))
     while True:
+        # (a last call of no step writes the answers of the swarms the deadline stopped)
         steps = (1 << 30 if deadline is None
                  else 0 if time.perf_counter() > deadline else 1)
         newton_steps(J, task, u, radius, center, rate, rate_limited, Rc, R is not None, regc,
                      lam, x, g, it, done, infeasible, evaluations, hist_l, hist_g, scale,
                      cap, watch, strict, ridge, tolerance, steps,
-                     keep, held, kk_h, a_h, b_h, case_h)
+                     keep, held, kk_h, a_h, b_h, case_h, float(tol), converged,
+                     residual, steps != 1)
         if steps != 1 or done.all():
             break
-    r = (J @ x.reshape(B, -1, 1))[..., 0] - task
     return BatchDualNewton(x=x, lam=lam, iterations=it.astype(np.intp),
-                           converged=np.abs(g).max(axis=1, initial=0.0) <= scale,
-                           infeasible=infeasible, residual=np.linalg.norm(r, axis=1),
+                           converged=converged, infeasible=infeasible, residual=residual,
                            evaluations=evaluations.astype(np.intp))
