@@ -101,3 +101,10 @@ def test_integer_ridge_or_tolerance_use_the_one_compiled_variant() -> None:
     warm = np.asfortranarray(solve_dual_newton_batch(*args, max_iter=2).lam)
     solve_dual_newton_batch(*args, lam0=warm)
     assert len(kernel.newton_steps.signatures) == 1
+
+
+def test_an_empty_batch_gives_empty_answers() -> None:
+    J, task, u = np.zeros((0, 2, 12)), np.zeros((0, 2)), np.zeros((0, 4, 3))
+    res = solve_dual_newton_batch(J, task, u, VelocitySets(np.zeros((0, 4))))
+    assert res.x.shape == (0, 4, 3) and res.lam.shape == (0, 2)
+    assert res.iterations.shape == res.converged.shape == res.residual.shape == (0,)
