@@ -20,7 +20,7 @@ from capswarm_qp.backends.balls import (
     project,
     project_units,
 )
-from capswarm_qp.backends.qp.dual_newton.batch import solve_dual_newton_batch
+from capswarm_qp.backends.qp.dual_newton.batch import BatchDualNewton, solve_dual_newton_batch
 from capswarm_qp.testing import dual_problems
 
 
@@ -117,6 +117,12 @@ def test_projection_jacobian_matches_finite_differences(rate: bool) -> None:
     assert np.all(err <= 1e-5 * (1.0 + np.abs(D).max(axis=(1, 2))[stable]))
 
 
+def _residual(res: BatchDualNewton, J: np.ndarray, task: np.ndarray) -> np.ndarray:
+    """|J x - task| per swarm, from the answer's x."""
+    x = res.x
+    return np.linalg.norm((J @ x.reshape(len(x), -1, 1))[..., 0] - task, axis=1)
+
+
 def test_a_swarm_gets_the_same_bits_alone_and_in_any_batch() -> None:
     p = dual_problems(64, 2)
     full = solve_dual_newton_batch(p["J"], p["task"], p["u"], p["sets"],
@@ -132,7 +138,8 @@ def test_a_swarm_gets_the_same_bits_alone_and_in_any_batch() -> None:
             p["J"][i:i + 1], p["task"][i:i + 1], p["u"][i:i + 1], one,
             metric_weight=1e4, penalised=p["penalised"][i:i + 1],
             max_iter=p["max_iter"][i:i + 1])
-        for field in ("x", "lam", "iterations", "converged", "infeasible", "evaluations"):
+        for field in ("x", "lam", "iterations", "converged", "infeasible", "residual",
+                  "evaluations"):
             np.testing.assert_array_equal(getattr(alone, field)[0], getattr(full, field)[i])
 
 
@@ -143,11 +150,14 @@ def test_deadline_stops_every_swarm_between_newton_steps() -> None:
     assert free.iterations.max() >= 2
     past = solve_dual_newton_batch(*args, deadline=time.perf_counter() - 1.0)
     np.testing.assert_array_equal(past.iterations, 0)
-    assert not past.converged.any()
+    assert not past.converged.any()  # (its answers written by the one call of no step)
+    np.testing.assert_allclose(past.residual, _residual(past, p["J"], p["task"]),
+                               rtol=1e-12, atol=1e-14)
     far = solve_dual_newton_batch(*args, deadline=time.perf_counter() + 60.0)
     # one Newton step per call, each starting from the point the last one left: the same
     # bits and the same evaluations as one call (the start point is not evaluated again)
-    for field in ("x", "lam", "iterations", "converged", "infeasible", "evaluations"):
+    for field in ("x", "lam", "iterations", "converged", "infeasible", "residual",
+                  "evaluations"):
         np.testing.assert_array_equal(getattr(far, field), getattr(free, field))
 
 
@@ -167,3 +177,34 @@ def test_one_compiled_variant_whatever_the_arguments() -> None:
         for sets in (p["sets"], speed):
             solve_dual_newton_batch(J, p["task"][:, ::1], ro, sets, **kw)
     assert len(kernel.newton_steps.signatures) == 1
+
+
+@pytest.mark.parametrize("penalty", [False, True], ids=["strict", "penalised"])
+@pytest.mark.parametrize("k", [0, 1, 4, 6])
+def test_a_deadline_after_k_steps_answers_like_a_cap_of_k(
+        k: int, penalty: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A clock that passes the deadline after k one-step calls: the swarms still running
+    get their answers (converged, residual: np.empty until the kernel writes them) from
+    the last call of no step, the ones done earlier keep theirs; every field equals the
+    free run capped at k Newton steps, and the residual is |J x - task|."""
+    from capswarm_qp.backends.qp.dual_newton import batch
+
+    p = dual_problems(32, 3)
+    args = (p["J"], p["task"], p["u"], p["sets"])
+    kw = {"metric_weight": 1e4, "penalised": p["penalised"]} if penalty else {}
+    calls = []
+
+    def clock() -> float:
+        calls.append(None)
+        return 0.0 if len(calls) <= k else 2.0
+
+    capped = solve_dual_newton_batch(*args, max_iter=k, **kw)
+    if k >= 4:  # swarms done before the deadline (converged or flagged) and still running
+        assert (capped.iterations < k).any() and (capped.iterations == k).any()
+    monkeypatch.setattr(batch, "time", type("T", (), {"perf_counter": staticmethod(clock)}))
+    timed = solve_dual_newton_batch(*args, deadline=1.0, **kw)
+    for field in ("x", "lam", "iterations", "converged", "infeasible", "residual",
+                  "evaluations"):
+        np.testing.assert_array_equal(getattr(timed, field), getattr(capped, field))
+    np.testing.assert_allclose(timed.residual, _residual(timed, p["J"], p["task"]),
+                               rtol=1e-12, atol=1e-14)
