@@ -52,7 +52,8 @@ def test_non_finite_task_or_rate_ball_ends_not_converged(kw: dict[str, float]) -
     res = solve_dual_newton_batch(J, task, u, VelocitySets(sets.radius, center, rate), **kw)
     assert not res.converged[bad].any() and not res.infeasible[bad].any()
     np.testing.assert_array_equal(res.iterations[bad], 0)
-    for field in ("x", "lam", "iterations", "converged", "infeasible", "evaluations"):
+    for field in ("x", "lam", "iterations", "converged", "infeasible", "residual",
+                  "evaluations"):
         np.testing.assert_array_equal(getattr(res, field)[~bad], getattr(clean, field)[~bad])
 
 
@@ -108,3 +109,22 @@ def test_an_empty_batch_gives_empty_answers() -> None:
     res = solve_dual_newton_batch(J, task, u, VelocitySets(np.zeros((0, 4))))
     assert res.x.shape == (0, 4, 3) and res.lam.shape == (0, 2)
     assert res.iterations.shape == res.converged.shape == res.residual.shape == (0,)
+
+
+def test_projection_refuses_sets_shorter_than_its_points() -> None:
+    """balls.project: a radius of shape (1,) for 6 units had been read past its end (the
+    first unit clipped to 1, the others to whatever memory followed, e.g. 0), a (1, 3)
+    centre likewise; now each raises naming the key."""
+    from capswarm_qp.backends.balls import project
+    y = np.full((6, 3), 3.0)
+    one = np.ones(6)
+    cases = {"sets.radius": VelocitySets(np.array([1.0])),
+             "sets.center": VelocitySets(one, np.zeros((1, 3)), np.full(6, 0.5)),
+             "sets.rate": VelocitySets(one, np.zeros((6, 3)), np.array([0.5])),
+             "y": VelocitySets(np.ones(1))}
+    for key, sets in cases.items():
+        with pytest.raises(ValueError, match=key.replace(".", r"\.") + ": shape"):
+            project(y.reshape(1, 18) if key == "y" else y, sets)
+    np.testing.assert_allclose(np.linalg.norm(project(y, VelocitySets(one)).x, axis=1), 1.0)
+    with pytest.raises(ValueError, match=r"sets\.radius: shape \(\)"):
+        project(y, VelocitySets(1.0))  # type: ignore[arg-type]

@@ -89,13 +89,32 @@ def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False
     del jacobian  # (they cost a few flops per unit)
     y = _arg(y)
     n = y.shape[0]
+    rate_limited = sets.center is not None and sets.rate is not None
+    _check_shapes(y, sets, rate_limited)
     x, a, b = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
     k, case = np.empty(n), np.empty(n, dtype=np.int8)
-    rate_limited = sets.center is not None and sets.rate is not None
     c = _arg(sets.center) if sets.center is not None and rate_limited else np.zeros((1, 3))
     s = _arg(sets.rate) if sets.rate is not None and rate_limited else np.zeros(1)
     project_units(y, _arg(sets.radius), c, s, rate_limited, x, k, a, b, case)
     return Projection(x, case, k, a, b)
+
+
+def _check_shapes(y: NDArray[np.float64], sets: VelocitySets, rate_limited: bool) -> None:
+    """:func:`project_units` indexes without bounds checks: sets shorter than ``y`` (a
+    radius of shape (1,), say) would be read past their end (the numpy closed form had
+    broadcast such a radius; a scalar one reached numba as a 0-d array, a TypingError)."""
+    n = y.shape[0]
+    c, s = sets.center, sets.rate
+    if (y.shape == (n, 3) and getattr(sets.radius, "shape", None) == (n,)
+            and (c is None or s is None or (c.shape == (n, 3) and s.shape == (n,)))):
+        return
+    want = {"y": (y.shape, (n, 3)), "sets.radius": (np.shape(sets.radius), (n,))}
+    if rate_limited and c is not None and s is not None:
+        want["sets.center"] = (c.shape, (n, 3))
+        want["sets.rate"] = (s.shape, (n,))
+    for key, (got, shape) in want.items():
+        if got != shape:
+            raise ValueError(f"{key}: shape {got}, expected {shape} (n = {n} units)")
 
 
 def _arg(v: NDArray[np.float64]) -> NDArray[np.float64]:
