@@ -75,6 +75,11 @@ def test_gram_inverse_decides_each_matrix_on_its_own(rng: np.random.Generator) -
     J[30:33] = 0.0
     J[33, 0, 0] = np.inf
     J[34, 1, 1] = np.nan
+    # near-singular across the pivot test's threshold (squared pivot ~ 1e3 rcond trace
+    # at a spread ~6e-5): both sides of it, and matrices that a rule without the factor
+    # 1e3 (threshold at ~2e-6) would decide the other way
+    spread = np.logspace(-7, -2, 25)
+    J[35:60, 3] = J[35:60, 0] + spread[:, None] * rng.normal(size=(25, 9))
     gram = J @ np.swapaxes(J, 1, 2)
     with np.errstate(invalid="ignore"):
         inv, chol, rank = gram_inverse(gram.copy(), 1e-12)
@@ -90,7 +95,12 @@ def test_gram_inverse_decides_each_matrix_on_its_own(rng: np.random.Generator) -
             expect[b] = np.diag(L).min() ** 2 > 1e-12 * tr * 1e3
     np.testing.assert_array_equal(chol, expect)
     assert chol[:10].all() and not chol[10:35].any()
-    np.testing.assert_allclose(inv[chol], np.linalg.inv(gram[chol]), rtol=1e-10, atol=1e-12)
+    assert chol[35:60].any() and not chol[35:60].all()
+    np.testing.assert_allclose(inv[:10], np.linalg.inv(gram[:10]), rtol=1e-10, atol=1e-12)
+    for b in np.flatnonzero(chol[35:60]) + 35:  # near the threshold: to eps cond(G)
+        ref = np.linalg.inv(gram[b])
+        err = np.abs(inv[b] - ref).max() / np.abs(ref).max()
+        assert err <= 1e-14 * np.linalg.cond(gram[b]), (b, err, np.linalg.cond(gram[b]))
     np.testing.assert_array_equal(rank[chol], m)
     np.testing.assert_array_equal(rank[20:30], 3)
     np.testing.assert_array_equal(rank[30:35], 0)
