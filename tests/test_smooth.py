@@ -90,9 +90,10 @@ def test_two_ball_jacobian_equals_finite_differences(rng: np.random.Generator) -
 
 
 def test_subsets_of_batched_sets_project_like_fresh_sets(rng: np.random.Generator) -> None:
-    """The circle geometry cached on a batch of sets and handed on by subsets/flat_sets
-    (the dual Newton working sets) gives what sets built afresh from the same rows give,
-    bit for bit, and so does any memory layout of y and of the centres."""
+    """The sets that subsets/flat_sets take from a batch (views and gathers, in any order
+    of the two) give what sets built afresh from the same rows give, bit for bit, and so
+    does any memory layout of y and of the centres (the projection's circle cache, which
+    these once handed on, is gone with the numpy closed form)."""
     B, n = 60, 5
     y, flat = random_sets(rng, B * n)
     assert flat.center is not None and flat.rate is not None
@@ -110,9 +111,9 @@ def test_subsets_of_batched_sets_project_like_fresh_sets(rng: np.random.Generato
             np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
 
     rows = rng.permutation(B)[:40]
-    sub_before = subsets(batch, rows)  # taken before the batch holds its cache
+    sub_before = subsets(batch, rows)  # taken before flat_sets(batch)
     assert_same(project(y, flat_sets(batch), jacobian=True), project(y, flat, jacobian=True))
-    sub = subsets(batch, rows)  # taken after: slices of the cache
+    sub = subsets(batch, rows)  # taken after
     inner = rng.permutation(40)[:25]
     for sets, which in ((sub_before, rows), (sub, rows), (subsets(sub, inner), rows[inner])):
         yy, ref = fresh(which)

@@ -4,7 +4,8 @@ Formulation document: ``formulations/smooth_commands.md`` (section "Rate limits"
 
 Each unit's command x_i must lie in B_i = {|x| <= r_i} (the speed limit, eq. III.B.3) and,
 with rate limits, in R_i = {|x - c_i| <= s_i} (c_i the previous command, s_i = a_max dt).
-The Euclidean projection onto B_i or B_i n R_i has a closed form, vectorised over units:
+The Euclidean projection onto B_i or B_i n R_i has a closed form, evaluated unit by unit
+in compiled code (``capswarm_qp/backends/compiled.py``, :func:`project_units`):
 
 - y in both: x = y;
 - the projection onto one ball lies in the other: it is the answer (sphere case);
