@@ -110,6 +110,18 @@ def test_gram_inverse_decides_each_matrix_on_its_own(rng: np.random.Generator) -
                                    rtol=1e-8, atol=1e-10)
 
 
+def test_gram_inverse_compiles_one_variant() -> None:
+    """An int rcond (rcond = 0) or a read-only or Fortran-ordered stack reach the one
+    compiled variant of the Cholesky inverse (an int rcond had compiled a second)."""
+    from capswarm_qp.backends.row_space import _cholesky_inverse, gram_inverse
+    gram = np.asfortranarray(np.stack([np.eye(3) * 4.0, np.ones((3, 3))]))
+    gram.flags.writeable = False
+    for rcond in (1e-12, 0, np.float64(1e-9)):
+        inv, chol, _ = gram_inverse(gram, rcond)
+        np.testing.assert_array_equal(chol, [True, False])
+        np.testing.assert_array_equal(inv[0], np.eye(3) * 0.25)
+    assert len(_cholesky_inverse.signatures) == 1
+
 def test_block_matvec_stack_and_csc_cache(rng: np.random.Generator) -> None:
     M1, M2 = rng.normal(size=(3, 5)), rng.normal(size=(2, 4))
     b = stack_blocks([dense_block(M1), dense_block(M2, col0=1, sign=-1.0)])

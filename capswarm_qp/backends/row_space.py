@@ -42,7 +42,8 @@ def gram_inverse(gram: NDArray[np.float64], rcond: float
         return inv, chol, rank
     gram = np.require(gram, np.float64, ("C", "W"))
     usable = np.zeros(count, dtype=bool)
-    _cholesky_inverse(gram, rcond, inv, chol, usable)
+    # (float: an int rcond, e.g. rcond = 0, would compile a second variant, seconds)
+    _cholesky_inverse(gram, float(rcond), inv, chol, usable)
     rank[chol] = m
     rest = np.flatnonzero(usable & ~chol)
     if rest.size:
