@@ -52,8 +52,9 @@ class BatchDualNewton:
         infeasible: The test for an unattainable task fired (strict swarms, and rows
             beside ``weighted_rows``) ``(B,)``.
         residual: |J x - task| [1/s] ``(B,)``.
-        evaluations: Primal points evaluated (one per Newton step and line-search
-            trial, plus one per call of the kernel) ``(B,)``.
+        evaluations: Primal points evaluated (one per line-search trial, the full step
+            included, plus one for the start point; under a deadline too, where each
+            one-step call resumes from the point the last one kept) ``(B,)``.
     """
 
     x: NDArray[np.float64]
