@@ -92,8 +92,9 @@ def test_singular_rows_stop_at_once(consistent: bool) -> None:
     """Parallel rows with no unit clipped (no ridge): the Newton direction of a singular
     H is not an ascent one. Before the ascent guard (compiled.py ``_direction``) the
     contradicting rows took 60 Newton steps of 31-evaluation line searches on a slope of
-    ~1e-34 and ended neither converged nor flagged (the qp cylinder test, 130 s); now the
-    unattainable-task test fires within a few steps. Rows that agree still converge."""
+    ~1e-34 and ended neither converged nor flagged (the qp cylinder test, 128-133 s per
+    case); now the unattainable-task test fires within a few steps. Rows that agree
+    still converge."""
     from capswarm_qp.backends.balls import VelocitySets
     from capswarm_qp.backends.qp.dual_newton.batch import solve_dual_newton_batch
     J, task, u, r = _parallel_rows(np.random.default_rng(11), 40, 2, consistent)

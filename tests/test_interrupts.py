@@ -38,7 +38,8 @@ def deliverable_stop_signals() -> Iterator[None]:
             signal.signal(s, handler)
     yield
     for s, handler in previous.items():
-        signal.signal(s, handler)
+        if handler is not None:  # (None: set outside Python, and not restorable from it)
+            signal.signal(s, handler)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
