@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .compiled import CIRCLE, INSIDE, RATE, SPEED, project_units
+from .jit import arg
 
 __all__ = ["CIRCLE", "INSIDE", "RATE", "SPEED", "Projection", "VelocitySets", "flat_sets",
            "outside", "project", "project_units", "subsets"]
@@ -88,15 +89,15 @@ def project(y: NDArray[np.float64], sets: VelocitySets, jacobian: bool = False
     kernel uses too). The same bits whatever the memory layout of ``y`` and of the sets.
     ``jacobian`` is accepted for the callers' clarity: k, a and b are always filled."""
     del jacobian  # (they cost a few flops per unit)
-    y = _arg(y)
+    y = arg(y)
     n = y.shape[0]
     rate_limited = sets.center is not None and sets.rate is not None
     _check_shapes(y, sets, rate_limited)
     x, a, b = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
     k, case = np.empty(n), np.empty(n, dtype=np.int8)
-    c = _arg(sets.center) if sets.center is not None and rate_limited else np.zeros((1, 3))
-    s = _arg(sets.rate) if sets.rate is not None and rate_limited else np.zeros(1)
-    project_units(y, _arg(sets.radius), c, s, rate_limited, x, k, a, b, case)
+    c = arg(sets.center) if sets.center is not None and rate_limited else np.zeros((1, 3))
+    s = arg(sets.rate) if sets.rate is not None and rate_limited else np.zeros(1)
+    project_units(y, arg(sets.radius), c, s, rate_limited, x, k, a, b, case)
     return Projection(x, case, k, a, b)
 
 
@@ -116,12 +117,6 @@ def _check_shapes(y: NDArray[np.float64], sets: VelocitySets, rate_limited: bool
     for key, (got, shape) in want.items():
         if got != shape:
             raise ValueError(f"{key}: shape {got}, expected {shape} (n = {n} units)")
-
-
-def _arg(v: NDArray[np.float64]) -> NDArray[np.float64]:
-    """C-contiguous, writeable float64: the one signature compiled (numba compiles a
-    variant per layout and read-only flag, seconds each on first use)."""
-    return np.require(v, np.float64, ("C", "W"))
 
 
 def outside(q3: NDArray[np.float64], sets: VelocitySets, tolerance: float

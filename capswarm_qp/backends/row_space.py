@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .jit import jit
+from .jit import arg, jit
 
 
 def gram_inverse(gram: NDArray[np.float64], rcond: float
@@ -40,7 +40,7 @@ def gram_inverse(gram: NDArray[np.float64], rcond: float
     rank = np.zeros(count, dtype=np.intp)
     if m == 0 or count == 0:
         return inv, chol, rank
-    gram = np.require(gram, np.float64, ("C", "W"))
+    gram = arg(gram)
     usable = np.zeros(count, dtype=bool)
     # (float: an int rcond, e.g. rcond = 0, would compile a second variant, seconds)
     _cholesky_inverse(gram, float(rcond), inv, chol, usable)

@@ -26,13 +26,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ...balls import VelocitySets
 from ...compiled import newton_steps
+from ...jit import arg
 
 #: The line search ends where |phi'(s)| <= ``tolerance`` phi'(0) (a strong Wolfe
 #: curvature condition without a sufficient-increase test: the dual never fell in
@@ -132,22 +132,14 @@ def solve_dual_newton_batch(
             strict = ~np.asarray(penalised, dtype=bool)
             R = np.where(strict[:, None, None], 0.0, R)
     cap = (np.full(B, max_iter, dtype=np.int64) if isinstance(max_iter, int | np.integer)
-           else _arg(np.broadcast_to(np.asarray(max_iter), (B,)), np.int64))
+           else arg(np.broadcast_to(np.asarray(max_iter), (B,)), np.int64))
     # the runaway test only where the dual can be unbounded: the strict dual, or hard
     # rows beside weighted ones (a penalised dual is strongly concave: its multipliers
     # may legitimately grow to w times the gap)
     watch = strict | (weighted_rows is not None)
     # (float: an int ridge or tolerance, e.g. ridge=0, would compile another variant)
-    return _run(_arg(J), _arg(task), _arg(u), sets, R, reg, lam0, tol, cap, watch, strict,
+    return _run(arg(J), arg(task), arg(u), sets, R, reg, lam0, tol, cap, watch, strict,
                 float(ridge), float(search_tolerance), deadline)
-
-
-def _arg(a: NDArray[Any], dtype: Any = np.float64) -> NDArray[Any]:
-    """``a`` as the kernel's one signature takes it: C-contiguous and writeable (numba
-    compiles a variant per layout and per read-only flag, ~15 s each on first use)."""
-    if a.dtype == dtype and a.flags.c_contiguous and a.flags.writeable:
-        return a
-    return np.require(a, dtype, ("C", "W"))
 
 
 def _check_shapes(J: NDArray[np.float64], task: NDArray[np.float64],
@@ -181,11 +173,11 @@ def _run(J: NDArray[np.float64], task: NDArray[np.float64], u: NDArray[np.float6
     lam = (np.zeros((B, m)) if lam0 is None or lam0.shape != (B, m)
            else np.array(lam0, dtype=float, order="C"))  # (a copy: never written back)
     rate_limited = sets.rate_limited
-    center = _arg(sets.center) if sets.center is not None and rate_limited else np.zeros((1, n, 3))
-    rate = _arg(sets.rate) if sets.rate is not None and rate_limited else np.zeros((1, n))
-    radius = _arg(sets.radius if sets.radius.shape == (B, n)
+    center = arg(sets.center) if sets.center is not None and rate_limited else np.zeros((1, n, 3))
+    rate = arg(sets.rate) if sets.rate is not None and rate_limited else np.zeros((1, n))
+    radius = arg(sets.radius if sets.radius.shape == (B, n)
                   else np.broadcast_to(sets.radius, (B, n)))
-    Rc = np.zeros((1, m, m)) if R is None else _arg(R)
+    Rc = np.zeros((1, m, m)) if R is None else arg(R)
     regc = np.zeros(m) if reg is None else reg
     x, g = np.zeros((B, n, 3)), np.zeros((B, m))
     it = np.zeros(B, dtype=np.int64)
