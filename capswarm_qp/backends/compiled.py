@@ -107,9 +107,9 @@ ASCENT = 1e-3
 #: Evaluations of one line search at most (after the full step).
 SEARCH_TRIALS = 30
 
+
 @jit
-def _point(J, task, u, r, c, s, rl, R, has_R, reg, lam, y, x, kk, a, bb, case, g
-           ):
+def _point(J, task, u, r, c, s, rl, R, has_R, reg, lam, y, x, kk, a, bb, case, g):
     """The primal point and the dual gradient of one swarm at ``lam`` (into the
     buffers y, x, kk, a, bb, case, g)."""
     m, n = J.shape[0], u.shape[0]
@@ -135,12 +135,11 @@ def _point(J, task, u, r, c, s, rl, R, has_R, reg, lam, y, x, kk, a, bb, case, g
 
 
 @jit
-def _hessian(J, kk, a, bb, case, R, has_R, reg, ridge, H):
-    """H = (1/2) J D J^T + R (+ the ridge where a unit is not inside), into ``H``."""
+def _hessian(J, kk, a, bb, case, R, has_R, reg, ridge, H, Ja, Jb):
+    """H = (1/2) J D J^T + R (+ the ridge where a unit is not inside), into ``H``
+    (``Ja``, ``Jb``: workspaces of length m)."""
     m, n = J.shape[0], kk.shape[0]
     H[:, :] = 0.0
-    Ja = np.empty(m)
-    Jb = np.empty(m)
     clipped = False
     for i in range(n):
         for j in range(m):
@@ -295,6 +294,7 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
     A = np.empty((m, m + 1))
     d = np.empty(m)
     lt = np.empty(m)
+    Ja, Jb_ = np.empty(m), np.empty(m)
     for b in range(B):
         if done[b]:
             continue
@@ -320,7 +320,8 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
                 break
             if taken >= steps:
                 break
-            _hessian(Jb, kks[cur], As[cur], Bs[cur], cases[cur], Rb, has_R, reg, ridge, H)
+            _hessian(Jb, kks[cur], As[cur], Bs[cur], cases[cur], Rb, has_R, reg, ridge, H,
+                     Ja, Jb_)
             _direction(H, g, d, A, ridge)
             # the line search: the full step unless phi' turns negative there
             new = 1 - cur

@@ -109,13 +109,8 @@ def solve_dual_newton_batch(
             Newton step (their answers are then not converged).
     """
     B, m = J.shape[0], J.shape[1]
-    if B == 0:  # (the reshape below cannot infer n from an empty u)
-        n = np.shape(u)[1] if np.ndim(u) == 3 else J.shape[2] // 3
-        none = np.zeros(0, dtype=np.intp)
-        return BatchDualNewton(x=np.zeros((0, n, 3)), lam=np.zeros((0, m)), iterations=none,
-                               converged=none.astype(bool), infeasible=none.astype(bool),
-                               residual=np.zeros(0), evaluations=none.copy())
-    u = np.asarray(u, dtype=float).reshape(B, -1, 3)
+    u = np.asarray(u, dtype=float)
+    u = u.reshape(B, -1, 3) if B else u.reshape(0, J.shape[2] // 3, 3)  # (-1: no n at B = 0)
     if weight is not None and metric_weight is not None:
         raise ValueError("weight and metric_weight exclude each other")
     reg: NDArray[np.float64] | None = None
