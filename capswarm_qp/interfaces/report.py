@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..scenario.record import Scenario
+from ..sim.outcome import REST_SPEED, Outcome, outcome
 from ..sim.result import Result
 from ..sim.smoothness import Smoothness, smoothness
 
@@ -28,8 +29,11 @@ class Summary:
         closest_obstacle: The obstacle of that smallest clearance, as
             ``"obstacles[c] (type)"`` (empty without obstacles).
         max_speed_ratio: Per unit, the largest commanded speed over its limit [-].
-        line_of_sight: Whether, at the end, every unit providing >= 10 % of an objective's
-            coverage sees it past the unwidened obstacles.
+        line_of_sight: Whether, at the end, every unit holding >= 1 % of a task row's
+            coverage sees its objective past the unwidened obstacles (every unit counts,
+            however far it is; :mod:`capswarm_qp.sim.outcome`).
+        outcome: Where the run left every unit: at rest or moving, blind, farthest from
+            the objectives, below the ground or outside the fence, distance flown.
         iterations_mean / iterations_max: Speed-correction iterations per step.
         unconverged_steps: Steps whose correction did not keep the task within the
             limits (the loop hit its cap and clipped; the nearest command was penalised).
@@ -65,13 +69,12 @@ class Summary:
     obstacles: str = "none"
     closest_obstacle: str = ""
     plant_info: dict[str, float] = field(default_factory=dict)
+    outcome: Outcome | None = None
 
 
 def summarize(result: Result, scenario: Scenario) -> Summary:
     """Compute the :class:`Summary` of a run of ``scenario``."""
-    last = result.positions[-1]
-    model = scenario.capability_model
-    ev = model.evaluate(last, scenario.objective_positions)
+    where = outcome(result, scenario)
     V, Vd, labels = result.task_series()
     d = result.diagnostics
     it = d.get("iterations", np.zeros(0))
@@ -83,9 +86,7 @@ def summarize(result: Result, scenario: Scenario) -> Summary:
         min_obstacle_clearance=float(result.obstacle_clearance(scenario.obstacles).min()),
         obstacles=scenario.obstacles.describe(), closest_obstacle=_closest(result, scenario),
         max_speed_ratio=ratio.max(axis=0) if ratio.size else np.zeros(scenario.n_units),
-        line_of_sight=result.final_line_of_sight(scenario.objective_positions,
-                                                 scenario.obstacles, ev.f,
-                                                 row_objective=model.pair_objective),
+        line_of_sight=where.blind.shape[0] == 0, outcome=where,
         iterations_mean=float(it.mean()) if it.size else 0.0,
         iterations_max=int(it.max()) if it.size else 0,
         unconverged_steps=int((~d["converged"]).sum()) if "converged" in d else 0,
@@ -138,11 +139,13 @@ def format_summary(s: Summary) -> str:
         f"min unit-unit distance     {s.min_unit_distance:.4f} m",
         f"obstacles                  {s.obstacles}",
         f"min obstacle clearance     {clear}",
-        f"line of sight at the end   {'yes' if s.line_of_sight else 'NO'}",
+        f"line of sight at the end   {_sight(s)}",
         f"speed-correction iters     mean {s.iterations_mean:.2f}, max {s.iterations_max}, "
         f"capped steps {s.unconverged_steps}",
         f"steps with promoted avoid. {s.promoted_steps}",
     ]
+    if s.outcome is not None:
+        lines += _outcome_lines(s.outcome)
     for label, sm in (("commands", s.commands), ("plant velocity", s.plant)):
         if sm is not None:
             lines.append(f"{label + ':':<26} sign changes {100 * sm.sign_changes:.2f} %, "
@@ -156,3 +159,38 @@ def format_summary(s: Summary) -> str:
                      f"largest tilt {info['max_tilt_deg']:.1f} deg (world raised "
                      f"{info['shift']:.2f} m)")
     return "\n".join(lines)
+
+
+def _units(idx: NDArray[np.intp], limit: int = 8) -> str:
+    """``"3 (units 0, 4, 7)"``, the list cut after ``limit``."""
+    shown = ", ".join(str(int(i)) for i in idx[:limit])
+    more = f", ... {len(idx) - limit} more" if len(idx) > limit else ""
+    return f"{len(idx)} (unit{'s' if len(idx) > 1 else ''} {shown}{more})"
+
+
+def _sight(s: Summary) -> str:
+    if s.outcome is None:
+        return "yes" if s.line_of_sight else "NO"
+    blind = s.outcome.blind
+    if blind.shape[0] == 0:
+        return "yes (every unit holding >= 1 % of a row sees its objective)"
+    pairs = ", ".join(f"unit {int(i)} -> row {int(p)}" for i, p in blind[:6])
+    more = f", ... {blind.shape[0] - 6} more" if blind.shape[0] > 6 else ""
+    return f"NO: {blind.shape[0]} serving pair(s) blind ({pairs}{more})"
+
+
+def _outcome_lines(o: Outcome) -> list[str]:
+    moving = ("none" if o.moving.size == 0 else
+              f"{_units(o.moving)}, fastest {float(o.final_speed.max()):.3g} m/s")
+    far = (f"{o.final_farthest:.2f} m (at the start {o.start_farthest:.2f} m)")
+    lines = [
+        f"moving at the end          {moving} (at rest: <= {REST_SPEED} m/s)",
+        f"farthest from objectives   {far}",
+        "below the ground           "
+        + ("never" if o.below_ground == 0.0 else f"NO: {o.below_ground:.3f} m deep"),
+    ]
+    if o.outside_fence > 0.0:
+        lines.append(f"outside fence or ceiling   NO: {o.outside_fence:.3f} m")
+    lines.append(f"distance flown             total {float(o.flown.sum()):.1f} m, "
+                 f"most {float(o.flown.max(initial=0.0)):.1f} m")
+    return lines

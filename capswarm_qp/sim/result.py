@@ -17,7 +17,6 @@ from ..atomic import write_atomic
 from ..errors import ResultError, ScenarioError
 from ..geometry.neighbours import min_pair_distance
 from ..geometry.obstacles import Obstacles
-from ..geometry.shadows import line_of_sight
 from ..scenario.record import Scenario
 from .result_files import ARRAYS, FORMAT, META_MEMBER, load_result
 
@@ -167,17 +166,3 @@ class Result:
         T1, n, _ = self.positions.shape
         d, _ = obstacles.surface_distance(self.positions.reshape(-1, 3))
         return d.reshape(T1, n * obstacles.count).min(axis=1)
-
-    def final_line_of_sight(self, objectives: NDArray[np.float64], obstacles: Obstacles,
-                            f_final: NDArray[np.float64], share: float = 0.1,
-                            row_objective: NDArray[np.intp] | None = None) -> bool:
-        """Whether every unit contributing at least ``share`` of a task row's final
-        coverage sees its objective past the unwidened obstacles; ``f_final`` is per task
-        row ``(P, n)``, ``row_objective`` the objective of each row (default: row j is
-        objective j)."""
-        los = line_of_sight(self.positions[-1], objectives, obstacles)  # (n, m)
-        if row_objective is not None:
-            los = los[:, row_objective]  # (n, P)
-        total = f_final.sum(axis=1, keepdims=True)  # (m, 1)
-        contributes = (f_final >= share * np.maximum(total, 1e-300)).T  # (n, m)
-        return bool(np.all(los | ~contributes))
