@@ -29,13 +29,17 @@ Family = list[tuple[Scenario, StepProblem]]
 def make_doc(positions: NDArray[np.float64], objectives: NDArray[np.float64],
              desired: Any = 1.0, **sections: Any) -> dict[str, Any]:
     """A scenario document with the given unit and objective positions [m]; ``desired``
-    is one value for every objective or a list; ``sections`` are added as tables."""
+    is one value for every objective or a list; ``sections`` are added as tables. The
+    step problems of these documents live in free space: unless ``sections`` gives a
+    ``workspace``, the ground is put 1 km below the lowest point (no plane acts)."""
     if not isinstance(desired, list):
         desired = [desired] * len(objectives)
+    lowest = min(float(np.min(positions[:, 2])), float(np.min(objectives[:, 2])))
     doc: dict[str, Any] = {
         "units": [{"position": [float(x) for x in p]} for p in positions],
         "objectives": [{"position": [float(x) for x in o], "desired": d}
                        for o, d in zip(objectives, desired, strict=True)],
+        "workspace": {"ground": lowest - 1000.0},
     }
     doc.update(sections)
     return doc

@@ -186,7 +186,7 @@ class DistanceModel:
     def _obstacle_rows(self, P: NDArray[np.float64],
                        geometry: tuple[NDArray, NDArray] | None = None
                        ) -> tuple[NDArray, ...] | None:
-        if self.obstacles.count == 0:
+        if geometry is None and self.obstacles.count == 0:
             return None
         # every shape's surface distance is exact within the range asked for (closed
         # forms; meshes through python-fcl): reused from the step's obstacle field

@@ -21,8 +21,10 @@ def _fmt(x: float) -> str:
 
 def check_geometry(r: DocumentReader, sc: Scenario) -> None:
     """Refuse unit bodies that start inside or touching an obstacle, on another unit or
-    on an objective, and objectives inside an obstacle."""
+    on an objective, below the ground or outside the fence or ceiling, and objectives
+    inside an obstacle or below the ground."""
     q = sc.initial_positions
+    check_work_area(r, sc)
     if sc.obstacles.count:
         d, _ = sc.obstacles.surface_distance(q)
         bad = np.argwhere(d < sc.radius[:, None])
@@ -50,6 +52,35 @@ def check_geometry(r: DocumentReader, sc: Scenario) -> None:
     if bad.size:
         j, i = bad[0]
         raise r.fail(f"units[{i}].position", f"unit starts on objectives[{j}]")
+
+
+def check_work_area(r: DocumentReader, sc: Scenario) -> None:
+    """Every unit body starts on or above the ground and its centre inside the fence and
+    below the ceiling; every objective lies on or above the ground (``[workspace]``)."""
+    area = sc.work_area
+    q = sc.initial_positions
+    low = q[:, 2] - sc.radius - area.ground
+    if (low < 0.0).any():
+        i = int(np.argmax(low < 0.0))
+        raise r.fail(f"units[{i}].position", f"unit body (radius {_fmt(sc.radius[i])}, "
+                     f"centre z = {_fmt(q[i, 2])}) starts below the ground "
+                     f"(workspace.ground = {_fmt(area.ground)})")
+    below = sc.objective_positions[:, 2] < area.ground
+    if below.any():
+        j = int(np.argmax(below))
+        raise r.fail(f"objectives[{j}].position", f"lies below the ground "
+                     f"(workspace.ground = {_fmt(area.ground)})")
+    for name, bound in area.bounds.items():
+        if name == "ground" or not np.isfinite(bound):
+            continue
+        axis = {"c": 2, "x": 0, "y": 1}[name[0]]
+        out = q[:, axis] > bound if name in ("ceiling", "x_max", "y_max") else (
+            q[:, axis] < bound)
+        if out.any():
+            i = int(np.argmax(out))
+            raise r.fail(f"units[{i}].position", f"unit starts outside the work area "
+                         f"({'xyz'[axis]} = {_fmt(q[i, axis])}, workspace.{name} = "
+                         f"{_fmt(bound)})")
 
 
 def warn_barrier(sc: Scenario) -> None:

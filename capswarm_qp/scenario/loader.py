@@ -32,6 +32,7 @@ from ..settings import (
     ShadowSettings,
     SimSettings,
     UnitDefaults,
+    WorkspaceSettings,
     check_value,
 )
 from .checks import check_geometry, warn_degenerate
@@ -100,6 +101,7 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
     safety = r.group(doc, SafetySettings)
     defaults = r.group(doc, UnitDefaults)
     dynamics = r.group(doc, DynamicsSettings)
+    workspace = r.group(doc, WorkspaceSettings)
     modal = ModalityReader(r, doc, cap)
 
     if "swarm" in doc:
@@ -139,7 +141,7 @@ def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
         max_acceleration=per_unit["max_acceleration"], tau=per_unit["tau"],
         initial_positions=per_unit["position"], objective_positions=np.array(opos),
         desired_profiles=tuple(profiles), obstacles=obstacles, safety=safety,
-        dynamics=dynamics, modalities=modalities, source=source,
+        dynamics=dynamics, workspace=workspace, modalities=modalities, source=source,
     )
     check_geometry(r, sc)
     warn_degenerate(sc)

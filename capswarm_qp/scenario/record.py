@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from ..errors import ScenarioError
 from ..geometry.obstacles import Obstacles
+from ..geometry.workspace import Workspace
 from ..model.modalities import ModalityModel
 from ..settings import (
     ControllerSettings,
@@ -24,6 +25,7 @@ from ..settings import (
     SafetySettings,
     SettingsGroup,
     ShadowSettings,
+    WorkspaceSettings,
 )
 from .modalities import Modalities
 from .profile import DesiredProfile
@@ -69,6 +71,7 @@ class Scenario:
     obstacles: Obstacles = field(default_factory=Obstacles.empty)
     safety: SafetySettings = field(default_factory=SafetySettings)
     dynamics: DynamicsSettings = field(default_factory=DynamicsSettings)
+    workspace: WorkspaceSettings = field(default_factory=WorkspaceSettings)
     modalities: Modalities | None = None
     source: str = "<memory>"
 
@@ -79,6 +82,25 @@ class Scenario:
     @property
     def n_objectives(self) -> int:
         return int(self.objective_positions.shape[0])
+
+    @cached_property
+    def work_area(self) -> Workspace:
+        """The work area in force (``[workspace]``): the ground defaults to z = 0 when
+        every unit's body starts above it and no objective lies below it (else there is
+        none)."""
+        ws = self.workspace
+        ground = ws.ground
+        if ground is None:
+            lowest = min(float((self.initial_positions[:, 2] - self.radius).min()),
+                         float(self.objective_positions[:, 2].min()))
+            ground = 0.0 if lowest >= 0.0 else -np.inf
+        inf = np.inf
+        return Workspace(
+            ground=float(ground), ceiling=inf if ws.ceiling is None else float(ws.ceiling),
+            box=(-inf if ws.x_min is None else float(ws.x_min),
+                 inf if ws.x_max is None else float(ws.x_max),
+                 -inf if ws.y_min is None else float(ws.y_min),
+                 inf if ws.y_max is None else float(ws.y_max)))
 
     @cached_property
     def capability_model(self) -> ModalityModel:
@@ -151,6 +173,7 @@ class Scenario:
             "shadows": self.shadows.as_dict(),
             "safety": self.safety.as_dict(),
             "dynamics": self.dynamics.as_dict(),
+            "workspace": self.workspace.as_dict(),
             "units": units,
             "objectives": objectives,
             "obstacles": self.obstacles.to_tables(),
@@ -201,7 +224,7 @@ def _apply(doc: dict[str, Any], name: str, value: Any, sc: Scenario) -> None:
         doc["sim"][name] = _listed(value)
     elif name == "M":
         doc["capability"]["M"] = _listed(value)
-    elif name in ("controller", "shadows", "safety", "dynamics"):
+    elif name in ("controller", "shadows", "safety", "dynamics", "workspace"):
         if not isinstance(value, SettingsGroup):
             raise ScenarioError(src, name, f"expected a {type(getattr(sc, name)).__name__}, "
                                            f"got {type(value).__name__}")

@@ -12,10 +12,11 @@ from ..backends import BACKENDS, StepBackend, StepSolution
 from ..errors import OptionError
 from ..scenario.record import Scenario
 from ..settings import ControllerSettings, SettingError, SettingsGroup
+from ..step.area import keep_in_area
 from ..step.builder import StepBuilder
 from ..step.plant_model import PlantModel
 from ..step.problem import StepProblem
-from ..values import describe
+from ..values import describe, real_array
 
 
 def split_options(backend: str, options: dict[str, Any], base: ControllerSettings
@@ -113,9 +114,17 @@ class Controller:
         self.plant = plant if plant is not None else PlantModel(
             "single_integrator", self.dt, scenario.max_acceleration, scenario.max_speed)
         #: The previous command, centre of the next step's rate ball (None: no limit).
-        self.reference: NDArray[np.float64] | None = None
+        #: A fresh controller starts from rest: its first command is within
+        #: max_acceleration * dt of zero.
+        self.reference: NDArray[np.float64] | None = (
+            np.zeros((scenario.n_units, 3)) if self.settings.rate_limited else None)
         self.builder = StepBuilder(scenario, self.settings, distance_rows=distance_rows,
                                    dt=self.dt, plant=self.plant)
+        area = scenario.work_area
+        #: the work area's planes (inward normals (w, 3), offsets (w,)) and which of them
+        #: bound the body rather than the centre (the ground)
+        self._area = area.planes() if area.count else None
+        self._area_body = np.array([name == "ground" for name in area.names], dtype=bool)
 
     @property
     def qp_options(self) -> Any:
@@ -123,9 +132,14 @@ class Controller:
         return self.backend_options
 
     def reset(self, velocity: NDArray[np.float64] | None = None) -> None:
-        """Forget the previous command; ``velocity`` ``(n, 3)`` [m/s] becomes the reference
-        of the next step's rate limit (None: no rate limit at the next step)."""
-        self.reference = None if velocity is None else np.array(velocity, dtype=float)
+        """Forget the previous command; ``velocity`` ``(n, 3)`` [m/s], the units' measured
+        velocities, becomes the reference of the next step's rate limit (None: the units
+        are at rest, the reference is zero). Without rate limits there is no reference."""
+        if not self.settings.rate_limited:
+            self.reference = None
+            return
+        self.reference = (np.zeros((self.scenario.n_units, 3)) if velocity is None
+                          else real_array(velocity, (self.scenario.n_units, 3), "velocity"))
 
     def build(self, positions: NDArray[np.float64], time: float,
               velocity: NDArray[np.float64] | None = None) -> StepProblem:
@@ -146,10 +160,21 @@ class Controller:
         problem = self.build(positions, time, velocity)
         t1 = _clock()
         sol = self.solve(problem)
+        if self._area is not None:
+            sol.qdot = self.keep_in_area(problem.positions, sol.qdot)
         t2 = _clock()
         sol.build_time, sol.solve_time = t1 - t0, t2 - t1
         self.accept(sol)
         return problem, sol
+
+    def keep_in_area(self, positions: NDArray[np.float64], qdot: NDArray[np.float64]
+                     ) -> NDArray[np.float64]:
+        """The work area's last guard on a command ``(n, 3)`` [m/s] at ``positions``
+        (:func:`~capswarm_qp.step.area.keep_in_area`)."""
+        assert self._area is not None
+        return keep_in_area(positions, qdot, self._area[0], self._area[1],
+                            self._area_body, self.scenario.radius, self.scenario.max_speed,
+                            self.dt)
 
     def accept(self, sol: StepSolution) -> None:
         """Record that ``sol``'s command was sent (the next step's rate-limit reference);

@@ -39,7 +39,9 @@ class StepContext:
         time: Time [s].
         scenario: The scenario.
         settings: The controller settings in force.
-        coverage: V, J and the unit-objective geometry at ``positions``.
+        coverage: V, J and the unit-objective geometry at ``positions`` (occluded when
+            the coverage is occlusion-aware).
+        capability: Each unit's capability at each task row before occlusion ``(P, n)``.
         reference: The previous command ``(n, 3)`` [m/s] (None at a start without one).
         dt: The loop's time step [s].
         gain: The repulsion gain K_R [m^3/s]; ``one_step``: whether the repulsion fields
@@ -55,8 +57,8 @@ class StepContext:
                  reference: NDArray[np.float64] | None = None, dt: float = 0.01,
                  gain: float = 0.0, one_step: bool = False,
                  velocity: NDArray[np.float64] | None = None,
-                 plant: PlantModel | None = None, obstacle_within: float | None = None
-                 ) -> None:
+                 plant: PlantModel | None = None, obstacle_within: float | None = None,
+                 capability: NDArray[np.float64] | None = None) -> None:
         self.positions = positions
         self.reference = reference
         self.dt = dt
@@ -69,6 +71,9 @@ class StepContext:
         self.scenario = scenario
         self.settings = settings
         self.coverage = coverage
+        #: each unit's capability at each task row before occlusion ``(P, n)`` (with
+        #: occlusion-aware coverage ``coverage.f`` is vis * f; None: ``coverage.f``)
+        self.capability: NDArray[np.float64] | None = capability
         self.outputs: dict[str, Any] = {}
         self._obstacle_geometry: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._pairs: dict[float, tuple[NDArray[np.intp], NDArray[np.float64],
@@ -87,12 +92,24 @@ class StepContext:
 
     @property
     def obstacle_geometry(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
-        """Signed surface distance ``(n, c)`` [m] and outward normals ``(n, c, 3)`` of
-        every (unit, obstacle) pair (exact below ``obstacle_within``); None without
-        obstacles."""
-        if self._obstacle_geometry is None and self.scenario.obstacles.count:
-            self._obstacle_geometry = self.scenario.obstacles.surface_distance(
-                self.positions, self.obstacle_within)
+        """Signed surface distance ``(n, c + w)`` [m] and outward normals ``(n, c + w, 3)``
+        of every (unit, obstacle) pair (exact below ``obstacle_within``), the work
+        area's w planes after the c obstacles (:class:`~capswarm_qp.geometry.workspace.
+        Workspace`); None without either."""
+        if self._obstacle_geometry is None:
+            sc = self.scenario
+            parts = []
+            if sc.obstacles.count:
+                parts.append(sc.obstacles.surface_distance(self.positions,
+                                                           self.obstacle_within))
+            if sc.work_area.count:
+                parts.append(sc.work_area.surface_distance(self.positions))
+            if len(parts) == 1:
+                self._obstacle_geometry = parts[0]
+            elif parts:
+                self._obstacle_geometry = (
+                    np.concatenate([p[0] for p in parts], axis=-1),
+                    np.concatenate([p[1] for p in parts], axis=-2))
         return self._obstacle_geometry
 
     def unit_pairs(self, radius: float

@@ -94,8 +94,9 @@ class RowScreen:
                             np.broadcast_to(vmax[:, None, :], gap.shape).reshape(bd.B, -1),
                             np.broadcast_to(self.step_loss[:, None, :],
                                             gap.shape).reshape(bd.B, -1))
-        if bd.cylinders is not None:
-            d, _ = bd.cylinders.surface_distance(positions)  # (B, n, c)
+        geometry = bd.surface_geometry(positions)  # cylinders and the work area's planes
+        if geometry is not None:
+            d = geometry[0]  # (B, n, c + w)
             gap = d - r[:, :, None]
             near |= self._binds(gap.reshape(bd.B, -1),
                                 np.broadcast_to(vmax[:, :, None], gap.shape).reshape(bd.B, -1),

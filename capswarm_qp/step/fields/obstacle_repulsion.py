@@ -18,8 +18,8 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
 
 @register_field
 class ObstacleRepulsion(SecondaryField):
-    """(1/d - 1/rho_c)^2 along the outward normal of every obstacle closer than rho_c
-    (``controller.obstacle_rho``, from the surface) [1/m^2]."""
+    """(1/d - 1/rho_c)^2 along the outward normal of every obstacle and work-area plane
+    closer than rho_c (``controller.obstacle_rho``, from the surface) [1/m^2]."""
 
     name: ClassVar[str] = "obstacle_repulsion"
     avoidance: ClassVar[bool] = True
@@ -31,9 +31,10 @@ class ObstacleRepulsion(SecondaryField):
     @classmethod
     def create(cls, scenario: Scenario, settings: ControllerSettings
                ) -> ObstacleRepulsion | None:
-        return cls(settings.obstacle_rho) if scenario.obstacles.count else None
+        acts = scenario.obstacles.count or scenario.work_area.count
+        return cls(settings.obstacle_rho) if acts else None
 
     def value(self, ctx: StepContext) -> NDArray[np.float64]:
         geometry = ctx.obstacle_geometry
-        assert geometry is not None  # created only with obstacles
+        assert geometry is not None  # created only with obstacles or planes
         return surface_repulsion(geometry[0], geometry[1], self.rho, ctx.repulsion_slope(1.0))
