@@ -21,7 +21,9 @@ from .groups import (
                      ShadowSettings,
                      SimSettings,
                      UnitDefaults,
+                     WorkspaceSettings,
                      repulsion_gain,
+                     resolved_shadows,
                      shadow_blend,
 )
 from .qp import QPOptions
@@ -30,5 +32,6 @@ from .spec import SettingError, SettingsGroup, Spec, check_value, kind_name, mar
 __all__ = ["FILE_GROUPS", "STABLE_BLEND", "CapabilitySettings", "ControllerSettings",
            "DynamicsSettings",
            "QPOptions", "SafetySettings", "SettingError", "SettingsGroup", "ShadowSettings",
-           "SimSettings", "Spec", "UnitDefaults", "check_value", "kind_name", "markdown_table",
-           "repulsion_gain", "setting", "shadow_blend"]
+           "SimSettings", "Spec", "UnitDefaults", "WorkspaceSettings", "check_value",
+           "kind_name", "markdown_table",
+           "repulsion_gain", "resolved_shadows", "setting", "shadow_blend"]

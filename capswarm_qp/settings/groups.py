@@ -3,6 +3,7 @@ once with its default, unit, bounds and help (``scenarios/README.md`` shows the 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import ClassVar
@@ -61,7 +62,7 @@ class ControllerSettings(SettingsGroup):
                                 low=0.0, none_means="K_N")
     rate_limit: bool | None = setting(None, "", "limit each command's change to "
                                       "max_acceleration * dt",
-                                      none_means="paper: false; smooth: true")
+                                      none_means="false")
     speed_correction: str | None = setting(
         None, "", "how the pinv law corrects a command over its limits: 'alternating' "
         "(the paper's iteration, Section III.B.3) or 'nearest' (the command nearest "
@@ -117,6 +118,22 @@ class ShadowSettings(SettingsGroup):
                                   "which the two escape pushes are blended", low=0.0,
                                   high=HALF_PI, high_open=True,
                                   none_means="paper: 0; smooth: 0.05")
+    occlusion: bool = setting(False, "", "occlusion-aware coverage (experimental): a unit "
+                              "counts toward an objective only as far as it sees it, "
+                              "V_j = sum_i vis_ij f_ij, vis fading from 1 on the widened "
+                              "shadow edge to 0 on the real one")
+    escape: str | None = setting(None, "", "direction of the shadow push: 'axis' "
+                                 "(eq. 8: across the shadow's mid axis) or 'tangent' "
+                                 "(around the objective, across the unit's own ray: the "
+                                 "distance to the objective is kept, so a unit cannot "
+                                 "be pushed away from what it serves)",
+                                 choices=("axis", "tangent"),
+                                 none_means="paper: axis; smooth: tangent")
+    serving_share: float | None = setting(
+        None, "-", "share of an objective's coverage from which a unit gets that "
+        "objective's full shadow push; below it the push fades to 0 with the share "
+        "(smoothstep), so a unit that serves nothing is pushed nowhere", low=0.0,
+        high=1.0, none_means="paper: 0 (every unit, full push); smooth: 0.05")
 
 
 #: The smooth law's blend of the two shadow pushes around alpha_o [rad].
@@ -128,6 +145,25 @@ def shadow_blend(shadows: ShadowSettings, controller: ControllerSettings) -> flo
     if shadows.blend is not None:
         return float(shadows.blend)
     return STABLE_BLEND if controller.law == "smooth" else 0.0
+
+
+#: The smooth law's share of an objective's coverage from which the shadow push is full.
+STABLE_SERVING_SHARE = 0.05
+
+
+def resolved_shadows(shadows: ShadowSettings, controller: ControllerSettings
+                     ) -> ShadowSettings:
+    """``shadows`` with the law's choices written in (blend, occlusion, escape, serving share;
+    ``formulations/secondary_fields.md``, "Settling where it can see")."""
+    smooth = controller.law == "smooth"
+    escape = shadows.escape if shadows.escape is not None else (
+        "tangent" if smooth else "axis")
+    share = shadows.serving_share if shadows.serving_share is not None else (
+        STABLE_SERVING_SHARE if smooth else 0.0)
+    occlusion = bool(shadows.occlusion)
+    return dataclasses.replace(shadows, blend=shadow_blend(shadows, controller),
+                               escape=escape, serving_share=float(share),
+                               occlusion=bool(occlusion))
 
 
 def repulsion_gain(controller: ControllerSettings) -> float:
@@ -189,7 +225,37 @@ class DynamicsSettings(SettingsGroup):
                          "([[units]] may override)", low=0.0, low_open=True)
 
 
+@dataclass(frozen=True)
+class WorkspaceSettings(SettingsGroup):
+    """``[workspace]``: the ground, an optional ceiling and an optional box fence
+    (``formulations/secondary_fields.md``, "The work area"). Each bound is a plane that
+    acts like an obstacle surface: the repulsion field v_c, the qp distance rows, and in
+    the pinv law a last clip of the command that never lets a body cross it."""
+
+    SECTION: ClassVar[str] = "workspace"
+    ground: float | None = setting(None, "m", "height of the ground plane; no body goes "
+                                   "below it", none_means="0 when every unit's body "
+                                   "starts above it and no objective lies below it, else "
+                                   "no ground")
+    ceiling: float | None = setting(None, "m", "highest allowed unit centre",
+                                    none_means="no ceiling")
+    x_min: float | None = setting(None, "m", "fence: smallest allowed x of a unit centre",
+                                  none_means="no fence on that side")
+    x_max: float | None = setting(None, "m", "fence: largest allowed x of a unit centre",
+                                  none_means="no fence on that side")
+    y_min: float | None = setting(None, "m", "fence: smallest allowed y of a unit centre",
+                                  none_means="no fence on that side")
+    y_max: float | None = setting(None, "m", "fence: largest allowed y of a unit centre",
+                                  none_means="no fence on that side")
+
+    def cross_check(self, prefix: str = "") -> None:
+        for lo, hi in (("x_min", "x_max"), ("y_min", "y_max"), ("ground", "ceiling")):
+            a, b = getattr(self, lo), getattr(self, hi)
+            if a is not None and b is not None and not b > a:
+                raise SettingError(prefix + hi, f"must be > {lo} ({a}), got {b}")
+
+
 #: The groups a scenario file holds, in the order of the schema.
 FILE_GROUPS: tuple[type[SettingsGroup], ...] = (
     SimSettings, ControllerSettings, CapabilitySettings, ShadowSettings, UnitDefaults,
-    SafetySettings, DynamicsSettings)
+    SafetySettings, DynamicsSettings, WorkspaceSettings)

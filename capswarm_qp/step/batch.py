@@ -22,19 +22,21 @@ candidates, B n m for coverage and Jacobian.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ..geometry.shadows import serving_weight
 from ..geometry.shapes.base import ShadowModel
 from ..geometry.shapes.vertical_cylinder import VerticalCylinders
 from ..model.coverage import evaluate_coverage
-from ..settings import ControllerSettings, repulsion_gain, shadow_blend
+from ..settings import ControllerSettings, repulsion_gain, resolved_shadows
+from .area import keep_in_area
 from .context import ONE_STEP_ETA
-from .fields.repulsion import pair_repulsion, point_repulsion, surface_repulsion
+from .fields.repulsion import pair_repulsion, point_repulsion, slide_along, surface_repulsion
+from .occlusion import occlude
 from .problem import StepProblem
 from .secondary import secondary_velocity
 
@@ -58,13 +60,14 @@ def batch_key(scenario: Scenario, settings: ControllerSettings, dt: float, steps
     groups = scenario.obstacles.groups
     if any(not isinstance(g, VerticalCylinders) for g in groups):
         return None
-    sh = scenario.shadows
-    shadows = ((sh.widening, sh.offset, shadow_blend(sh, settings))
+    sh = resolved_shadows(scenario.shadows, settings)
+    shadows = ((sh.widening, sh.offset, sh.blend, sh.escape, sh.serving_share, sh.occlusion)
                if sh.enabled and scenario.obstacles.count else None)
     shared = tuple(getattr(settings, k) for k in SHARED_SETTINGS)
     gain = repulsion_gain(settings)
     return (scenario.n_units, scenario.n_objectives, scenario.obstacles.count, shadows,
-            shared, settings.K_R is None, gain > 0.0, float(dt), int(steps))
+            shared, settings.K_R is None, gain > 0.0, float(dt), int(steps),
+            scenario.work_area.names)
 
 
 def _triu(n: int) -> NDArray[np.intp]:
@@ -117,6 +120,15 @@ class BatchBuilder:
         self.rate_radius = per_swarm(lambda sc, st: sc.max_acceleration) * self.dt
         self.desired = per_swarm(lambda sc, st: sc.desired(0.0))
         self.initial = per_swarm(lambda sc, st: sc.initial_positions)
+        self.radius = per_swarm(lambda sc, st: sc.radius)
+        # the work area's planes (the same set in every swarm of a batch_key)
+        area = first.work_area
+        self.area_body = np.array([name == "ground" for name in area.names], dtype=bool)
+        self.area_normals: NDArray[np.float64] | None = None
+        self.area_offsets = np.zeros((self.B, 1, 0))
+        if area.count:
+            self.area_normals = area.planes()[0]
+            self.area_offsets = per_swarm(lambda sc, st: sc.work_area.planes()[1])[:, None, :]
         self.pairs = _triu(self.n)
         # the candidate pairs' coordinates as flat indices into a swarm's (3 n,) positions
         xyz = np.arange(3, dtype=np.intp)
@@ -129,14 +141,19 @@ class BatchBuilder:
         self._sq = np.empty((self.B, P))
         self.cylinders: VerticalCylinders | None = None
         self.shadows: ShadowModel | None = None
+        self.serving_share = 0.0
+        self.occlusion = False
+        self.slide = False
         if self.c:
             self.cylinders = VerticalCylinders(
                 per_swarm(lambda sc, st: sc.obstacles.groups[0].centers),
                 per_swarm(lambda sc, st: sc.obstacles.groups[0].radii))
-            sh = first.shadows
+            sh = resolved_shadows(first.shadows, s0)
             if sh.enabled:  # the shape's own shadow model, as the single step builds it
-                self.shadows = self.cylinders.shadow_model(
-                    self.objectives, dataclasses.replace(sh, blend=shadow_blend(sh, s0)))
+                self.shadows = self.cylinders.shadow_model(self.objectives, sh)
+                self.serving_share = float(sh.serving_share or 0.0)
+                self.occlusion = bool(sh.occlusion)
+                self.slide = sh.escape == "tangent"
         self._no_shadow = np.zeros((self.B, self.n, self.m, self.c), dtype=bool)
         self._slope1, self._slope2 = self.slope(1.0), self.slope(2.0)  # static per batch
         self._rho2 = (self.rho * self.rho)[:, None]
@@ -149,13 +166,45 @@ class BatchBuilder:
             return None
         return ONE_STEP_ETA / (movers * self.dt * self.K_R)
 
+    def surface_geometry(self, positions: NDArray[np.float64]
+                         ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """Signed centre distances ``(B, n, c + w)`` [m] and outward normals
+        ``(B, n, c + w, 3)`` to the cylinders and the work area's planes (the single
+        step's ``StepContext.obstacle_geometry``); None without either."""
+        parts = []
+        if self.cylinders is not None:
+            parts.append(self.cylinders.surface_distance(positions))
+        if self.area_normals is not None:
+            d = positions @ self.area_normals.T - self.area_offsets
+            parts.append((d, np.broadcast_to(self.area_normals, d.shape + (3,))))
+        if not parts:
+            return None
+        if len(parts) == 1:
+            return parts[0]
+        return (np.concatenate([p[0] for p in parts], axis=-1),
+                np.concatenate([p[1] for p in parts], axis=-2))
+
+    def keep_in_area(self, positions: NDArray[np.float64], qdot: NDArray[np.float64]
+                     ) -> NDArray[np.float64]:
+        """The work area's last guard on the commands ``(B, n, 3)`` [m/s]
+        (:func:`~capswarm_qp.step.area.keep_in_area`)."""
+        if self.area_normals is None:
+            return qdot
+        return keep_in_area(positions, qdot, self.area_normals, self.area_offsets,
+                            self.area_body, self.radius, self.max_speed, self.dt)
+
     def coverage_of(self, positions: NDArray[np.float64]) -> NDArray[np.float64]:
         """Coverage V ``(B, m)`` at positions ``(B, n, 3)`` [m]."""
-        return self._coverage(positions).V
+        return self._coverage(positions)[0].V
 
-    def _coverage(self, positions: NDArray[np.float64]) -> Any:
-        return evaluate_coverage(positions, self.objectives, self._G, self._A, self._k,
-                                 self.M, tiled=self._tiled)
+    def _coverage(self, positions: NDArray[np.float64]) -> tuple[Any, NDArray[np.float64]]:
+        """The (occluded, when the coverage is occlusion-aware) coverage and each unit's
+        capability before occlusion ``(B, m, n)``."""
+        cov = evaluate_coverage(positions, self.objectives, self._G, self._A, self._k,
+                                self.M, tiled=self._tiled)
+        if self.occlusion and self.shadows is not None:
+            return occlude(cov, self.shadows.visibility(positions)), cov.f
+        return cov, cov.f
 
     def build(self, positions: NDArray[np.float64], time: float,
               reference: NDArray[np.float64] | None = None) -> StepProblem:
@@ -163,7 +212,7 @@ class BatchBuilder:
         :class:`StepProblem` with a leading axis); ``reference`` ``(B, n, 3)`` [m/s] is
         the previous command of every swarm (the centre of the rate balls)."""
         B, n, m = self.B, self.n, self.m
-        cov = self._coverage(positions)
+        cov, capability = self._coverage(positions)
         task = self.K * (self.desired - cov.V)
         slope1, slope2 = self._slope1, self._slope2
         # the candidate pairs within range, swarm by swarm in pair order (the pairs the
@@ -189,15 +238,17 @@ class BatchBuilder:
                                      ).reshape(B, n, 3)
         else:  # no pair in range (v_avoid is added to, never written in place)
             v_avoid = self._no_push
-        geometry = None
-        if self.cylinders is not None:
-            geometry = self.cylinders.surface_distance(positions)
+        geometry = self.surface_geometry(positions)
+        if geometry is not None:
             v_avoid = v_avoid + surface_repulsion(geometry[0], geometry[1],
                                                   self.obstacle_rho, slope1)
         v_avoid = v_avoid + point_repulsion(cov.diff, cov.dist, self.objective_rho, slope1)
         v_other, in_shadow = None, self._no_shadow
         if self.shadows is not None:
-            v_other, in_shadow = self.shadows.field(positions)
+            v_other, in_shadow = self.shadows.field(
+                positions, serving_weight(capability, self.serving_share))
+            if self.slide and geometry is not None:
+                v_other = slide_along(v_other, geometry[0], geometry[1], self.obstacle_rho)
         u_avoid, u = secondary_velocity(v_avoid, v_other, self.paper_sum, self.K_N, self.K_R,
                                         self.max_speed if self.clip_shadow else None)
 

@@ -24,11 +24,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import OptionError
-from ..settings import ControllerSettings, repulsion_gain
+from ..settings import ControllerSettings, repulsion_gain, resolved_shadows
 from ..values import real_array, real_number
 from .context import StepContext
 from .fields import FIELDS, SecondaryField
+from .fields.line_of_sight import LineOfSight
 from .limits import LIMITS, Limit
+from .occlusion import occlude
 from .plant_model import PlantModel
 from .problem import StepProblem
 from .secondary import secondary_velocity
@@ -66,6 +68,12 @@ class StepBuilder:
         made_limits = [lim.create(scenario, self.settings, distance_rows, self.plant)
                        for lim in LIMITS.values()]
         self.limits: list[Limit] = [lim for lim in made_limits if lim is not None]
+        #: the shadow geometry that occludes the coverage (None: occlusion off)
+        self.occlusion = None
+        if resolved_shadows(scenario.shadows, self.settings).occlusion:
+            for f in self.fields:
+                if isinstance(f, LineOfSight):
+                    self.occlusion = f
         #: centre distance below which obstacle distances must be exact [m] (repulsion
         #: range, detection range of the rows plus the largest body)
         self.obstacle_within = max([float(self.settings.obstacle_rho)]
@@ -109,12 +117,17 @@ class StepBuilder:
         positions = real_array(positions, (n, 3), "positions")
         time = real_number(time, "time")
         cov = sc.capability_model.evaluate(positions, sc.objective_positions)
+        capability = cov.f
+        if self.occlusion is not None:
+            cov = occlude(cov, self.occlusion.shadows.visibility(positions),
+                          self.occlusion.row_objective)
         desired, task = self.task(cov.V, time)
         if velocity is None:
             velocity = reference
         ctx = StepContext(positions, time, sc, settings, cov, reference, self.dt, self.K_R,
                           one_step=settings.law == "smooth", velocity=velocity,
-                          plant=self.plant, obstacle_within=self.obstacle_within)
+                          plant=self.plant, obstacle_within=self.obstacle_within,
+                          capability=capability)
 
         v_avoid: NDArray[np.float64] | None = None
         v_other: NDArray[np.float64] | None = None

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .shadow_terms import combine_visibility, shallowest_first, triple_visibility
+
 Array = NDArray[np.float64]
 
 
@@ -86,10 +88,13 @@ class AngularShadow:
         objectives: ``(m, 3)`` [m].
         ext: The angular boxes ``(m, c)``.
         widening, offset, blend: The shadow settings [rad] (blend 0: the paper's switch).
+        tangent: Push around the objective, across the unit's own ray, instead of across
+            the shadow's mid axis (``ShadowSettings.escape``).
     """
 
     def __init__(self, objectives: Array, ext: AngularExtents, widening: float,
-                 offset: float, blend: float = 0.0) -> None:
+                 offset: float, blend: float = 0.0, tangent: bool = False) -> None:
+        self.tangent = tangent
         self.objectives = objectives.copy()
         self.objectives_xy = objectives[:, :2].copy()
         self.offset, self.blend, self.widening = offset, blend, widening
@@ -109,8 +114,10 @@ class AngularShadow:
         self.bottom = ext.eps_bot - widening
         self.bounded = bool(np.isfinite(self.top).any() or np.isfinite(self.bottom).any())
 
-    def field(self, positions: Array) -> tuple[Array, NDArray[np.bool_]]:
-        """v_LOS ``(n, 3)`` [rad^3] and the in-shadow mask ``(n, m, c)``."""
+    def field(self, positions: Array, weight: Array | None = None
+              ) -> tuple[Array, NDArray[np.bool_]]:
+        """v_LOS ``(n, 3)`` [rad^3] and the in-shadow mask ``(n, m, c)``; ``weight``
+        ``(m, n)`` scales the push of each (objective, unit) (None: 1)."""
         n = positions.shape[0]
         m, c = self.n_objectives, self.n_obstacles
         if c == 0 or m == 0:
@@ -148,26 +155,74 @@ class AngularShadow:
             ramp = _smoothstep(depth)
         delta = np.arctan2(b, a)
         beta = self.beta[j, k]
+        if self.tangent:
+            # across the unit's own ray, toward decreasing (lo) or increasing (hi) azimuth
+            ray = op[i, j] / r[behind][:, None]
+            dir_lo = np.column_stack([ray[:, 1], -ray[:, 0]])  # toward the low edge
+            dir_hi = -dir_lo
+        else:
+            dir_lo, dir_hi = self.dir_lo[j, k], self.dir_hi[j, k]
         if self.blend > 0.0:
             w = np.clip((delta - self.offset + self.blend) / (2.0 * self.blend), 0.0, 1.0)
             w = w * w * (3.0 - 2.0 * w)
-            push = (((1.0 - w) * (delta + beta) ** 3)[:, None] * self.dir_lo[j, k]
-                    + (w * (beta - delta) ** 3)[:, None] * self.dir_hi[j, k])
+            push = (((1.0 - w) * (delta + beta) ** 3)[:, None] * dir_lo
+                    + (w * (beta - delta) ** 3)[:, None] * dir_hi)
             depth_az = np.minimum(delta + beta, beta - delta)
         else:
             low = delta <= self.offset
             depth_az = np.where(low, delta + beta, beta - delta)
             mag = depth_az ** 3
-            push = mag[:, None] * np.where(low[:, None], self.dir_lo[j, k], self.dir_hi[j, k])
+            push = mag[:, None] * np.where(low[:, None], dir_lo, dir_hi)
         push3 = np.zeros((push.shape[0], 3))
         push3[:, :2] = push
         if eps is not None:
             push3 = self._climb(push3, eps[behind], depth_az, op[i, j], r[behind], j, k)
         if ramp is not None:
             push3 = push3 * ramp[:, None]
+        if weight is not None:
+            push3 = push3 * weight[j, i][:, None]
+        if self.tangent:
+            depth = depth_az
+            if eps is not None:
+                top = self.top[j, k]
+                depth = np.minimum(depth, np.where(np.isfinite(top), top - eps[behind],
+                                                   np.inf))
+            ccw = w if self.blend > 0.0 else (~low).astype(float)
+            push3 = push3 * shallowest_first(i, depth, n, ccw, self.widening)[:, None]
         for axis in range(3):
             v[:, axis] = np.bincount(i, weights=push3[:, axis], minlength=n)
         return v, in_shadow
+
+    def visibility(self, positions: Array) -> tuple[Array, Array] | None:
+        """The smooth visibility vis_ij ``(m, n)`` and its gradient ``(m, n, 3)`` [1/m]
+        (:func:`triple_visibility`, elevation edges included); None when no unit is in
+        a widened shadow."""
+        n = positions.shape[0]
+        m, c = self.n_objectives, self.n_obstacles
+        if c == 0 or m == 0:
+            return None
+        op = positions[:, None, :2] - self.objectives_xy[None, :, :]  # (n, m, 2)
+        rng = np.sqrt(np.einsum("nma,nma->nm", op, op))
+        along = op[:, :, None, 0] * self.axis[None, :, :, 0] + op[:, :, None, 1] * self.axis[
+            None, :, :, 1]  # (n, m, c)
+        i, j, k = np.nonzero(along > rng[:, :, None] * self.cos_beta[None])
+        r = rng[i, j]
+        keep = r > 0.0
+        i, j, k, r = i[keep], j[keep], k[keep], r[keep]
+        if i.size == 0:
+            return None
+        a = along[i, j, k]
+        ax = self.axis[j, k]
+        b = op[i, j, 1] * ax[:, 0] - op[i, j, 0] * ax[:, 1]
+        elevation = None
+        if self.bounded:
+            dz = positions[i, 2] - self.objectives[j, 2]
+            elevation = (np.arctan2(dz, r), self.top[j, k], self.bottom[j, k], dz)
+        vis_t, grad_t = triple_visibility(
+            r, np.arctan2(b, a), b / r, a / r, self.D[j, k], self.r_w[j, k],
+            self.beta[j, k], self.widening, op[i, j] / r[:, None], elevation)
+        vis, grad = combine_visibility(j * n + i, vis_t, grad_t, m * n)
+        return vis.reshape(m, n), grad.reshape(m, n, 3)
 
     def _climb(self, push: Array, eps: Array, depth_az: Array, op: Array, r: Array,
                j: NDArray[np.intp], k: NDArray[np.intp]) -> Array:

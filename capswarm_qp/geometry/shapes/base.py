@@ -47,9 +47,17 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
 class ShadowModel(Protocol):
     """The static part of the shadow field of one shape set seen from the objectives."""
 
-    def field(self, positions: NDArray[np.float64]
+    def field(self, positions: NDArray[np.float64],
+              weight: NDArray[np.float64] | None = None
               ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-        """Escape field ``(n, 3)`` [rad^3] and the in-shadow mask ``(n, m, c)``."""
+        """Escape field ``(n, 3)`` [rad^3] and the in-shadow mask ``(n, m, c)``;
+        ``weight`` ``(m, n)`` scales each (objective, unit) push (None: 1)."""
+        ...
+
+    def visibility(self, positions: NDArray[np.float64]
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """Smooth visibility ``(m, n)`` of each objective from each unit past these
+        obstacles and its gradient ``(m, n, 3)`` [1/m]; None: all visible."""
         ...
 
 

@@ -290,7 +290,8 @@ class Meshes(ObstacleShape):
 
     def shadow_model(self, objectives: Array, settings: ShadowSettings) -> AngularShadow:
         return AngularShadow(objectives, self._extents(objectives), settings.widening,
-                             settings.offset, settings.blend or 0.0)
+                             settings.offset, settings.blend or 0.0,
+                             settings.escape == "tangent")
 
     def _extents(self, objectives: Array) -> AngularExtents:
         parts = [extents_from_points(objectives, 0.5 * (m.lo + m.hi)[None], m.hull[None])

@@ -148,7 +148,8 @@ class PosedShapes(ObstacleShape):
 
     def shadow_model(self, objectives: Array, settings: ShadowSettings) -> AngularShadow:
         return AngularShadow(objectives, self.angular_extents(objectives), settings.widening,
-                             settings.offset, settings.blend or 0.0)
+                             settings.offset, settings.blend or 0.0,
+                             settings.escape == "tangent")
 
     def shadow_edges(self, objectives: Array, length: float) -> list[Array]:
         return AngularShadow(objectives, self.angular_extents(objectives), 0.0,

@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 
 from .angular import AngularExtents
 from .base import ObstacleShape, register
+from .shadow_terms import combine_visibility, shallowest_first, triple_visibility
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     import fcl
@@ -158,7 +159,7 @@ class VerticalCylinders(ObstacleShape):
     def shadow_model(self, objectives: NDArray[np.float64], settings: ShadowSettings
                      ) -> CylinderShadow:
         return CylinderShadow(objectives, self, settings.widening, settings.offset,
-                              settings.blend or 0.0)
+                              settings.blend or 0.0, settings.escape == "tangent")
 
     def shadow_edges(self, objectives: NDArray[np.float64], length: float
                      ) -> list[NDArray[np.float64]]:
@@ -207,7 +208,12 @@ class CylinderShadow:
     """
 
     def __init__(self, objectives: NDArray[np.float64], cylinders: VerticalCylinders,
-                 widening: float, offset: float, blend: float = 0.0) -> None:
+                 widening: float, offset: float, blend: float = 0.0,
+                 tangent: bool = False) -> None:
+        #: push around the objective (across the unit's own ray) instead of across the
+        #: shadow's mid axis (``ShadowSettings.escape``)
+        self.tangent = tangent
+        self.widening = widening
         # leading axes: a batch of swarms, objectives (B, m, 3) and centres (B, c, 2)
         self.objectives_xy = objectives[..., :2].copy()
         self.offset = offset
@@ -241,21 +247,15 @@ class CylinderShadow:
         self._r_w_flat = self.r_w.reshape(-1)
         self._beta_flat = self.beta.reshape(-1)
 
-    def field(self, positions: NDArray[np.float64]
-              ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-        """v_LOS ``(n, 3)`` [rad^3] and the in-shadow mask ``(n, m, c)`` (with a batch
-        axis, ``(B, n, 3)`` and ``(B, n, m, c)`` from positions ``(B, n, 3)``).
-
-        The cone test runs on dot and cross products for every triple (no trigonometry);
-        angles are computed only for the triples found inside a shadow. The planes are
-        laid out objective-major, ``(m, n)`` and ``(m, c, n)``, so that every array
-        operation runs along the units (the per-element arithmetic is that of the
-        unit-major eq. 8); selected triples are addressed by flat indices.
-        """
-        lead, n = positions.shape[:-2], positions.shape[-2]
+    def _triples(self, positions: NDArray[np.float64]) -> tuple[Any, ...] | None:
+        """The (objective, cylinder, unit) triples inside a widened shadow's cone, as
+        flat indices, and their planar geometry (None: no triple in a cone). The
+        ``behind`` mask marks those past the front (the entry into the widened disk);
+        the returned in-cone mask ``(m, c, n)`` is cleared where they are not."""
+        n = positions.shape[-2]
         m, c = self.n_objectives, self.n_obstacles
         if c == 0 or m == 0:
-            return np.zeros(lead + (n, 3)), np.zeros(lead + (n, m, c), dtype=bool)
+            return None
         opx = positions[..., None, :, 0] - self._ox  # (m, n): p_i - o_j along x, y
         opy = positions[..., None, :, 1] - self._oy
         rng = np.sqrt(opx * opx + opy * opy)
@@ -263,9 +263,8 @@ class CylinderShadow:
         along = opx[..., :, None, :] * self._ax0 + opy[..., :, None, :] * self._ax1
         shadow_t = along > rng[..., :, None, :] * self._cos_beta
         hit = np.flatnonzero(shadow_t)
-        v = np.zeros(lead + (n, 3))
         if hit.size == 0:
-            return v, np.zeros(lead + (n, m, c), dtype=bool)
+            return None
         i = hit % n
         jk = hit // n  # flat (batch, objective, cylinder)
         ij = (hit // (c * n)) * n + i  # flat (batch, objective, unit)
@@ -281,6 +280,53 @@ class CylinderShadow:
         t_enter = D * cos_d - half_chord
         behind = (r > t_enter) & (r > 0.0)
         shadow_t.reshape(-1)[hit[~behind]] = False
+        return hit, jk, ij, a, b, r, half_chord, t_enter, behind, opx, opy, shadow_t
+
+    def visibility(self, positions: NDArray[np.float64]
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """The smooth visibility vis_ij ``(m, n)`` of each objective from each unit and
+        its gradient ``(m, n, 3)`` [1/m] (leading batch axes as :meth:`field`); None
+        when no unit is in a widened shadow (every vis_ij = 1). See
+        :func:`~capswarm_qp.geometry.shapes.angular.triple_visibility`."""
+        t = self._triples(positions)
+        if t is None:
+            return None
+        lead, n = positions.shape[:-2], positions.shape[-2]
+        (hit, jk, ij, a, b, r, half_chord, t_enter, behind, opx, opy, _) = t
+        ahead = r > 0.0  # in front of the disk too: the ramp starts a half chord before
+        hit, jk, ij, a, b, r = (x[ahead] for x in (hit, jk, ij, a, b, r))
+        if hit.size == 0:
+            return None
+        ray = np.stack([opx.reshape(-1)[ij], opy.reshape(-1)[ij]], axis=-1) / r[:, None]
+        vis_t, grad_t = triple_visibility(
+            r, np.arctan2(b, a), b / r, a / r, self._D_flat[jk], self._r_w_flat[jk],
+            self._beta_flat[jk], self.widening, ray, None)
+        size = int(np.prod(lead, dtype=np.int64)) * self.n_objectives * n
+        vis, grad = combine_visibility(ij, vis_t, grad_t, size)
+        return (vis.reshape(lead + (self.n_objectives, n)),
+                grad.reshape(lead + (self.n_objectives, n, 3)))
+
+    def field(self, positions: NDArray[np.float64],
+              weight: NDArray[np.float64] | None = None
+              ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """v_LOS ``(n, 3)`` [rad^3] and the in-shadow mask ``(n, m, c)`` (with a batch
+        axis, ``(B, n, 3)`` and ``(B, n, m, c)`` from positions ``(B, n, 3)``);
+        ``weight`` ``(m, n)`` (``(B, m, n)``) scales the push of each (objective, unit)
+        (:func:`~capswarm_qp.geometry.shadows.serving_weight`; None: 1).
+
+        The cone test runs on dot and cross products for every triple (no trigonometry);
+        angles are computed only for the triples found inside a shadow. The planes are
+        laid out objective-major, ``(m, n)`` and ``(m, c, n)``, so that every array
+        operation runs along the units (the per-element arithmetic is that of the
+        unit-major eq. 8); selected triples are addressed by flat indices.
+        """
+        lead, n = positions.shape[:-2], positions.shape[-2]
+        m, c = self.n_objectives, self.n_obstacles
+        t = self._triples(positions)
+        v = np.zeros(lead + (n, 3))
+        if t is None:
+            return v, np.zeros(lead + (n, m, c), dtype=bool)
+        (hit, jk, ij, a, b, r, half_chord, t_enter, behind, opx, opy, shadow_t) = t
         in_shadow = np.moveaxis(shadow_t, -1, -3)  # (n, m, c), a view
         hit, jk, a, b = hit[behind], jk[behind], a[behind], b[behind]
         if self.blend > 0.0:
@@ -293,21 +339,36 @@ class CylinderShadow:
             ramp = None
         delta = np.arctan2(b, a)
         beta = self._beta_flat[jk]
+        if self.tangent:
+            # across the unit's own ray, toward decreasing (lo) or increasing (hi) azimuth
+            rr = r[behind]
+            ux, uy = opx.reshape(-1)[ij[behind]] / rr, opy.reshape(-1)[ij[behind]] / rr
+            lo_x, lo_y = uy, -ux  # around the objective, toward the low edge
+            hi_x, hi_y = -uy, ux
+        else:
+            lo_x, lo_y, hi_x, hi_y = self._lo_x[jk], self._lo_y[jk], self._hi_x[jk], \
+                self._hi_y[jk]
         if self.blend > 0.0:
             w = np.clip((delta - self.offset + self.blend) / (2.0 * self.blend), 0.0, 1.0)
             w = w * w * (3.0 - 2.0 * w)  # smoothstep: 0 on the low side, 1 on the high
             lo, hi = (1.0 - w) * (delta + beta) ** 3, w * (beta - delta) ** 3
-            push = [lo * self._lo_x[jk] + hi * self._hi_x[jk],
-                    lo * self._lo_y[jk] + hi * self._hi_y[jk]]
+            push = [lo * lo_x + hi * hi_x, lo * lo_y + hi * hi_y]
         else:
             low = delta <= self.offset
             mag = np.where(low, delta + beta, beta - delta) ** 3
-            push = [mag * np.where(low, self._lo_x[jk], self._hi_x[jk]),
-                    mag * np.where(low, self._lo_y[jk], self._hi_y[jk])]
+            push = [mag * np.where(low, lo_x, hi_x), mag * np.where(low, lo_y, hi_y)]
         if ramp is not None:
             push = [p * ramp for p in push]
+        if weight is not None:
+            wij = weight.reshape(-1)[ij[behind]]
+            push = [p * wij for p in push]
         # flat (batch, unit); each unit's triples in (objective, cylinder) order
         unit = (hit // (m * c * n)) * n + hit % n
+        if self.tangent:
+            ccw = w if self.blend > 0.0 else (~low).astype(float)
+            first = shallowest_first(unit, np.minimum(delta + beta, beta - delta),
+                                     v.reshape(-1, 3).shape[0], ccw, self.widening)
+            push = [p * first for p in push]
         flat = v.reshape(-1, 3)
         for axis_ in range(2):
             flat[:, axis_] = np.bincount(unit, weights=push[axis_], minlength=flat.shape[0])

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import dataclasses
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ...geometry.shadows import ShadowField
-from ...settings import shadow_blend
+from ...geometry.shadows import ShadowField, serving_weight
+from ...settings import resolved_shadows
 from .base import SecondaryField, register_field
+from .repulsion import slide_along
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ...scenario.record import Scenario
@@ -21,24 +21,53 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
 @register_field
 class LineOfSight(SecondaryField):
     """alpha_E^3 toward the nearest shadow edge for every unit inside a widened shadow
-    [rad^3]; records the ``in_shadow`` mask ``(n, m, c)`` in the step context."""
+    [rad^3], each (objective, unit) push scaled by the unit's serving weight (the smooth
+    law; :func:`~capswarm_qp.geometry.shadows.serving_weight`); records the ``in_shadow``
+    mask ``(n, m, c)`` in the step context."""
 
     name: ClassVar[str] = "line_of_sight"
     avoidance: ClassVar[bool] = False
     order: ClassVar[int] = 40
 
-    def __init__(self, shadows: ShadowField) -> None:
+    def __init__(self, shadows: ShadowField, share: float = 0.0,
+                 row_objective: NDArray[np.intp] | None = None, slide: bool = False) -> None:
         self.shadows = shadows
+        self.share = share
+        #: slide the push along near surfaces instead of into them (the tangent escape)
+        self.slide = slide
+        #: objective of each task row when rows are (objective, modality) pairs
+        self.row_objective = row_objective
 
     @classmethod
     def create(cls, scenario: Scenario, settings: ControllerSettings) -> LineOfSight | None:
         if not (scenario.shadows.enabled and scenario.obstacles.count):
             return None
-        shadows = dataclasses.replace(scenario.shadows,
-                                      blend=shadow_blend(scenario.shadows, settings))
-        return cls(ShadowField(scenario.objective_positions, scenario.obstacles, shadows))
+        shadows = resolved_shadows(scenario.shadows, settings)
+        model = scenario.capability_model
+        rows = model.pair_objective
+        plain = rows.shape[0] == scenario.n_objectives and bool(
+            np.all(rows == np.arange(scenario.n_objectives)))
+        return cls(ShadowField(scenario.objective_positions, scenario.obstacles, shadows),
+                   float(shadows.serving_share or 0.0), None if plain else rows,
+                   shadows.escape == "tangent")
+
+    def weight(self, f: NDArray[np.float64]) -> NDArray[np.float64] | None:
+        """The serving weight ``(m, n)`` from the capabilities per task row ``(P, n)``
+        (an objective asked in several modalities: its largest)."""
+        w = serving_weight(f, self.share)
+        if w is None or self.row_objective is None:
+            return w
+        out = np.zeros((self.shadows.n_objectives, w.shape[-1]))
+        np.maximum.at(out, self.row_objective, w)
+        return out
 
     def value(self, ctx: StepContext) -> NDArray[np.float64]:
-        v, in_shadow = self.shadows.field(ctx.positions)
+        weight = self.weight(ctx.capability if ctx.capability is not None
+                             else ctx.coverage.f)
+        v, in_shadow = self.shadows.field(ctx.positions, weight)
+        if self.slide:
+            geometry = ctx.obstacle_geometry
+            if geometry is not None:
+                v = slide_along(v, geometry[0], geometry[1], ctx.settings.obstacle_rho)
         ctx.outputs["in_shadow"] = in_shadow
         return v

@@ -114,3 +114,24 @@ def point_repulsion(diff: NDArray[np.float64], dist: NDArray[np.float64],
         direction = np.where((dist > 0.0)[..., None], diff / dist[..., None],
                              FALLBACK_DIRECTION)
     return np.einsum("...mn,...mna->...na", mag, direction)
+
+
+def slide_along(push: NDArray[np.float64], d: NDArray[np.float64],
+                normal: NDArray[np.float64], rho: NDArray[np.float64] | float
+                ) -> NDArray[np.float64]:
+    """A push ``(..., n, 3)`` with its part into every near surface removed: for each
+    (unit, surface) pair closer than 1.5 ``rho`` [m] (signed distances ``(..., n, c)``
+    [m], outward normals ``(..., n, c, 3)``), min(p . n, 0) n scaled by s =
+    smoothstep((1.5 rho - d) / (0.5 rho)) (1 inside the repulsion's range rho, 0 at 1.5
+    rho: continuous) is taken off, so that a shadow push that presses a unit against an
+    obstacle (or the ground) slides it along the surface instead of balancing the
+    repulsion into a standstill (``formulations/secondary_fields.md``, "Settling where
+    it can see")."""
+    near = d < 1.5 * rho
+    if not np.any(near):
+        return push
+    x = np.clip((1.5 * rho - d) / (0.5 * rho), 0.0, 1.0)
+    s = np.where(near, x * x * (3.0 - 2.0 * x), 0.0)
+    into = np.minimum(np.einsum("...na,...nca->...nc", push, normal), 0.0) * s
+    out: NDArray[np.float64] = push - np.einsum("...nc,...nca->...na", into, normal)
+    return out
