@@ -151,9 +151,12 @@ def test_rows_inside_d_safe_go_to_the_clarabel_path() -> None:
 @pytest.mark.parametrize("formulation", ["strict", "weighted"])
 def test_distance_rows_by_active_set(formulation: str) -> None:
     sc = dense_start()
-    res = cq.simulate(sc, backend="qp", duration=3.0)
+    # the states of a paper-law run: its uncapped fields press the packed units together,
+    # so that rows bind at 13 of the 30 sampled steps (1 of 30 along a smooth-law run)
+    res = cq.simulate(sc, backend="qp", duration=3.0, law="paper")
     opts = {"formulation": formulation, "closed_form_shortcut": False, "weight": 1e4}
     dn = cq.Controller(sc, backend="qp", solver="dual-newton", **opts)
+    dn.reference = None  # the rows alone: no rate ball around a previous command
     cl = cq.Controller(sc, backend="qp", solver="clarabel", tolerance=1e-11, **opts)
     solved, active = 0, 0
     for k in range(0, res.n_steps, 10):

@@ -92,8 +92,12 @@ class _NoShadow:
     def __init__(self, n_objectives: int, count: int) -> None:
         self.shape = (n_objectives, count)
 
-    def field(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def field(self, positions: np.ndarray, weight: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros((len(positions), 3)), np.zeros((len(positions),) + self.shape, bool)
+
+    def visibility(self, positions: np.ndarray) -> None:
+        return None  # nothing hides behind a floor
 
 
 class Floor(ObstacleShape):

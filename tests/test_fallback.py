@@ -80,6 +80,7 @@ def test_the_fallback_step_says_what_it_did(every_solver_fails: None) -> None:
     res = cq.simulate(sc, backend="qp", duration=12.0)
     k = int(np.flatnonzero(res.diagnostics["stage"] == Stage.FALLBACK_SCALED.code)[0])
     ctrl = cq.Controller(sc, "qp")
+    ctrl.reset(res.velocities[k - 1])  # the command before step k, as in the run
     sol = ctrl.step_full(res.positions[k], float(res.t[k]))
     assert sol.stage == Stage.FALLBACK_SCALED and sol.solver == "pinv"
     assert any("slowed down to meet the distance rows" in e for e in sol.events)

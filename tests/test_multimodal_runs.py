@@ -114,6 +114,7 @@ def test_more_task_rows_than_coordinates_is_least_squares() -> None:
     # one unit carrying both modalities, two objectives asking for both: P = 4 > 3n = 3
     doc = {"modalities": [{"name": "camera"}, {"name": "thermal", "k": 1.5, "A": 0.5}],
            "defaults": {"max_speed": 1e6},
+           "workspace": {"ground": -1.0},  # no plane near: the task alone
            "units": [{"position": [0.3, 0.2, 0.1],
                       "capabilities": {"camera": {}, "thermal": {}}}],
            "objectives": [{"position": [1.5, 0.0, 0.0],
@@ -123,7 +124,9 @@ def test_more_task_rows_than_coordinates_is_least_squares() -> None:
     with pytest.warns(cq.CapswarmWarning, match=r"4 task rows \(\(objective, modality\) "
                                                 r"pairs\) for 3 coordinates"):
         sc = cq.scenario_from_dict(doc)
-    prob = cq.Controller(sc).build(sc.initial_positions, 0.0)
+    ctrl = cq.Controller(sc)
+    ctrl.reference = None  # no rate ball: the law's own command
+    prob = ctrl.build(sc.initial_positions, 0.0)
     assert prob.J.shape == (4, 3)
     x_ls, *_ = np.linalg.lstsq(prob.J, prob.task, rcond=None)
     r_ls = float(np.linalg.norm(prob.J @ x_ls - prob.task))

@@ -108,7 +108,9 @@ def test_speed_correction_cap_then_radial_clip() -> None:
     P = np.array([[1.0, 4.0, 1.0], [2.0, 5.0, 2.0], [3.0, 6.0, 3.0], [4.0, 7.0, 4.0]])
     O = np.array([[1.0, 0.0, 0.0], [4.0, -2.0, 4.0]])
     sc = cq.scenario_from_dict(make_doc(P, O, [3.0, 3.0], defaults={"max_speed": 0.01}))
-    sol = cq.Controller(sc, max_iterations=3, speed_correction="alternating").step_full(P, 0.0)
+    ctrl = cq.Controller(sc, max_iterations=3, speed_correction="alternating")
+    ctrl.reference = None  # no rate ball: the law's own command
+    sol = ctrl.step_full(P, 0.0)
     assert sol.iterations == 3 and not sol.converged and sol.clipped
     assert np.all(np.linalg.norm(sol.qdot, axis=1) <= 0.01 * (1 + 1e-12))
 
@@ -126,7 +128,9 @@ def _promotion_scenario(**controller: object) -> tuple[cq.Scenario, np.ndarray]:
 
 def test_avoidance_promoted_when_projection_vanishes() -> None:
     sc, P = _promotion_scenario()
-    sol = cq.Controller(sc).step_full(P, 0.0)
+    ctrl = cq.Controller(sc)
+    ctrl.reference = None  # no rate ball: the law's own command
+    sol = ctrl.step_full(P, 0.0)
     assert sol.promoted.tolist() == [0]
     assert sol.null_ratio < 1e-6
     # the unit moves straight away from the obstacle at its speed limit

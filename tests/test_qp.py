@@ -178,6 +178,7 @@ def test_rows_and_bounded_slack() -> None:
     O = np.array([[1.0, 3.0, 0.0]])
     sc = cq.scenario_from_dict(make_doc(P, O, 1.5, defaults={"max_speed": 0.05}))
     ctrl = cq.Controller(sc, backend="qp")
+    ctrl.reference = None  # no rate ball: the law's own command
     prob = ctrl.build(P, 0.0)
     rows = prob.rows
     assert isinstance(rows, DistanceRows) and rows.count >= 1
@@ -260,6 +261,7 @@ def test_pruned_rows_do_not_change_the_answer() -> None:
     full = cq.Controller(sc, backend="qp", closed_form_shortcut=False)
     full.builder.limit("distance").model.prune = False
     pruned = cq.Controller(sc, backend="qp", closed_form_shortcut=False)
+    full.reference = pruned.reference = None  # no rate ball: the law's own command
     fewer = 0
     for k in range(0, res.n_steps, 10):
         pa = full.build(res.positions[k], res.t[k])

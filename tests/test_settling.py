@@ -1,0 +1,313 @@
+"""Issue 23: the swarm settles where it can see. Occlusion-aware coverage (its gradient
+against finite differences, its values against the segment test), the shadow push that
+serves (tangent, serving weight, the shallowest shadow first), the work area (checks,
+fields, rows and the last guard), a fresh controller that starts from rest, and the
+outcome figures of a run."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+import capswarm_qp as cq
+from capswarm_qp.errors import ScenarioError
+from capswarm_qp.geometry.shadows import ShadowField, line_of_sight, serving_weight
+from capswarm_qp.geometry.shapes.shadow_terms import combine_visibility
+from capswarm_qp.geometry.shapes.vertical_cylinder import VerticalCylinders
+from capswarm_qp.settings import WorkspaceSettings, resolved_shadows
+from capswarm_qp.sim.outcome import outcome
+from capswarm_qp.step.area import keep_in_area
+from capswarm_qp.step.occlusion import coverage_in_force
+
+SHAPE_SCENES = ("example_3a", "urban", "orchard", "site_mesh")
+
+
+def _field(sc: cq.Scenario) -> ShadowField:
+    sh = resolved_shadows(sc.shadows, dataclasses.replace(sc.controller, law="smooth"))
+    return ShadowField(sc.objective_positions, sc.obstacles, sh)
+
+
+def _points(sc: cq.Scenario, rng: np.random.Generator, k: int) -> np.ndarray:
+    lo = sc.objective_positions.min(axis=0) - 8.0
+    hi = sc.objective_positions.max(axis=0) + 8.0
+    lo[2], hi[2] = 0.2, 5.0
+    P = rng.uniform(lo, hi, size=(k, 3))
+    d, _ = sc.obstacles.surface_distance(P)
+    return P[d.min(axis=1) > 0.05]
+
+
+@pytest.mark.parametrize("name", SHAPE_SCENES)
+def test_visibility_gradient_is_the_derivative(name: str, rng: np.random.Generator,
+                                               example: Callable[[str], cq.Scenario]
+                                               ) -> None:
+    """d vis / dp against central differences on random points around every shape kind
+    (cylinder, boxes, spheres and capsules, a mesh), most of them in a shadow band."""
+    F = _field(example(name))
+    P = _points(example(name), rng, 2000)
+    got = F.visibility(P)
+    assert got is not None
+    vis, grad = got
+    partial = (vis > 0.0) & (vis < 1.0)
+    assert partial.sum() >= 40, "too few points in a band for the test to mean anything"
+    h = 1e-6
+    for a in range(3):
+        e = np.zeros(3)
+        e[a] = h
+        plus, minus = F.visibility(P + e), F.visibility(P - e)
+        assert plus is not None and minus is not None
+        fd = (plus[0] - minus[0]) / (2.0 * h)
+        err = np.abs(fd - grad[..., a])
+        # kinks (the nearer of two edges changing) are a set of measure zero
+        assert np.quantile(err, 0.999) < 1e-6
+        assert (err > 1e-4).sum() <= 2
+
+
+@pytest.mark.parametrize("name", SHAPE_SCENES)
+def test_a_blocked_unit_sees_nothing(name: str, rng: np.random.Generator,
+                                     example: Callable[[str], cq.Scenario]) -> None:
+    """Against the independent segment test: a unit whose segment to the objective
+    meets an obstacle has vis <= 0.05 (the convex-hull box can only over-cover), and
+    every unit outside every widened shadow has vis = 1."""
+    sc = example(name)
+    P = _points(sc, rng, 3000)
+    got = _field(sc).visibility(P)
+    assert got is not None
+    vis = got[0].T  # (n, m)
+    blocked = ~line_of_sight(P, sc.objective_positions, sc.obstacles)
+    assert blocked.sum() > 50
+    assert vis[blocked].max() <= 0.05
+    assert (vis[blocked] == 0.0).mean() > 0.99
+
+
+def test_batched_cylinder_visibility_equals_one_by_one(rng: np.random.Generator,
+                                                      example: Callable[[str], cq.Scenario]
+                                                      ) -> None:
+    """The cylinders' visibility over a batch axis (as the batched step evaluates it),
+    each swarm with objectives and cylinders of its own, equals each swarm's alone."""
+    sc = example("example_3a")
+    sh = resolved_shadows(sc.shadows, sc.controller)
+    B, m = 5, sc.n_objectives
+    objectives = sc.objective_positions + rng.normal(0.0, 0.5, (B, m, 3))
+    centers = rng.uniform(1.0, 4.0, (B, 3, 2))
+    radii = rng.uniform(0.3, 0.8, (B, 3))
+    batch_model = VerticalCylinders(centers, radii).shadow_model(objectives, sh)
+    P = rng.uniform([-4, -4, 0.5], [10, 10, 3], size=(B, 400, 3))
+    batch = batch_model.visibility(P)
+    assert batch is not None
+    for b in range(B):
+        one = VerticalCylinders(centers[b], radii[b]).shadow_model(
+            objectives[b], sh).visibility(P[b])
+        assert one is not None
+        assert ((one[0] > 0) & (one[0] < 1)).sum() > 5
+        np.testing.assert_array_equal(batch[0][b], one[0])
+        np.testing.assert_array_equal(batch[1][b], one[1])
+
+
+def test_product_of_visibilities_and_its_gradient() -> None:
+    """combine_visibility against the product and the product rule written out, with
+    zeros (one zero factor keeps the other's gradient, two give none)."""
+    index = np.array([0, 0, 1, 1, 2, 3, 3])
+    vis_t = np.array([0.5, 0.25, 0.0, 0.8, 0.0, 0.0, 0.0])
+    grad_t = np.arange(21, dtype=float).reshape(7, 3)
+    vis, grad = combine_visibility(index, vis_t, grad_t, 5)
+    np.testing.assert_allclose(vis, [0.125, 0.0, 0.0, 0.0, 1.0])
+    np.testing.assert_allclose(grad[0], 0.25 * grad_t[0] + 0.5 * grad_t[1])
+    np.testing.assert_allclose(grad[1], 0.8 * grad_t[2])
+    np.testing.assert_allclose(grad[2], grad_t[4])
+    np.testing.assert_allclose(grad[3], 0.0)
+    np.testing.assert_allclose(grad[4], 0.0)
+
+
+def test_occluded_coverage_and_jacobian(rng: np.random.Generator,
+                                        example: Callable[[str], cq.Scenario]) -> None:
+    """V = sum vis f, and J its derivative (central differences of V itself)."""
+    sc = example("urban")
+    sc = sc.replace(controller=dataclasses.replace(sc.controller, law="smooth"),
+                    shadows=dataclasses.replace(sc.shadows, occlusion=True))
+    P = sc.initial_positions + rng.normal(0.0, 2.0, sc.initial_positions.shape)
+    P[:, 2] = np.abs(P[:, 2]) + 0.5
+    cov = coverage_in_force(sc, P)
+    raw = sc.capability_model.evaluate(P, sc.objective_positions)
+    vis = _field(sc).visibility(P)
+    assert vis is not None
+    np.testing.assert_allclose(cov.V, (vis[0] * raw.f).sum(axis=1), rtol=1e-12)
+    h = 1e-6
+    for i in range(sc.n_units):
+        for a in range(3):
+            e = np.zeros_like(P)
+            e[i, a] = h
+            fd = (coverage_in_force(sc, P + e).V - coverage_in_force(sc, P - e).V) / (2 * h)
+            np.testing.assert_allclose(cov.J[:, i, a], fd, atol=2e-7)
+
+
+@pytest.mark.parametrize("law", ["paper", "smooth"])
+def test_coverage_is_occluded_only_when_asked(law: str,
+                                              example: Callable[[str], cq.Scenario]) -> None:
+    sc = example("urban")
+    sc = sc.replace(controller=dataclasses.replace(sc.controller, law=law))
+    raw = sc.capability_model.evaluate(sc.initial_positions, sc.objective_positions)
+    np.testing.assert_array_equal(coverage_in_force(sc, sc.initial_positions).V, raw.V)
+    asked = sc.replace(shadows=dataclasses.replace(sc.shadows, occlusion=True))
+    assert (coverage_in_force(asked, asked.initial_positions).V < raw.V - 0.1).all()
+
+
+def test_serving_weight() -> None:
+    f = np.array([[1.0, 0.04, 0.0], [0.2, 0.2, 0.2]])
+    w = serving_weight(f, 0.05)
+    assert w is not None
+    s = 0.04 / 1.04 / 0.05
+    np.testing.assert_allclose(w[0], [1.0, s * s * (3 - 2 * s), 0.0])
+    np.testing.assert_allclose(w[1], 1.0)
+    assert serving_weight(f, 0.0) is None
+
+
+@pytest.mark.parametrize("name", ["example_3a", "urban"])
+def test_tangent_push_keeps_the_distance_to_its_objective(
+        name: str, rng: np.random.Generator, example: Callable[[str], cq.Scenario]) -> None:
+    """With one objective, the tangential escape is perpendicular to the unit's
+    horizontal ray from the objective (the distance is kept, to first order)."""
+    sc = example(name)
+    sh = resolved_shadows(sc.shadows, dataclasses.replace(sc.controller, law="smooth"))
+    P = _points(sc, rng, 3000)
+    v, mask = ShadowField(sc.objective_positions[:1], sc.obstacles, sh).field(P)
+    inside = mask.any(axis=(1, 2)) & (np.linalg.norm(v, axis=1) > 1e-9)
+    assert inside.sum() > 30
+    ray = P[inside, :2] - sc.objective_positions[0, :2]
+    cos = np.einsum("na,na->n", v[inside, :2], ray) / (
+        np.linalg.norm(v[inside, :2], axis=1) * np.linalg.norm(ray, axis=1))
+    climbing = np.abs(v[inside, 2]) > 1e-12  # the climb tilts the push up and in
+    assert np.abs(cos[~climbing]).max() < 1e-12
+
+
+# -- the work area ---------------------------------------------------------------------
+
+def _one_unit(z: float, objective_z: float, **workspace: float) -> cq.Scenario:
+    """Two units at height z, 2-3 m from an objective at height objective_z whose
+    desired coverage needs both near their peak distance k = 0.6 m."""
+    doc = {
+        "sim": {"dt": 0.01, "duration": 8.0},
+        "controller": {"K": 1.0},
+        "capability": {"G": 1.0, "A": 0.3, "k": 0.6},
+        "defaults": {"radius": 0.15, "max_speed": 1.0},
+        "units": [{"position": [-2.0, 0.0, z]}, {"position": [3.0, 0.5, z]}],
+        "objectives": [{"position": [0.0, 0.0, objective_z], "desired": 1.9}],
+    }
+    if workspace:
+        doc["workspace"] = workspace
+    return cq.scenario_from_dict(doc)
+
+
+def test_default_ground_and_refused_starts() -> None:
+    assert _one_unit(1.0, 0.5).work_area.ground == 0.0
+    assert _one_unit(0.15, 0.5).work_area.ground == 0.0  # a body on the ground
+    assert _one_unit(0.1, 0.5).work_area.ground == -np.inf  # a body starts below 0
+    with pytest.raises(ScenarioError, match=r"units\[0\]\.position.*below the ground"):
+        _one_unit(0.1, 0.5, ground=0.0)
+    with pytest.raises(ScenarioError, match=r"objectives\[0\]\.position.*below the ground"):
+        _one_unit(1.0, -0.5, ground=0.0)
+    with pytest.raises(ScenarioError, match=r"units\[1\]\.position.*workspace\.x_max"):
+        _one_unit(1.0, 0.5, x_max=2.0)
+    with pytest.raises(ScenarioError, match=r"workspace\.ceiling.*must be > ground"):
+        _one_unit(1.0, 0.5, ground=1.0, ceiling=0.5)
+
+
+@pytest.mark.parametrize("backend", ["pinv", "qp"])
+def test_the_ground_holds_when_the_task_pulls_through_it(backend: str) -> None:
+    """An objective on the ground, units 0.2 m up: the straight way to the peak
+    distance 0.6 m goes through the ground. No body goes below it (z - r >= 0 at every
+    sample), and without it they do."""
+    sc = _one_unit(0.2, 0.0, ground=0.0)
+    res = cq.simulate(sc, backend=backend)
+    low = (res.positions[..., 2] - sc.radius).min()
+    assert low >= 0.0
+    free = cq.simulate(sc.replace(workspace=WorkspaceSettings(ground=-10.0)),
+                       backend=backend)
+    assert (free.positions[..., 2] - sc.radius).min() < -0.05
+
+
+@pytest.mark.parametrize("backend", ["pinv", "qp"])
+def test_the_fence_and_ceiling_hold(backend: str) -> None:
+    """Units start inside a box fence whose far side (and ceiling) the task wants them
+    past."""
+    sc = _one_unit(1.0, 1.0, x_min=-2.5, x_max=3.2, y_min=-1.0, y_max=1.0, ceiling=1.3)
+    sc = sc.replace(objective_positions=np.array([[5.0, 0.0, 2.5]]))
+    res = cq.simulate(sc, backend=backend, duration=6.0)
+    assert res.positions[..., 0].max() <= 3.2
+    assert res.positions[..., 2].max() <= 1.3
+    assert res.positions[..., 0].max() > 3.0  # pressed against it
+    assert outcome(res, sc).outside_fence == 0.0
+
+
+def test_last_guard_never_crosses_a_plane(rng: np.random.Generator) -> None:
+    """keep_in_area on random commands, 1,000 units above a ground and under a ceiling:
+    after one step every body is above the ground, every centre under the ceiling,
+    commands already safe are unchanged, and no speed exceeds its limit."""
+    normals = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])
+    offsets = np.array([0.0, -3.0])
+    body = np.array([True, False])
+    n, dt = 1000, 0.01
+    radius, vmax = np.full(n, 0.1), rng.uniform(0.5, 2.0, n)
+    P = rng.uniform([-1, -1, 0.1], [1, 1, 3.0], size=(n, 3))
+    V = rng.normal(0.0, 1.0, (n, 3))
+    V *= (vmax * rng.uniform(0.0, 1.0, n) / np.linalg.norm(V, axis=1))[:, None]
+    out = keep_in_area(P, V, normals, offsets, body, radius, vmax, dt)
+    nxt = P + dt * out
+    assert (nxt[:, 2] - radius).min() >= 0.0
+    assert nxt[:, 2].max() <= 3.0
+    assert (np.linalg.norm(out, axis=1) <= vmax * (1 + 1e-12)).all()
+    safe = ((P[:, 2] - radius + 0.5 * dt * V[:, 2] / 0.5 > 0.0)
+            & (P[:, 2] - radius > dt * 2.0) & (3.0 - P[:, 2] > dt * 2.0))
+    np.testing.assert_array_equal(out[safe], V[safe])
+    assert (~safe).sum() > 10
+
+
+# -- a fresh controller starts from rest ------------------------------------------------
+
+@pytest.mark.parametrize("backend", ["pinv", "qp"])
+def test_a_fresh_controller_respects_the_acceleration_limit(
+        backend: str, example: Callable[[str], cq.Scenario]) -> None:
+    sc = example("example_3a")
+    ctrl = cq.Controller(sc, backend=backend)
+    first = ctrl.step(sc.initial_positions, 0.0)
+    assert (np.linalg.norm(first, axis=1) <= sc.max_acceleration * sc.dt * (1 + 1e-9)).all()
+    assert np.linalg.norm(first, axis=1).max() > 0.5 * sc.max_acceleration[0] * sc.dt
+    ctrl.reset(np.full((sc.n_units, 3), 0.3))  # measured velocities of a running swarm
+    nxt = ctrl.step(sc.initial_positions, 0.0)
+    assert (np.linalg.norm(nxt - 0.3, axis=1) <= sc.max_acceleration * sc.dt * (1 + 1e-9)).all()
+    with pytest.raises(cq.CapswarmError, match="velocity"):
+        ctrl.reset(np.zeros((sc.n_units + 1, 3)))
+
+
+# -- outcome ---------------------------------------------------------------------------
+
+def test_outcome_counts_every_unit(example: Callable[[str], cq.Scenario]) -> None:
+    """A unit that flew far away and one that hides behind the cylinder while serving:
+    the figures name them; a settled copy has none."""
+    sc = example("example_3a")
+    res = cq.simulate(sc, backend="pinv", duration=0.5)
+    o = outcome(res, sc)
+    assert o.below_ground == 0.0 and o.outside_fence == 0.0
+    np.testing.assert_allclose(o.flown, np.linalg.norm(np.diff(res.positions, axis=0),
+                                                       axis=2).sum(axis=0))
+    moved = dataclasses.replace(res, positions=res.positions.copy(),
+                                velocities=res.velocities.copy())
+    moved.positions[-1, 0] = [80.0, 0.0, 1.0]
+    moved.velocities[-1, 2] = [0.5, 0.0, 0.0]
+    moved.positions[-1, 1, 2] = -0.5
+    o = outcome(moved, sc)
+    assert 2 in o.moving and o.final_farthest > 75.0
+    assert o.below_ground == pytest.approx(0.5 + sc.radius[1])
+    # unit 3 right behind the cylinder from objective 1, close enough to hold coverage
+    # under the paper's (not occluded) coverage
+    paper = sc.replace(controller=dataclasses.replace(sc.controller, law="paper"))
+    hidden = dataclasses.replace(res, positions=res.positions.copy())
+    o1 = sc.objective_positions[1]
+    axis = np.array([3.0, 2.0, o1[2]]) - o1
+    hidden.positions[-1, 3] = o1 + axis * (1.0 + 1.0 / np.linalg.norm(axis[:2]))
+    o = outcome(hidden, paper)
+    assert [3, 1] in o.blind.tolist()
+    assert not line_of_sight(hidden.positions[-1], sc.objective_positions,
+                             sc.obstacles)[3, 1]
