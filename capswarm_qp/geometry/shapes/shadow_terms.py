@@ -17,7 +17,7 @@ def _smoothstep(x: Array) -> Array:
 
 
 #: Depth scale of the shallowest-first combination of a unit's shadow pushes [rad].
-ESCAPE_TAU = 0.05
+ESCAPE_TAU = 0.1
 #: Head start of a counterclockwise escape in the shallowest-first combination [-]
 #: (a multiple of ESCAPE_TAU: at a tie the clockwise push counts exp(-2) as much).
 CCW_BIAS = 2.0
