@@ -174,7 +174,10 @@ def _sight(s: Summary) -> str:
     blind = s.outcome.blind
     if blind.shape[0] == 0:
         return "yes (every unit holding >= 1 % of a row sees its objective)"
-    pairs = ", ".join(f"unit {int(i)} -> row {int(p)}" for i, p in blind[:6])
+    def row(p: int) -> str:
+        return f"objective {p}" if not s.labels else s.labels[p]
+
+    pairs = ", ".join(f"unit {int(i)} -> {row(int(p))}" for i, p in blind[:6])
     more = f", ... {blind.shape[0] - 6} more" if blind.shape[0] > 6 else ""
     return f"NO: {blind.shape[0]} serving pair(s) blind ({pairs}{more})"
 
