@@ -180,3 +180,65 @@ def test_a_mesh_scenario_round_trips(tmp_path: Path) -> None:
     P = np.random.default_rng(1).uniform(-4, 4, (50, 3))
     np.testing.assert_array_equal(again.obstacles.surface_distance(P)[0],
                                   sc.obstacles.surface_distance(P)[0])
+
+
+def l_prism(height: float = 1.5) -> trimesh.Trimesh:
+    """A concave closed mesh by hand: the L-shaped prism over [0,1]x[0,2] u [0,2]x[0,1],
+    its caps fanned from the corner (0, 0) (diagonals through the reflex corner)."""
+    ring = np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]], dtype=float)
+    k = len(ring)
+    verts = np.vstack([np.c_[ring, np.zeros(k)], np.c_[ring, np.full(k, height)]])
+    faces = [[0, a + 1, a] for a in range(1, k - 1)]  # bottom, facing down
+    faces += [[k, k + a, k + a + 1] for a in range(1, k - 1)]  # top, facing up
+    for a in range(k):
+        b = (a + 1) % k
+        faces += [[a, b, k + b], [a, k + b, k + a]]  # walls, facing out (ring is CCW)
+    return trimesh.Trimesh(verts, np.array(faces), process=False)
+
+
+def _grid(lo: float, hi: float, step: float) -> np.ndarray:
+    g = np.arange(lo, hi + 1e-9, step)
+    return np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+
+
+def test_the_mesh_inside_test_is_exact_where_rays_meet_shared_edges_and_vertices(
+        tmp_path: Path) -> None:
+    """Points whose vertical ray passes through a face diagonal, an edge shared by two
+    triangles or a vertex get the right sign, against closed forms (issue 24: the ray
+    parity with strict edge tests gave +1 m at the centre of a 2 m box mesh)."""
+    cases: list[tuple[trimesh.Trimesh, np.ndarray, np.ndarray, np.ndarray]] = []
+    box = trimesh.creation.box(extents=[2.0, 2.0, 2.0])
+    P = _grid(-1.5, 1.5, 0.125)  # every vertex, edge and diagonal coordinate of the box
+    a = np.abs(P)
+    cases.append((box, P, np.all(a < 1, axis=1), np.any(a > 1, axis=1)))
+    ico = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    tri = np.asarray(ico.vertices)[np.asarray(ico.faces)]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    edges = np.asarray(ico.vertices)[np.asarray(ico.edges_unique)].mean(axis=1)
+    over = np.vstack([np.asarray(ico.vertices), edges])[:, :2]  # rays through both
+    z = np.linspace(-1.2, 1.2, 25)
+    Q = np.vstack([_grid(-1.25, 1.25, 0.25),
+                   np.c_[np.repeat(0.9 * over, z.size, axis=0), np.tile(z, len(over))]])
+    side = np.einsum("fa,pfa->pf", normal, Q[:, None] - tri[None, :, 0])  # convex: planes
+    cases.append((ico, Q, np.all(side < -1e-9, axis=1), np.any(side > 1e-9, axis=1)))
+    ell = l_prism()
+    R = _grid(-0.5, 2.5, 0.125)
+    x, y, zz = R.T
+    arm = ((x > 0) & (x < 1) & (y > 0) & (y < 2)) | ((x > 0) & (x < 2) & (y > 0) & (y < 1))
+    closed = (((x >= 0) & (x <= 1) & (y >= 0) & (y <= 2))
+              | ((x >= 0) & (x <= 2) & (y >= 0) & (y <= 1)))
+    cases.append((ell, R, arm & (zz > 0) & (zz < 1.5),
+                  ~closed | (zz < 0) | (zz > 1.5)))
+    for k, (mesh, pts, inside, outside) in enumerate(cases):
+        mesh.export(str(tmp_path / f"m{k}.ply"))
+        sc = with_obstacles([{"type": "mesh", "file": f"m{k}.ply"}], tmp_path)
+        d, _ = sc.obstacles.surface_distance(pts)
+        assert inside.sum() > 50 and outside.sum() > 50, k
+        wrong_in = np.flatnonzero(inside & ~(d[:, 0] < 0))
+        wrong_out = np.flatnonzero(outside & ~(d[:, 0] > 0))
+        assert wrong_in.size == 0, (k, pts[wrong_in[:5]])
+        assert wrong_out.size == 0, (k, pts[wrong_out[:5]])
+    # the issue's point: the centre of the 2 m box is 1 m inside
+    sc = with_obstacles([{"type": "mesh", "file": "m0.ply"}], tmp_path)
+    np.testing.assert_allclose(sc.obstacles.surface_distance(np.zeros((1, 3)))[0], -1.0)

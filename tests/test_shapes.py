@@ -232,3 +232,51 @@ def test_shape_kernels_broadcast_over_leading_axes(rng: np.random.Generator) -> 
         blocked = group.blocks_segment(P.reshape(3, 200, 3), P[::-1].reshape(3, 200, 3))
         np.testing.assert_array_equal(blocked.reshape(600, -1),
                                       sc.obstacles.blocks_segment(P, P[::-1])[:, cols])
+
+
+@pytest.mark.parametrize("axis", [[1e200, 0.0, 0.0], [1e-200, 0.0, 0.0],
+                                  [0.0, 1e300, 1e300], [-3e307, 3e307, 0.0]])
+@pytest.mark.parametrize("kind", ["capsule", "cylinder"])
+def test_an_axis_of_any_finite_size_is_a_direction(kind: str, axis: list[float]) -> None:
+    """Issue 24: axis = [1e200, 0, 0] normalised to a NaN rotation, every distance was
+    NaN and a unit flew through the obstacle; the distance now matches the same shape
+    with the axis scaled to unit length (the closed form of the point on its axis)."""
+    from capswarm_qp.scenario.loader import scenario_from_dict
+    from capswarm_qp.testing import make_doc
+
+    a = np.array(axis)
+    unit = (a / np.max(np.abs(a))) / np.linalg.norm(a / np.max(np.abs(a)))
+    got = []
+    for ax in (axis, [float(v) for v in unit]):
+        doc = make_doc(np.array([[0.0, 0.0, 1.0]]), np.array([[9.0, 0.0, 1.0]]), 0.5,
+                       obstacles=[{"type": kind, "center": [4.0, 0.0, 1.0], "height": 2.0,
+                                   "radius": 0.5, "axis": ax}])
+        sc = scenario_from_dict(doc)
+        P = np.array([[4.0, 0.0, 1.0], [4.0, 0.0, 1.0] + 0.3 * unit, [2.0, 0.5, 1.0]])
+        got.append(sc.obstacles.surface_distance(P))
+    (d, n), (d_ref, n_ref) = got
+    assert np.all(np.isfinite(d)) and np.all(np.isfinite(n))
+    np.testing.assert_allclose(d[:2, 0], [-0.5, -0.5], atol=1e-12)  # on the axis: -r
+    np.testing.assert_allclose(d, d_ref, atol=1e-12)
+    np.testing.assert_allclose(n, n_ref, atol=1e-12)
+
+
+def test_an_obstacle_whose_geometry_overflows_is_refused_with_its_key() -> None:
+    """The class behind the NaN axis: any obstacle whose distance from a start is not a
+    finite number (here the difference of two finite coordinates overflows) is refused
+    at load, naming the obstacle, instead of being invisible to every avoidance term."""
+    from capswarm_qp.scenario.loader import scenario_from_dict
+    from capswarm_qp.testing import make_doc
+
+    for units, obstacle in (
+            ([[-1.7e308, 0.0, 1.0]], {"type": "sphere", "center": [1.7e308, 0.0, 1.0],
+                                      "radius": 1.0}),
+            ([[0.0, -1.7e308, 1.0]], {"type": "box", "center": [0.0, 1.7e308, 1.0],
+                                      "size": [1.0, 1.0, 1.0], "yaw": 30.0})):
+        doc = make_doc(np.array(units), np.array([[6.0, 0.0, 1.0]]), 0.5,
+                       obstacles=[obstacle, {"type": "sphere", "center": [3.0, 3.0, 3.0],
+                                             "radius": 0.5}])
+        with pytest.raises(cq.ScenarioError, match=r"obstacles\[0\]: its geometry is not "
+                           r"finite") as info:
+            scenario_from_dict(doc)
+        assert "\n" not in str(info.value)

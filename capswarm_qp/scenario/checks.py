@@ -8,6 +8,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..document import DocumentReader
 from ..errors import CapswarmWarning
@@ -26,7 +27,9 @@ def check_geometry(r: DocumentReader, sc: Scenario) -> None:
     q = sc.initial_positions
     check_work_area(r, sc)
     if sc.obstacles.count:
-        d, _ = sc.obstacles.surface_distance(q)
+        with np.errstate(over="ignore", invalid="ignore"):
+            d, normal = sc.obstacles.surface_distance(q)
+        check_finite_geometry(r, sc, d, normal)
         bad = np.argwhere(d < sc.radius[:, None])
         if bad.size:
             i, c = bad[0]
@@ -52,6 +55,19 @@ def check_geometry(r: DocumentReader, sc: Scenario) -> None:
     if bad.size:
         j, i = bad[0]
         raise r.fail(f"units[{i}].position", f"unit starts on objectives[{j}]")
+
+
+def check_finite_geometry(r: DocumentReader, sc: Scenario, d: NDArray[np.float64],
+                          normal: NDArray[np.float64]) -> None:
+    """Refuse an obstacle whose distance or normal from a unit's start is not finite: its
+    numbers (a size, an axis, a scale) overflow somewhere in its geometry, and a NaN
+    distance would make it invisible to every avoidance term."""
+    bad = ~(np.isfinite(d) & np.all(np.isfinite(normal), axis=-1))
+    if bad.any():
+        i, c = np.argwhere(bad)[0]
+        raise r.fail(f"obstacles[{c}]", f"its geometry is not finite (distance "
+                     f"{float(d[i, c])!r} from units[{i}]): a size, axis or scale of extreme "
+                     "magnitude overflows")
 
 
 def check_work_area(r: DocumentReader, sc: Scenario) -> None:

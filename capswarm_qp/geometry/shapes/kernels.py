@@ -27,10 +27,19 @@ def yaw_matrix(yaw_deg: Array) -> Array:
     return out
 
 
+def unit_vectors(v: Array) -> Array:
+    """``v`` ``(..., k)`` divided by its length, scaled by its largest entry first so that
+    no finite nonzero vector overflows or underflows (``[1e200, 0, 0]`` is ``[1, 0, 0]``,
+    not NaN)."""
+    big = np.max(np.abs(v), axis=-1, keepdims=True)
+    w = v / np.where(big > 0.0, big, 1.0)
+    out: Array = w / np.linalg.norm(w, axis=-1, keepdims=True)
+    return out
+
+
 def quaternion_matrix(q: Array) -> Array:
     """Rotations of unit quaternions ``(..., 4)`` in the order (w, x, y, z): ``(..., 3, 3)``."""
-    q = np.asarray(q, dtype=float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    q = unit_vectors(np.asarray(q, dtype=float))
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     out = np.empty(q.shape[:-1] + (3, 3))
     out[..., 0, 0] = 1 - 2 * (y * y + z * z)
@@ -70,8 +79,7 @@ def matrix_quaternion(R: Array) -> Array:
 
 def axis_matrix(axis: Array) -> Array:
     """A rotation ``(c, 3, 3)`` whose third column is the unit vector along ``axis``."""
-    z = np.asarray(axis, dtype=float)
-    z = z / np.linalg.norm(z, axis=-1, keepdims=True)
+    z = unit_vectors(np.asarray(axis, dtype=float))
     helper = np.where((np.abs(z[..., 0]) < 0.9)[..., None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
     x = np.cross(helper, z)
     x /= np.linalg.norm(x, axis=-1, keepdims=True)

@@ -13,7 +13,9 @@ soup to python-fcl.
   python-fcl distance each between a point-like sphere and the BVH (the witness point w
   on the mesh). Beyond ``within`` the box distance stands in (a lower bound, >= within).
   The sign comes from a vectorised ray-parity test (a vertical ray, the triangles whose
-  footprint boxes hold the point), run only for points inside the bounding box; the
+  footprint boxes hold the point), run only for points inside the bounding box; a point
+  whose ray grazes an edge or a vertex (a shared edge would count zero or two crossings)
+  takes the generalised winding number instead, exact off the surface of a closed mesh; the
   normal is (p - w) / |p - w| outside and the opposite inside.
 - **Line of sight**: a vectorised segment-triangle test (Moeller-Trumbore) on the
   triangles whose boxes meet the segment's box (python-fcl capsules when grown).
@@ -45,6 +47,11 @@ Array = NDArray[np.float64]
 PROBE = 1e-9
 #: Most faces drawn per mesh in the 3-D figure.
 DRAW_FACES = 3000
+#: A vertical ray closer than this to a triangle's edge in plan, relative to the mesh's
+#: size, decides the inside test by the winding number instead of the parity [-].
+RAY_TOLERANCE = 1e-9
+#: (point, triangle) pairs per chunk of the winding number.
+WINDING_CHUNK = 200_000
 
 
 def read_mesh(reader: DocumentReader, table: dict[str, Any], path: str
@@ -108,6 +115,7 @@ class _Mesh:
         self.verts, self.faces = verts, faces
         self.tri = verts[faces]  # (f, 3, 3)
         self.lo, self.hi = verts.min(axis=0), verts.max(axis=0)
+        self.span = float(np.max(self.hi - self.lo))
         self.tri_lo, self.tri_hi = self.tri.min(axis=1), self.tri.max(axis=1)
         n = np.cross(self.tri[:, 1] - self.tri[:, 0], self.tri[:, 2] - self.tri[:, 0])
         norm = np.linalg.norm(n, axis=1, keepdims=True)
@@ -154,7 +162,11 @@ class _Mesh:
         return d, n
 
     def inside(self, p: Array) -> NDArray[np.bool_]:
-        """Ray parity along +z for points ``(k, 3)`` (odd crossings: inside)."""
+        """Inside test for points ``(k, 3)``: ray parity along +z (odd crossings: inside),
+        and for a point whose ray passes within ``RAY_TOLERANCE`` of a triangle's edge or
+        vertex as seen from above (a shared edge, e.g. a face diagonal, a vertex or a
+        vertical wall: parity would count it zero or twice), the generalised winding
+        number |w| > 1/2 (solid angles), exact for a closed mesh at any point off it."""
         out = np.zeros(p.shape[0], dtype=bool)
         cand = ((p[:, None, 0] >= self.tri_lo[None, :, 0]) & (p[:, None, 0] <= self.tri_hi[
             None, :, 0]) & (p[:, None, 1] >= self.tri_lo[None, :, 1]) & (
@@ -166,6 +178,13 @@ class _Mesh:
         x, y = p[ii, 0], p[ii, 1]
         e = [(t[:, (a + 1) % 3, 0] - t[:, a, 0]) * (y - t[:, a, 1])
              - (t[:, (a + 1) % 3, 1] - t[:, a, 1]) * (x - t[:, a, 0]) for a in range(3)]
+        # e[a] is twice the signed area of (edge a, point): |e[a]| / |edge a| is the point's
+        # distance from the edge's line in the plane
+        edge = [np.hypot(t[:, (a + 1) % 3, 0] - t[:, a, 0], t[:, (a + 1) % 3, 1] - t[:, a, 1])
+                for a in range(3)]
+        tol = RAY_TOLERANCE * self.span
+        near = ((np.abs(e[0]) <= tol * edge[0]) | (np.abs(e[1]) <= tol * edge[1])
+                | (np.abs(e[2]) <= tol * edge[2]))
         area = e[0] + e[1] + e[2]
         hit = ((e[0] > 0) & (e[1] > 0) & (e[2] > 0)) | ((e[0] < 0) & (e[1] < 0) & (e[2] < 0))
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -173,7 +192,29 @@ class _Mesh:
             z = (e[1] * t[:, 0, 2] + e[2] * t[:, 1, 2] + e[0] * t[:, 2, 2]) / area
         above = hit & (z > p[ii, 2])
         counts = np.bincount(ii[above], minlength=p.shape[0])
-        return (counts % 2) == 1
+        out = (counts % 2) == 1
+        # only an edge the ray can meet above the point makes the parity ambiguous
+        graze = near & (np.maximum.reduce([t[:, a, 2] for a in range(3)]) >= p[ii, 2])
+        unsure = np.unique(ii[graze])
+        if unsure.size:
+            out[unsure] = np.abs(self.winding(p[unsure])) > 0.5
+        return out
+
+    def winding(self, p: Array) -> Array:
+        """The generalised winding number at points ``(k, 3)`` (Van Oosterom and
+        Strackee's solid angle of every triangle, summed over 4 pi): +-1 inside a closed
+        mesh (the sign is the faces' orientation), 0 outside; in chunks of points."""
+        out = np.empty(p.shape[0])
+        step = max(1, WINDING_CHUNK // max(self.tri.shape[0], 1))
+        for k in range(0, p.shape[0], step):
+            q = p[k:k + step]
+            a, b, c = (self.tri[None, :, v] - q[:, None] for v in range(3))
+            la, lb, lc = (np.sqrt(np.einsum("pfa,pfa->pf", v, v)) for v in (a, b, c))
+            num = np.einsum("pfa,pfa->pf", a, np.cross(b, c))
+            den = (la * lb * lc + np.einsum("pfa,pfa->pf", a, b) * lc
+                   + np.einsum("pfa,pfa->pf", b, c) * la + np.einsum("pfa,pfa->pf", c, a) * lb)
+            out[k:k + step] = np.arctan2(num, den).sum(axis=1) / (2.0 * np.pi)
+        return out
 
     def segment_hits(self, a: Array, b: Array) -> NDArray[np.bool_]:
         """Whether segments a-b ``(s, 3)`` cross a triangle (Moeller-Trumbore)."""

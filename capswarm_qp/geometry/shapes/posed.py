@@ -46,7 +46,8 @@ def read_rotation(reader: DocumentReader, table: dict[str, Any], path: str
         return yaw_matrix(np.array(yaw)), {"yaw": yaw}
     if "quaternion" in table:
         q = reader.vector(table, "quaternion", path, 4)
-        norm = float(np.linalg.norm(q))
+        big = float(np.max(np.abs(q)))
+        norm = big * float(np.linalg.norm(q / big)) if big > 0.0 else 0.0
         if abs(norm - 1.0) > 1e-6:
             raise reader.fail(f"{path}.quaternion", f"expected a unit quaternion (w, x, y, "
                                                     f"z), got norm {norm:.6g}")
@@ -80,7 +81,7 @@ def read_axis_pose(reader: DocumentReader, table: dict[str, Any], path: str
     rot = np.eye(3)
     if "axis" in table:
         axis = reader.vector(table, "axis", path, 3)
-        if not np.linalg.norm(axis) > 1e-12:
+        if not np.any(axis != 0.0):
             raise reader.fail(f"{path}.axis", "expected a nonzero direction, got [0, 0, 0]")
         rot = axis_matrix(axis)
         keys["axis"] = [float(v) for v in axis]
