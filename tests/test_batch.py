@@ -50,7 +50,10 @@ def test_paper_law_and_options_batch_alike() -> None:
 @pytest.mark.parametrize("law", ["smooth", "paper"])
 def test_promotion_batches_alike(law: str) -> None:
     # a wide promotion band: in some steps some swarms promote units and others do not
-    options = {"law": law, "promote_distance": 3.0, "promote_ratio": 0.99}
+    # (the obstacle repulsion over its whole obstacle_rho, as the paper's law has it, so
+    # that the cylinder's repulsion acts in these 0.3 s)
+    options = {"law": law, "promote_distance": 3.0, "promote_ratio": 0.99,
+               "obstacle_reach": 1.0}
     scenarios = [cq.random_scenario(4, 2, 1, seed=seed, sim={"duration": 0.3})
                  for seed in range(16)]
     results = cq.simulate_batch(scenarios, **options)

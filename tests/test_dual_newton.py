@@ -155,9 +155,11 @@ def test_distance_rows_by_active_set(formulation: str) -> None:
     # so that rows bind at 13 of the 30 sampled steps (1 of 30 along a smooth-law run)
     res = cq.simulate(sc, backend="qp", duration=3.0, law="paper")
     opts = {"formulation": formulation, "closed_form_shortcut": False, "weight": 1e4}
-    dn = cq.Controller(sc, backend="qp", solver="dual-newton", **opts)
+    # the paper's fields too, which press the units into the rows at these states
+    dn = cq.Controller(sc, backend="qp", solver="dual-newton", law="paper", **opts)
     dn.reference = None  # the rows alone: no rate ball around a previous command
-    cl = cq.Controller(sc, backend="qp", solver="clarabel", tolerance=1e-11, **opts)
+    cl = cq.Controller(sc, backend="qp", solver="clarabel", tolerance=1e-11, law="paper",
+                       **opts)
     solved, active = 0, 0
     for k in range(0, res.n_steps, 10):
         p = dn.build(res.positions[k], res.t[k])

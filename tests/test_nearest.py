@@ -116,7 +116,8 @@ def test_unattainable_task_gives_the_penalised_command(infeasible_family: Family
 
 
 def test_warm_start_changes_no_answer(monkeypatch: pytest.MonkeyPatch) -> None:
-    sc = cq.random_scenario(12, 3, 1, seed=4, sim={"duration": 3.0})
+    # a layout whose units press on their speed limits at every step
+    sc = cq.random_scenario(12, 3, 1, seed=10, sim={"duration": 3.0})
     warm = cq.simulate(sc)
     solve = PinvBackend.solve
 

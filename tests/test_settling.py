@@ -170,7 +170,8 @@ def test_tangent_push_keeps_the_distance_to_its_objective(
     """With one objective, the tangential escape is perpendicular to the unit's
     horizontal ray from the objective (the distance is kept, to first order)."""
     sc = example(name)
-    sh = resolved_shadows(sc.shadows, dataclasses.replace(sc.controller, law="smooth"))
+    sh = resolved_shadows(dataclasses.replace(sc.shadows, escape="tangent"),
+                          dataclasses.replace(sc.controller, law="smooth"))
     P = _points(sc, rng, 3000)
     v, mask = ShadowField(sc.objective_positions[:1], sc.obstacles, sh).field(P)
     inside = mask.any(axis=(1, 2)) & (np.linalg.norm(v, axis=1) > 1e-9)
@@ -311,3 +312,115 @@ def test_outcome_counts_every_unit(example: Callable[[str], cq.Scenario]) -> Non
     assert [3, 1] in o.blind.tolist()
     assert not line_of_sight(hidden.positions[-1], sc.objective_positions,
                              sc.obstacles)[3, 1]
+
+
+# -- the geodesic sight escape ------------------------------------------------------
+
+def _blind_unit(obstacles: list[dict[str, object]], start: list[float],
+                desired: float = 0.5) -> cq.Scenario:
+    """One unit that the one objective at the origin needs (it holds all of V; V = V_d
+    at 4.6 m), starting where an obstacle hides the objective, and a ground below."""
+    doc = {
+        "sim": {"dt": 0.01, "duration": 60.0},
+        "controller": {"K": 0.5},
+        "capability": {"G": 1.0, "A": 0.3, "k": 1.0},
+        "defaults": {"radius": 0.15, "max_speed": 1.0},
+        "units": [{"position": start}],
+        "objectives": [{"position": [0.0, 0.0, 1.0], "desired": desired}],
+        "obstacles": obstacles,
+    }
+    return cq.scenario_from_dict(doc)
+
+
+def _ends_in_sight(sc: cq.Scenario, backend: str) -> None:
+    assert not line_of_sight(sc.initial_positions, sc.objective_positions, sc.obstacles)[0, 0]
+    res = cq.simulate(sc, backend, duration=60.0)
+    end = res.positions[-1]
+    assert line_of_sight(end, sc.objective_positions, sc.obstacles)[0, 0], end
+    assert np.linalg.norm(res.velocities[-1]) <= 0.02
+    V, Vd, _ = res.task_series()
+    assert abs(V[-1, 0] - Vd[-1, 0]) <= 1e-3
+    d, _ = sc.obstacles.surface_distance(res.positions.reshape(-1, 3))
+    assert d.min() > sc.radius[0]  # never through the obstacle
+
+
+@pytest.mark.parametrize("backend", ["pinv", "qp"])
+def test_a_blind_unit_behind_a_box_reaches_sight_and_stops(backend: str) -> None:
+    box = {"type": "box", "center": [3.0, 0.0, 5.0], "size": [1.0, 3.0, 10.0]}
+    _ends_in_sight(_blind_unit([box], [5.0, 0.2, 1.0]), backend)
+
+
+@pytest.mark.parametrize("backend", ["pinv", "qp"])
+def test_a_blind_unit_in_an_l_shaped_courtyard_finds_the_way_out(backend: str) -> None:
+    """Walls east and north of the unit, the objective west of the east wall: the only
+    lit points are past the wall's south end, 4 m away; pushing north or around the
+    objective at a constant distance runs into the corner."""
+    east = {"type": "box", "center": [1.5, 0.5, 5.0], "size": [0.4, 7.0, 10.0]}
+    north = {"type": "box", "center": [3.5, 3.8, 5.0], "size": [4.4, 0.4, 10.0]}
+    _ends_in_sight(_blind_unit([east, north], [3.0, 2.5, 1.0]), backend)
+
+
+def test_the_sight_distance_is_the_path_distance_to_the_lit_set() -> None:
+    """phi against closed forms behind one vertical cylinder: where the straight way to
+    the widened shadow's edge is clear, the path distance is the distance to the edge
+    line, to within the 26-neighbour graph's metric (at most 8.3 % long: the planar
+    8-neighbour bound 1 / cos(pi / 8) + ... , cos(22.5) + (sqrt 2 - 1) sin(22.5) = 1.082)
+    and one cell of the lit set's boundary; lit points are at 0; and the escape points
+    down phi."""
+    cyl = {"type": "cylinder", "center": [3.0, 0.0], "radius": 0.5}
+    sc = _blind_unit([cyl], [6.0, 0.0, 1.0])
+    ctrl = cq.Controller(sc, backend="pinv")
+    los = [f for f in ctrl.builder.fields if f.name == "line_of_sight"][0]
+    pool = los.sight
+    assert pool is not None
+    sh = resolved_shadows(sc.shadows, sc.controller)
+    beta = np.arcsin(0.5 / 3.0) + sh.widening  # the widened half-angle
+    r = np.linspace(4.0, 7.0, 7)
+    a = np.linspace(-0.6, 0.6, 9) * beta
+    R, A = np.meshgrid(r, a)
+    P = np.stack([R.ravel() * np.cos(A.ravel()), R.ravel() * np.sin(A.ravel()),
+                  np.full(R.size, 1.0)], axis=1)
+    pool.escape(P[None, :1], None, np.ones((1, 1)))  # builds the served set's grid
+    entry = np.zeros(P.shape[0], dtype=np.intp)
+    phi, grad = pool._lookup(entry, np.zeros(P.shape[0], dtype=np.intp), P)
+    edge = R.ravel() * np.sin(beta - np.abs(A.ravel()))  # to the nearer edge line
+    h = float(pool.h[0].max())
+    assert np.all(phi >= edge - 2 * h) and np.all(phi <= 1.083 * edge + 2 * h)
+    assert np.all(edge > h) and np.all(phi > 0.0)  # every point is inside the shadow
+    lit = np.array([[4.0, 2.8, 1.0], [-2.0, 1.0, 1.0], [5.0, -2.8, 2.0]])  # in the grid
+    assert np.all(pool._lookup(np.zeros(3, np.intp), np.zeros(3, np.intp), lit)[0] == 0.0)
+    # beyond the grid: phi at the box plus the way back to it, the escape pointing back
+    far = np.array([[pool.lo[0, 0] + (pool.dims[0, 0] - 1) * pool.h[0, 0] + 5.0, 0.5, 1.0]])
+    phi_far, grad_far = pool._lookup(np.zeros(1, np.intp), np.zeros(1, np.intp), far)
+    assert phi_far[0] >= 5.0 - 1e-9 and grad_far[0, 0] == 1.0
+    u = pool.escape(P[None], None, np.ones((1, P.shape[0])))[0]
+    assert np.all(np.einsum("ka,ka->k", u, grad) < 0)  # downhill
+    side = np.sign(A.ravel())
+    assert np.all(u[side != 0, 1] * side[side != 0] > 0)  # toward the nearer edge
+
+
+@pytest.mark.parametrize("law", ["smooth", "paper"])
+def test_the_obstacle_repulsion_range(law: str) -> None:
+    """The smooth law shortens the obstacle repulsion per unit to r_i + d_safe + reach
+    (0.1 m unless set), never past obstacle_rho; the paper's law keeps obstacle_rho."""
+    from capswarm_qp.settings import obstacle_range
+
+    sc = cq.random_scenario(4, 1, 2, seed=3)
+    ctl = dataclasses.replace(sc.controller, law=law)
+    got = obstacle_range(ctl, sc.radius, sc.safety.d_safe)
+    if law == "paper":
+        assert got == ctl.obstacle_rho
+    else:
+        np.testing.assert_array_equal(np.asarray(got)[:, 0], np.minimum(
+            ctl.obstacle_rho, sc.radius + sc.safety.d_safe + 0.1))
+    wide = dataclasses.replace(ctl, obstacle_reach=5.0)
+    assert np.all(np.asarray(obstacle_range(wide, sc.radius, sc.safety.d_safe))
+                  == ctl.obstacle_rho)
+    # a unit 0.3 m from an obstacle's surface: repelled only under the paper's law
+    d = np.array([[0.3]])
+    normal = np.array([[[1.0, 0.0, 0.0]]])
+    from capswarm_qp.step.fields.repulsion import surface_repulsion
+
+    v = surface_repulsion(d, normal, np.asarray(obstacle_range(ctl, sc.radius[:1],
+                                                                sc.safety.d_safe)))
+    assert (np.linalg.norm(v) > 0) == (law == "paper")

@@ -22,6 +22,7 @@ from .groups import (
                      SimSettings,
                      UnitDefaults,
                      WorkspaceSettings,
+                     obstacle_range,
                      repulsion_gain,
                      resolved_shadows,
                      shadow_blend,
@@ -34,4 +35,4 @@ __all__ = ["FILE_GROUPS", "STABLE_BLEND", "CapabilitySettings", "ControllerSetti
            "QPOptions", "SafetySettings", "SettingError", "SettingsGroup", "ShadowSettings",
            "SimSettings", "Spec", "UnitDefaults", "WorkspaceSettings", "check_value",
            "kind_name", "markdown_table",
-           "repulsion_gain", "resolved_shadows", "setting", "shadow_blend"]
+           "obstacle_range", "repulsion_gain", "resolved_shadows", "setting", "shadow_blend"]

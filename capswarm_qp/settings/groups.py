@@ -8,6 +8,9 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
+import numpy as np
+from numpy.typing import NDArray
+
 from .spec import SettingError, SettingsGroup, setting
 
 HALF_PI = 0.5 * math.pi
@@ -42,6 +45,11 @@ class ControllerSettings(SettingsGroup):
     obstacle_rho: float = setting(None, "m", "range of obstacle repulsion, from the "
                                          "surface", low=0.0, low_open=True,
                                          none_means="same as rho")
+    obstacle_reach: float | None = setting(
+        None, "m", "the obstacle repulsion acts only this far beyond a unit's body and "
+        "margin (within r_i + d_safe + obstacle_reach of a surface) when that is nearer "
+        "than obstacle_rho: the repulsion is a wall at its range, so gaps narrower than "
+        "twice the range close", low=0.0, none_means="paper: off; smooth: 0.1")
     objective_rho: float = setting(None, "m", "range of objective repulsion",
                                           low=0.0, low_open=True, none_means="same as rho")
     max_iterations: int = setting(500, "-", "cap of the speed-correction loop (the paper's "
@@ -123,12 +131,13 @@ class ShadowSettings(SettingsGroup):
                               "V_j = sum_i vis_ij f_ij, vis fading from 1 on the widened "
                               "shadow edge to 0 on the real one")
     escape: str | None = setting(None, "", "direction of the shadow push: 'axis' "
-                                 "(eq. 8: across the shadow's mid axis) or 'tangent' "
+                                 "(eq. 8: across the shadow's mid axis), 'tangent' "
                                  "(around the objective, across the unit's own ray: the "
-                                 "distance to the objective is kept, so a unit cannot "
-                                 "be pushed away from what it serves)",
-                                 choices=("axis", "tangent"),
-                                 none_means="paper: axis; smooth: tangent")
+                                 "distance to the objective is kept) or 'geodesic' (down "
+                                 "the path distance, around the obstacles, to the nearest "
+                                 "point that sees every objective the unit serves)",
+                                 choices=("axis", "tangent", "geodesic"),
+                                 none_means="paper: axis; smooth: geodesic")
     serving_share: float | None = setting(
         None, "-", "share of an objective's coverage from which a unit gets that "
         "objective's full shadow push; below it the push fades to 0 with the share "
@@ -157,13 +166,34 @@ def resolved_shadows(shadows: ShadowSettings, controller: ControllerSettings
     ``formulations/secondary_fields.md``, "Settling where it can see")."""
     smooth = controller.law == "smooth"
     escape = shadows.escape if shadows.escape is not None else (
-        "tangent" if smooth else "axis")
+        "geodesic" if smooth else "axis")
     share = shadows.serving_share if shadows.serving_share is not None else (
         STABLE_SERVING_SHARE if smooth else 0.0)
     occlusion = bool(shadows.occlusion)
     return dataclasses.replace(shadows, blend=shadow_blend(shadows, controller),
                                escape=escape, serving_share=float(share),
                                occlusion=bool(occlusion))
+
+
+#: The smooth law's reach of the obstacle repulsion beyond a unit's body and margin [m].
+STABLE_OBSTACLE_REACH = 0.1
+
+
+def obstacle_range(controller: ControllerSettings, radius: NDArray[np.float64],
+                   d_safe: float) -> float | NDArray[np.float64]:
+    """The range of the obstacle repulsion in force, from the surface [m]:
+    ``obstacle_rho``, or per unit ``(n, 1)`` min(obstacle_rho, r_i + d_safe + reach) with
+    a reach (``obstacle_reach``; the smooth law's default 0.1 m; the paper's law: none)
+    (``formulations/secondary_fields.md``, "Settling where it can see")."""
+    reach = controller.obstacle_reach
+    if reach is None:
+        reach = STABLE_OBSTACLE_REACH if controller.law == "smooth" else None
+    if reach is None:
+        return float(controller.obstacle_rho)
+    rho: NDArray[np.float64] = np.minimum(float(controller.obstacle_rho),
+                                          np.asarray(radius, dtype=float) + d_safe
+                                          + float(reach))[:, None]
+    return rho
 
 
 def repulsion_gain(controller: ControllerSettings) -> float:

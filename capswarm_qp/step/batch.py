@@ -28,11 +28,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..geometry.shadows import serving_weight
+from ..geometry.shadows import ShadowField, serving_weight
 from ..geometry.shapes.base import ShadowModel
 from ..geometry.shapes.vertical_cylinder import VerticalCylinders
+from ..geometry.sight import SightPool, scenario_pool
 from ..model.coverage import evaluate_coverage
-from ..settings import ControllerSettings, repulsion_gain, resolved_shadows
+from ..settings import ControllerSettings, obstacle_range, repulsion_gain, resolved_shadows
 from .area import keep_in_area
 from .context import ONE_STEP_ETA
 from .fields.repulsion import pair_repulsion, point_repulsion, slide_along, surface_repulsion
@@ -103,7 +104,9 @@ class BatchBuilder:
         self.K_N = per_swarm(lambda sc, st: st.K_N)[:, None, None]
         self.K_R = per_swarm(lambda sc, st: repulsion_gain(st))[:, None, None]
         self.rho = per_swarm(lambda sc, st: st.rho)
-        self.obstacle_rho = per_swarm(lambda sc, st: st.obstacle_rho)[:, None, None]
+        # the obstacle repulsion's range per unit (B, n, 1) (the smooth law shortens it)
+        self.obstacle_rho = per_swarm(lambda sc, st: np.broadcast_to(obstacle_range(
+            st, sc.radius, sc.safety.d_safe), (sc.n_units, 1)))
         self.objective_rho = per_swarm(lambda sc, st: st.objective_rho)[:, None, None]
         self.G = per_swarm(lambda sc, st: sc.G)[:, None, :]
         self.A = per_swarm(lambda sc, st: sc.A)[:, None, :]
@@ -144,6 +147,7 @@ class BatchBuilder:
         self.serving_share = 0.0
         self.occlusion = False
         self.slide = False
+        self.sight: SightPool | None = None
         if self.c:
             self.cylinders = VerticalCylinders(
                 per_swarm(lambda sc, st: sc.obstacles.groups[0].centers),
@@ -153,7 +157,12 @@ class BatchBuilder:
                 self.shadows = self.cylinders.shadow_model(self.objectives, sh)
                 self.serving_share = float(sh.serving_share or 0.0)
                 self.occlusion = bool(sh.occlusion)
-                self.slide = sh.escape == "tangent"
+                self.slide = sh.escape in ("tangent", "geodesic")
+                if sh.escape == "geodesic":
+                    self.sight = scenario_pool(
+                        scenarios, [ShadowField(sc.objective_positions, sc.obstacles, sh)
+                                    for sc in scenarios],
+                        [float(self.obstacle_rho[b].max()) for b in range(self.B)])
         self._no_shadow = np.zeros((self.B, self.n, self.m, self.c), dtype=bool)
         self._slope1, self._slope2 = self.slope(1.0), self.slope(2.0)  # static per batch
         self._rho2 = (self.rho * self.rho)[:, None]
@@ -245,8 +254,12 @@ class BatchBuilder:
         v_avoid = v_avoid + point_repulsion(cov.diff, cov.dist, self.objective_rho, slope1)
         v_other, in_shadow = None, self._no_shadow
         if self.shadows is not None:
-            v_other, in_shadow = self.shadows.field(
-                positions, serving_weight(capability, self.serving_share))
+            weight = serving_weight(capability, self.serving_share)
+            v_other, in_shadow = self.shadows.field(positions, weight)
+            if self.sight is not None:  # [m/s] / K_N: the law multiplies by K_N
+                u = self.sight.escape(positions, weight, self.max_speed)
+                v_other = np.divide(u, self.K_N, out=np.zeros_like(u),
+                                    where=self.K_N > 0.0)
             if self.slide and geometry is not None:
                 v_other = slide_along(v_other, geometry[0], geometry[1], self.obstacle_rho)
         u_avoid, u = secondary_velocity(v_avoid, v_other, self.paper_sum, self.K_N, self.K_R,
