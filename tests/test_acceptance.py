@@ -40,19 +40,15 @@ SEEDS = tuple(range(1, 11))
 
 #: (scene, backend) -> the criteria the run misses today (see the module docstring)
 KNOWN: dict[tuple[str, str], str] = {
-    **{("urban", b): "farthest 19.4 m > 8.9 + 2 m (the task sheds the start's surplus "
-       "coverage, 5.0 against Vd 1.5, by retreating); 7 units blind to what they hold "
-       "(the null-space projection removes their push)" for b in ("pinv", "qp")},
-    **{("swarm_100", b): "1 unit still moving at 0.020 m/s" for b in ("pinv", "qp")},
-    **{("example_4", b): "farthest 10.9-11.0 m > 7.8 + 2 m (a unit the task does not "
+    **{("urban", b): "the task sheds the start's surplus (V 5.0 against V_d 1.5) by flying "
+       "the units out and up while the escape pulls the blind ones back in: 10 units "
+       "still moving at up to 0.4 m/s at 60 s, farthest 21.7 m > 8.9 + 2 m, 7 blind to "
+       "what they hold, 1.8 % sign changes" for b in ("pinv", "qp")},
+    **{("example_4", b): "farthest 13.9 m > 7.8 + 2 m (a unit the task does not "
        "need drifts off while the others shed surplus coverage)" for b in ("pinv", "qp")},
-    **{("random6", b): "1 unit moving at 0.054 m/s, 5.7 m from the objectives (2.6 m at "
-       "the start), blind to what it holds" for b in ("pinv", "qp")},
-    **{("random8", b): "1 unit moving at 0.034 m/s, farthest 7.3 m > 2.5 + 2 m"
-       for b in ("pinv", "qp")},
-    **{(f"random{s}", b): f"{k} unit(s) blind to what they hold (wedged between cylinders "
-       "or their push projected out)"
-       for s, k in ((2, 5), (4, 4), (5, 1), (7, 5), (10, 2)) for b in ("pinv", "qp")},
+    **{("random2", b): "1 unit blind to what it holds" for b in ("pinv", "qp")},
+    **{("random7", b): "no free cell sees all three objectives (widened shadows): 6 "
+       "units that serve all three end blind to one" for b in ("pinv", "qp")},
 }
 
 
