@@ -48,8 +48,9 @@ def test_binding_cones_equal_the_exact_projection(binding_family: Family) -> Non
         worst_dyk = max(worst_dyk, float(np.abs(sol.qdot.reshape(-1) - ref).max()) / scale)
         newton_steps.append(sol.iterations)
         if prob.n <= 12:  # Clarabel at 1e-11: its own qdot accuracy is ~1e-6
-            cl = cq.Controller(sc, backend="qp", closed_form_shortcut=False, tolerance=1e-11,
-                               distance_constraints=False).solve(prob)
+            cl = cq.Controller(sc, backend="qp", solver="clarabel", closed_form_shortcut=False,
+                               tolerance=1e-11, distance_constraints=False).solve(prob)
+            assert cl.solver == "clarabel"  # the reference is the interior-point method
             worst_cl = max(worst_cl, float(np.abs(cl.qdot - sol.qdot).max()) / scale)
             u = prob.u
             # never a worse objective than the interior-point answer
@@ -63,11 +64,15 @@ def test_binding_cones_equal_the_exact_projection(binding_family: Family) -> Non
 def test_infeasible_task_handed_to_clarabel(infeasible_family: Family) -> None:
     for sc, prob in infeasible_family:
         sol = newton(sc).solve(prob)
-        ref = cq.Controller(sc, backend="qp", closed_form_shortcut=False,
-                            distance_constraints=False).solve(prob)
+        # the reference: Clarabel named, at a tight tolerance, not the default chain
+        ref = cq.Controller(sc, backend="qp", solver="clarabel", tolerance=1e-11,
+                            closed_form_shortcut=False, distance_constraints=False
+                            ).solve(prob)
+        assert ref.solver == "clarabel" and ref.stage == "stage1+2"
         assert sol.stage == "stage1+2" and sol.solver == "clarabel"
         assert any("unattainable" in e for e in sol.events)
-        np.testing.assert_allclose(sol.qdot, ref.qdot, atol=1e-12)
+        scale = max(1.0, float(np.abs(ref.qdot).max()))
+        assert np.abs(sol.qdot - ref.qdot).max() <= 1e-5 * scale
 
 
 def _parallel_rows(rng: np.random.Generator, B: int, n: int, consistent: bool
@@ -120,7 +125,9 @@ def test_weighted_dual(free_family: Family, binding_family: Family) -> None:
     for sc, prob in binding_family[:40]:
         sol = newton(sc, formulation="weighted", weight=w).solve(prob)
         cl = cq.Controller(sc, backend="qp", formulation="weighted", weight=w, tolerance=1e-11,
-                           closed_form_shortcut=False, distance_constraints=False).solve(prob)
+                           solver="clarabel", closed_form_shortcut=False,
+                           distance_constraints=False).solve(prob)
+        assert cl.solver == "clarabel"  # the reference is the interior-point method
         assert np.all(np.linalg.norm(sol.qdot, axis=1) <= prob.max_speed * (1 + 1e-12))
 
         def f(x: np.ndarray, prob: cq.StepProblem = prob) -> float:

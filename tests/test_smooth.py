@@ -25,7 +25,7 @@ from capswarm_qp.settings import ShadowSettings
 from capswarm_qp.sim.smoothness import smoothness
 from capswarm_qp.step.context import ONE_STEP_ETA
 from capswarm_qp.step.fields.repulsion import repulsion_magnitude
-from capswarm_qp.testing import Family, paper_command
+from capswarm_qp.testing import Family
 
 
 def two_ball_dykstra(y: np.ndarray, r: float, c: np.ndarray, s: float,
@@ -126,25 +126,40 @@ def test_subsets_of_batched_sets_project_like_fresh_sets(rng: np.random.Generato
 
 def test_dual_newton_with_rate_balls_equals_clarabel(binding_family: Family,
                                                       rng: np.random.Generator) -> None:
-    worst = 0.0
+    """Rate balls that hold a point x1 meeting the task within the speed balls but not
+    the answer without them, x0 (x1 halfway between x0 and the least-norm solution of the
+    task when that lies in the speed balls; each ball centred near x1 with half its
+    distance to x0 as radius), so that the dual Newton
+    method solves the problem itself (stage 2) with binding rate balls, and is compared
+    with Clarabel on every problem."""
+    worst, compared, binding = 0.0, 0, 0
+    opts = {"closed_form_shortcut": False, "distance_constraints": False}
     for sc, shared in binding_family[:40]:
-        c = paper_command(shared).reshape(-1, 3) * 0.3
-        c *= np.minimum(1.0, 0.9 * shared.max_speed / np.maximum(
-            np.linalg.norm(c, axis=1), 1e-300))[:, None]  # previous command inside B
-        prob = dataclasses.replace(shared, rate=(c, shared.max_speed
-                                                 * rng.uniform(0.3, 1.0, shared.n)))
-        opts = {"closed_form_shortcut": False, "distance_constraints": False}
+        x0 = cq.Controller(sc, "qp", solver="dual-newton", **opts).solve(shared).qdot
+        J = shared.J
+        xc = (J.T @ np.linalg.solve(J @ J.T, shared.task)).reshape(-1, 3)  # J xc = task
+        if np.any(np.linalg.norm(xc, axis=1) > shared.max_speed):
+            continue  # x1 below would leave a speed ball
+        x1 = 0.5 * (x0 + xc)  # meets the task inside every speed ball (convexity)
+        gap = np.linalg.norm(x1 - x0, axis=1)
+        radius = np.maximum(0.5 * gap, 1e-3 * shared.max_speed)
+        away = rng.normal(size=(shared.n, 3))
+        away *= (0.2 * radius / np.linalg.norm(away, axis=1))[:, None]
+        prob = dataclasses.replace(shared, rate=(x1 + away, radius))
         dn = cq.Controller(sc, "qp", solver="dual-newton", **opts).solve(prob)
         cl = cq.Controller(sc, "qp", solver="clarabel", tolerance=1e-11, **opts).solve(prob)
-        assert dn.stage == cl.stage
+        assert cl.solver == "clarabel"  # the reference is the interior-point method
+        assert dn.stage == cl.stage == "stage2" and dn.solver == "dual-newton"
         assert prob.sets.excess(dn.qdot) <= 1e-12
-        if dn.stage == "stage2":
-            assert dn.solver == "dual-newton"
-            scale = max(1.0, float(np.abs(cl.qdot).max()))
-            worst = max(worst, float(np.abs(dn.qdot - cl.qdot).max()) / scale)
-            # never a worse objective than the interior-point answer
-            f = [float(np.sum((s.qdot - prob.u) ** 2)) for s in (dn, cl)]
-            assert f[0] <= f[1] * (1 + 1e-10)
+        scale = max(1.0, float(np.abs(cl.qdot).max()))
+        worst = max(worst, float(np.abs(dn.qdot - cl.qdot).max()) / scale)
+        # never a worse objective than the interior-point answer
+        f = [float(np.sum((s.qdot - prob.u) ** 2)) for s in (dn, cl)]
+        assert f[0] <= f[1] * (1 + 1e-10)
+        compared += 1
+        step = np.linalg.norm(dn.qdot - (x1 + away), axis=1)
+        binding += int(np.any(step >= radius * (1 - 1e-6)))
+    assert compared >= 20 and binding >= 0.5 * compared  # rate balls bind in most
     assert worst <= 1e-5
 
 
