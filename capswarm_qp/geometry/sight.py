@@ -317,17 +317,9 @@ def scenario_pool(scenarios: Sequence[Any], shadow_fields: Sequence[Any],
     for sc, field, clearance in zip(scenarios, shadow_fields, clearances, strict=True):
         area = sc.work_area
         regions.append(sight_region(sc.initial_positions, sc.objective_positions,
-                                    _plan_extents(sc.obstacles), area.ground,
+                                    sc.obstacles.extent_xy(), area.ground,
                                     area.ceiling, area.box, float(sc.radius.max())))
         masks.append(sight_masks(sc.obstacles, field, float(clearance),
                                  float(sc.radius.max()) + sc.safety.d_safe))
     return SightPool(regions, masks, scenarios[0].n_objectives)
 
-
-def _plan_extents(obstacles: Any) -> Array:
-    """Points ``(k, 2)`` [m] whose boxes cover the obstacles' footprints, per shape set
-    (``extent_xy``)."""
-    if not obstacles.count:
-        return np.zeros((0, 2))
-    out: Array = obstacles.extent_xy()
-    return out
