@@ -1,27 +1,11 @@
-"""The package type-checks (mypy, configured in pyproject.toml) and lints clean (ruff)."""
+"""Rules of the code base that neither linter nor type checker states: module length and
+independent test modules. (ruff and mypy run as steps of their own in `.ci/run`.)"""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=600)
-
-
-def test_mypy_finds_no_error() -> None:
-    p = run("mypy")
-    assert p.returncode == 0 and "Success: no issues found" in p.stdout, p.stdout + p.stderr
-
-
-def test_ruff_finds_nothing() -> None:
-    p = run("ruff", "check", "capswarm_qp", "tests")
-    assert p.returncode == 0, p.stdout + p.stderr
 
 
 def test_no_module_over_400_lines() -> None:

@@ -68,7 +68,8 @@ def simulate_batch(scenarios: Sequence[Scenario], backend: str = "pinv", *,
         backend: ``"pinv"``, or ``"qp"`` (batched with the strict formulation,
             dual-newton first in the chain and no time limit, the defaults; other qp
             options run one by one).
-        duration, dt: Overrides for every scenario (as :func:`~capswarm_qp.simulate`).
+        duration: Override of every scenario's run length [s] (as :func:`~capswarm_qp.simulate`).
+        dt: Override of every scenario's time step [s].
         max_bytes: Working-memory budget of one batch [bytes]; larger groups are split.
         **options: Backend options, the same for every scenario.
 

@@ -35,7 +35,8 @@ class RowScreen:
     """The distance-row screen of a batch (see the module docstring).
 
     Args:
-        scenarios, settings: The B scenarios and their controller settings.
+        scenarios: The B scenarios.
+        settings: Their controller settings.
         builder: The batch's step builder (objectives, cylinders, candidate pairs).
         dt: The closed loop's time step [s].
         rows: Whether the qp options ask for distance rows (False: no swarm has any).

@@ -87,7 +87,9 @@ class AngularShadow:
     Args:
         objectives: ``(m, 3)`` [m].
         ext: The angular boxes ``(m, c)``.
-        widening, offset, blend: The shadow settings [rad] (blend 0: the paper's switch).
+        widening: The shadow's widening [rad].
+        offset: The shadow's offset [rad].
+        blend: The switch's blend [rad] (0: the paper's switch).
         tangent: Push around the objective, across the unit's own ray, instead of across
             the shadow's mid axis (``ShadowSettings.escape``).
     """
