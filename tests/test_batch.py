@@ -47,6 +47,34 @@ def test_paper_law_and_options_batch_alike() -> None:
         assert res.meta["options"] == options
 
 
+def _convoy(seed: int) -> cq.Scenario:
+    """A fast unit 0.45 m behind a slow one on the way to one objective: the pair's
+    repulsion opposes the follower's pull, so the sidestep acts."""
+    rng = np.random.default_rng(seed)
+    doc = {"sim": {"dt": 0.01, "duration": 3.0},
+           "controller": {"K": float(rng.uniform(0.3, 0.6))},
+           "defaults": {"radius": 0.15, "max_speed": 1.0},
+           "units": [{"position": [-4.0, float(rng.uniform(-0.05, 0.05)), 1.0],
+                      "max_speed": 0.5},
+                     {"position": [-4.45, 0.0, 1.0]}],
+           "objectives": [{"position": [4.0, 0.0, 1.0], "desired": 1.5}]}
+    return cq.scenario_from_dict(doc)
+
+
+def test_sidestep_batches_alike() -> None:
+    """The smooth law's sidestep acts in a batch as alone, and acts in these runs: with it
+    off, every trajectory differs."""
+    scenarios = [_convoy(seed) for seed in range(8)]
+    results = cq.simulate_batch(scenarios)
+    assert [r.meta["batch"] for r in results] == [8] * 8
+    for sc, res in zip(scenarios, results, strict=True):
+        assert_same(res, cq.simulate(sc))
+    off = cq.simulate_batch(scenarios, sidestep=0.0)
+    moved = [float(np.abs(a.positions - b.positions).max())
+             for a, b in zip(results, off, strict=True)]
+    assert min(moved) > 5e-5, moved
+
+
 @pytest.mark.parametrize("law", ["smooth", "paper"])
 def test_promotion_batches_alike(law: str) -> None:
     # a wide promotion band: in some steps some swarms promote units and others do not

@@ -16,7 +16,7 @@ from .groups import (
                      STABLE_BLEND,
                      CapabilitySettings,
                      ControllerSettings,
-    DynamicsSettings,
+                     DynamicsSettings,
                      SafetySettings,
                      ShadowSettings,
                      SimSettings,
@@ -26,6 +26,7 @@ from .groups import (
                      repulsion_gain,
                      resolved_shadows,
                      shadow_blend,
+                     sidestep_gain,
 )
 from .qp import QPOptions
 from .spec import SettingError, SettingsGroup, Spec, check_value, kind_name, markdown_table, setting
@@ -35,4 +36,5 @@ __all__ = ["FILE_GROUPS", "STABLE_BLEND", "CapabilitySettings", "ControllerSetti
            "QPOptions", "SafetySettings", "SettingError", "SettingsGroup", "ShadowSettings",
            "SimSettings", "Spec", "UnitDefaults", "WorkspaceSettings", "check_value",
            "kind_name", "markdown_table",
-           "obstacle_range", "repulsion_gain", "resolved_shadows", "setting", "shadow_blend"]
+           "obstacle_range", "repulsion_gain", "resolved_shadows", "setting", "shadow_blend",
+           "sidestep_gain"]

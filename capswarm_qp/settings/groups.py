@@ -50,6 +50,10 @@ class ControllerSettings(SettingsGroup):
         "margin (within r_i + d_safe + obstacle_reach of a surface) when that is nearer "
         "than obstacle_rho: the repulsion is a wall at its range, so gaps narrower than "
         "twice the range close", low=0.0, none_means="paper: off; smooth: 0.1")
+    sidestep: float | None = setting(
+        None, "-", "gain of the sidestep to the right of the task's pull that an avoidance "
+        "push opposing it adds (breaks a head-on standstill)", low=0.0,
+        none_means="paper: 0 (off); smooth: 1")
     objective_rho: float = setting(None, "m", "range of objective repulsion",
                                           low=0.0, low_open=True, none_means="same as rho")
     max_iterations: int = setting(500, "-", "cap of the speed-correction loop (the paper's "
@@ -194,6 +198,18 @@ def obstacle_range(controller: ControllerSettings, radius: NDArray[np.float64],
                                           np.asarray(radius, dtype=float) + d_safe
                                           + float(reach))[:, None]
     return rho
+
+
+#: The smooth law's sidestep gain [-].
+STABLE_SIDESTEP = 1.0
+
+
+def sidestep_gain(controller: ControllerSettings) -> float:
+    """The sidestep gain in force [-]: ``sidestep``, else 1 under the smooth law and 0
+    (off) under the paper's (``formulations/secondary_fields.md``, "The sidestep")."""
+    if controller.sidestep is not None:
+        return float(controller.sidestep)
+    return STABLE_SIDESTEP if controller.law == "smooth" else 0.0
 
 
 def repulsion_gain(controller: ControllerSettings) -> float:

@@ -17,6 +17,8 @@ produced the run.
   radius) below the work area's ground, and of a centre beyond its fence or ceiling,
   over every sample [m] (0 when none).
 - **flown**: the path length of each unit [m].
+- **deadlocks**: standstills with the task unmet, of the whole swarm or of a pair held at
+  d_safe (:mod:`capswarm_qp.sim.liveness`).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from ..geometry.shadows import line_of_sight
 from ..scenario.record import Scenario
 from ..settings import ControllerSettings
 from ..step.occlusion import coverage_in_force
+from .liveness import Deadlock, deadlocks
 from .result import Result
 
 #: Speed under which a unit counts as at rest [m/s] (issue 23's acceptance).
@@ -54,6 +57,8 @@ class Outcome:
         below_ground: Deepest body excursion below the ground over the run [m] (>= 0).
         outside_fence: Farthest centre excursion beyond the fence or ceiling [m] (>= 0).
         flown: Path length of each unit ``(n,)`` [m].
+        deadlocks: Every standstill with the task unmet, in order
+            (:func:`~capswarm_qp.sim.liveness.deadlocks`).
     """
 
     final_speed: NDArray[np.float64]
@@ -65,6 +70,7 @@ class Outcome:
     below_ground: float
     outside_fence: float
     flown: NDArray[np.float64]
+    deadlocks: list[Deadlock]
 
     @property
     def settled(self) -> bool:
@@ -122,4 +128,5 @@ def outcome(result: Result, scenario: Scenario, rest_speed: float = REST_SPEED,
         below_ground=float(max(0.0, below.max())) if below.size else 0.0,
         outside_fence=float(max(0.0, outside.max())) if outside.size else 0.0,
         flown=np.sqrt(np.einsum("kna,kna->kn", step, step)).sum(axis=0),
+        deadlocks=deadlocks(result, radius, scenario.safety.d_safe, rest_speed),
     )

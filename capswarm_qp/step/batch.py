@@ -33,13 +33,20 @@ from ..geometry.shapes.base import ShadowModel
 from ..geometry.shapes.vertical_cylinder import VerticalCylinders
 from ..geometry.sight import SightPool, scenario_pool
 from ..model.coverage import evaluate_coverage
-from ..settings import ControllerSettings, obstacle_range, repulsion_gain, resolved_shadows
+from ..settings import (
+    ControllerSettings,
+    obstacle_range,
+    repulsion_gain,
+    resolved_shadows,
+    sidestep_gain,
+)
 from .area import keep_in_area
 from .context import ONE_STEP_ETA
 from .fields.repulsion import pair_repulsion, point_repulsion, slide_along, surface_repulsion
 from .occlusion import occlude
 from .problem import StepProblem
 from .secondary import secondary_velocity
+from .sidestep import sidestep
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ..scenario.record import Scenario
@@ -103,6 +110,7 @@ class BatchBuilder:
         self.K = per_swarm(lambda sc, st: st.K)[:, None]
         self.K_N = per_swarm(lambda sc, st: st.K_N)[:, None, None]
         self.K_R = per_swarm(lambda sc, st: repulsion_gain(st))[:, None, None]
+        self.sidestep = per_swarm(lambda sc, st: sidestep_gain(st))[:, None]
         self.rho = per_swarm(lambda sc, st: st.rho)
         # the obstacle repulsion's range per unit (B, n, 1) (the smooth law shortens it)
         self.obstacle_rho = per_swarm(lambda sc, st: np.broadcast_to(obstacle_range(
@@ -264,6 +272,8 @@ class BatchBuilder:
                 v_other = slide_along(v_other, geometry[0], geometry[1], self.obstacle_rho)
         u_avoid, u = secondary_velocity(v_avoid, v_other, self.paper_sum, self.K_N, self.K_R,
                                         self.max_speed if self.clip_shadow else None)
+        if np.any(self.sidestep > 0.0):
+            u = u + sidestep(u_avoid, cov.J, task, cov.f, self.K, self.sidestep)
 
         clearance = _min_over_objectives(cov.dist)
         if geometry is not None:

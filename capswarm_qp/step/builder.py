@@ -10,10 +10,11 @@ scenario.
 
     task = K (Vd - V) + dVd/dt                          [1/s]
     u    = K_N (v_r + v_c + v_o + v_LOS)                [m/s]   (law = "paper")
-    u    = K_R (v_r + v_c + v_o) + clip_i(K_N v_LOS)    [m/s]   (law = "smooth")
+    u    = K_R (v_r + v_c + v_o) + clip_i(K_N v_LOS) + s  [m/s] (law = "smooth")
 
-with clip_i the radial clip of each unit's shadow push to its speed limit and K_R the
-repulsion gain (``formulations/smooth_commands.md``).
+with clip_i the radial clip of each unit's shadow push to its speed limit, K_R the
+repulsion gain (``formulations/smooth_commands.md``) and s the sidestep
+(:mod:`.sidestep`).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import OptionError
-from ..settings import ControllerSettings, repulsion_gain, resolved_shadows
+from ..settings import ControllerSettings, repulsion_gain, resolved_shadows, sidestep_gain
 from ..values import real_array, real_number
 from .context import StepContext
 from .fields import FIELDS, SecondaryField
@@ -34,6 +35,7 @@ from .occlusion import occlude
 from .plant_model import PlantModel
 from .problem import StepProblem
 from .secondary import secondary_velocity
+from .sidestep import sidestep
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ..scenario.record import Scenario
@@ -63,6 +65,7 @@ class StepBuilder:
         self.paper_sum = self.settings.law == "paper" and self.settings.K_R is None
         self.clip_shadow = self.settings.law == "smooth"
         self.K_R = repulsion_gain(self.settings)
+        self.sidestep = sidestep_gain(self.settings)
         made_fields = [f.create(scenario, self.settings) for f in FIELDS]
         self.fields: list[SecondaryField] = [f for f in made_fields if f is not None]
         made_limits = [lim.create(scenario, self.settings, distance_rows, self.plant)
@@ -142,6 +145,8 @@ class StepBuilder:
         u_avoid, u = secondary_velocity(
             v_avoid, v_other, self.paper_sum, settings.K_N, self.K_R,
             self.scenario.max_speed if self.clip_shadow else None)
+        if self.sidestep > 0.0:
+            u = u + sidestep(u_avoid, cov.J, task, cov.f, settings.K, self.sidestep)
 
         limits: dict[str, Any] = {lim.target: lim.compute(ctx) for lim in self.limits}
         return StepProblem(

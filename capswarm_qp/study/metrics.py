@@ -3,6 +3,11 @@
 Gaps are surface gaps: centre distance minus both radii (unit-unit), or centre-to-surface
 distance minus the unit's radius (unit-obstacle). A *distance violation* is a sample at
 which some gap is below ``safety.d_safe`` (by more than :data:`GAP_TOLERANCE`).
+
+Where the run left its units (:mod:`capswarm_qp.sim.outcome`): units still moving,
+serving (unit, row) pairs blind at the end, the farthest unit from the objectives, the
+deepest excursion below the ground and beyond the fence, the distance flown and the
+deadlocks (standstills with the task unmet).
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from numpy.typing import NDArray
 from ..enums import Stage
 from ..geometry.neighbours import SMALL_N, min_pair_distance, neighbour_pairs
 from ..scenario.record import Scenario
+from ..sim.outcome import outcome
 from ..sim.result import Result
 
 #: Gaps below d_safe by less than this [m] are rounding, not violations.
@@ -38,6 +44,9 @@ METRICS: dict[str, str] = {
     "rows_max": "int64", "relaxed_steps": "int64", "max_relaxation": "double",
     "build_time_mean": "double", "solve_time_mean": "double", "solve_time_p90": "double",
     "solve_time_max": "double",
+    "moving_units": "int64", "blind_pairs": "int64", "final_farthest": "double",
+    "below_ground": "double", "outside_fence": "double", "flown_total": "double",
+    "deadlocks": "int64", "deadlocked_at_end": "bool",
 }
 #: Columns that depend on the machine and the moment, not on the run's inputs.
 TIMING: frozenset[str] = frozenset({
@@ -141,4 +150,18 @@ def run_metrics(result: Result, sc: Scenario) -> dict[str, Any]:
         "solve_time_mean": float(solve.mean()) if solve.size else 0.0,
         "solve_time_p90": float(np.percentile(solve, 90)) if solve.size else 0.0,
         "solve_time_max": float(solve.max()) if solve.size else 0.0,
+        **_where(result, sc),
+    }
+
+
+def _where(result: Result, sc: Scenario) -> dict[str, Any]:
+    """The outcome columns of :data:`METRICS` (module docstring)."""
+    o = outcome(result, sc)
+    end = float(result.t[-1]) if result.t.size else 0.0
+    return {
+        "moving_units": int(o.moving.size), "blind_pairs": int(o.blind.shape[0]),
+        "final_farthest": o.final_farthest, "below_ground": o.below_ground,
+        "outside_fence": o.outside_fence, "flown_total": float(o.flown.sum()),
+        "deadlocks": len(o.deadlocks),
+        "deadlocked_at_end": any(d.end >= end for d in o.deadlocks),
     }

@@ -26,6 +26,7 @@ from .store import SweepStore
 
 _SUMMARY_METRICS = ("final_error_max", "settling_time_max", "min_unit_gap",
                     "min_obstacle_gap", "max_speed_ratio", "distance_violations",
+                    "moving_units", "blind_pairs", "final_farthest", "deadlocks",
                     "iterations_mean", "fallbacks", "wall_time")
 
 
@@ -67,7 +68,11 @@ def _stats(vals: np.ndarray) -> tuple[float, float, float]:
 
 
 def _success(r: dict[str, Any]) -> bool:
-    return bool(r["status"] == "ok" and r.get("settled") and not r.get("violated"))
+    """Finished, settled within 2 %, no gap violated, and (in stores that have the
+    columns) every unit at rest, none blind to what it serves, no deadlock at the end."""
+    return bool(r["status"] == "ok" and r.get("settled") and not r.get("violated")
+                and not r.get("moving_units") and not r.get("blind_pairs")
+                and not r.get("deadlocked_at_end"))
 
 
 def _line(rows: list[dict[str, Any]], metric: str, x: str, group: str, log: bool,
@@ -224,8 +229,9 @@ def _summary(manifest: dict[str, Any], rows: list[dict[str, Any]], expected: lis
                                        for a in manifest["axes"]),
               f"- replicates: {manifest.get('replicates', 1)}; summed run time "
               f"{wall:.1f} s; hosts: {', '.join(hosts)}; capswarm-qp {', '.join(versions)}",
-              "- success: finished, settled within 2 % of Vd, and no gap below "
-              "`safety.d_safe`", ""]
+              "- success: finished, settled within 2 % of Vd, no gap below "
+              "`safety.d_safe`, every unit at rest (<= 0.02 m/s) and seeing what it "
+              "serves, and no deadlock at the end", ""]
     head = [group, "runs", "errors", "settled", "violated", "success"]
     lines += ["## Success rate", ""] + _table(head, _success_rows(rows, None, group)) + [""]
     if x:
