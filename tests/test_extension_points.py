@@ -77,10 +77,13 @@ def test_a_new_field_is_one_class_and_one_registration(
         monkeypatch: pytest.MonkeyPatch) -> None:
     P = np.array([[0.0, 0.0, 0.25], [3.0, 0.0, 2.0]])
     sc = cq.scenario_from_dict(make_doc(P, np.array([[1.5, 2.0, 1.0]]), 0.5))
-    before = cq.build_step(sc, P, 0.0)
+    # the field alone: the smooth law's sidestep also answers an avoidance push that
+    # opposes the task (it does here: tests/test_liveness.py checks it term by term)
+    alone = sc.controller.updated(sidestep=0.0)
+    before = cq.build_step(sc, P, 0.0, settings=alone)
     monkeypatch.setattr("capswarm_qp.step.builder.FIELDS",
                         sorted([*FIELDS, GroundRepulsion], key=lambda f: f.order))
-    after = cq.build_step(sc, P, 0.0)
+    after = cq.build_step(sc, P, 0.0, settings=alone)
     gain = StepBuilder(sc).K_R  # an avoidance field: the repulsion gain
     push = gain * (1 / 0.25 - 2.0) ** 2
     np.testing.assert_allclose(after.u - before.u, [[0, 0, push], [0, 0, 0]], rtol=1e-12)

@@ -218,6 +218,37 @@ def test_braking_is_within_the_controllers_model(quad_4: CrazyflowPlant) -> None
     assert np.degrees(quad_4.max_tilt) < 30.0 and quad_4.min_altitude > 0.5
 
 
+def test_units_cruising_at_their_limit_hold_their_height(quad_4: CrazyflowPlant) -> None:
+    """Issue 24, item 7: four units cruise level at their 1 m/s limit for 20 s on a slow
+    turn (0.3 rad/s; ramped at 2 m/s^2); none sinks more than 1 cm below its commanded
+    (level) track. With the leash clipped on its 3-D length they sank 5 cm here, and up
+    to 1.05 m on longer flights (``../shared/notes/quadrotor-sim.md``); now 0.000 m."""
+    sc, dt = quad_4.scenario, quad_4.dt
+    quad_4.reset(sc.initial_positions)
+    z0 = quad_4.positions[:, 2].copy()
+    v = float(sc.max_speed.min())
+    sink = 0.0
+    for k in range(2000):
+        s, a = min((k + 1) * 2.0 * dt, v), 0.3 * k * dt
+        u = np.zeros((sc.n_units, 3))
+        u[:, 0], u[:, 1] = s * np.cos(a), s * np.sin(a)
+        quad_4.step(u)
+        sink = max(sink, float((z0 - quad_4.positions[:, 2]).max()))
+    speed = np.linalg.norm(quad_4.velocities, axis=1)
+    assert np.all(speed > 0.95 * v)  # they did cruise at the limit
+    assert sink <= 0.01, sink
+
+
+def test_leash_clips_across_and_along_the_vertical_apart() -> None:
+    measured = np.zeros((3, 3))
+    target = np.array([[0.3, 0.4, 0.02], [0.01, 0.0, -0.2], [0.0, 0.02, 0.03]])
+    got = crazyflow_.leashed(target, measured)
+    L = crazyflow_.LEASH
+    np.testing.assert_allclose(got[0], [0.3 * L / 0.5, 0.4 * L / 0.5, 0.02], rtol=1e-14)
+    np.testing.assert_allclose(got[1], [0.01, 0.0, -L], rtol=1e-14)
+    np.testing.assert_array_equal(got[2], target[2])  # within the leash: unchanged
+
+
 def test_interrupted_run_ends_the_simulator(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
                                             example_3a: cq.Scenario) -> None:
     """Ctrl-C mid-run of a scenario whose ``[dynamics] model`` is crazyflow: the run

@@ -24,7 +24,8 @@ from ..errors import OptionError
 from ..geometry.shadows import line_of_sight
 from ..scenario.record import Scenario
 from ..sim.result import Result
-from .plots import _clip_segment, _limits, shadow_lines
+from .plots import _clip_segment, shadow_lines
+from .view import view_of
 
 #: File suffixes an animation can be written as.
 FORMATS = (".gif", ".mp4")
@@ -111,7 +112,7 @@ def _scene(result: Result, scenario: Scenario, view: str, trail: float) -> tuple
     fig = Figure(figsize=(10, 4.5))
     grid = fig.add_gridspec(1, 2, width_ratios=(1.6, 1.0))
     P, O = result.positions, scenario.objective_positions
-    lim = _limits(result, scenario)
+    lim = view_of(result, scenario).lim
     if view == "3d":
         ax = fig.add_subplot(grid[0], projection="3d")
         top = max(float(P[:, :, 2].max()), float(O[:, 2].max()), 1.0)

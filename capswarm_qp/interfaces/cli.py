@@ -50,6 +50,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, default=None, help="override [sim].duration [s]")
     run.add_argument("--dt", type=float, default=None, help="override [sim].dt [s]")
     run.add_argument("--no-figures", action="store_true", help="do not write the figures")
+    run.add_argument("--shadows", default="auto", choices=("auto", "on", "off"),
+                     help="draw the shadow edges in the figures (auto: when there are at "
+                     "most 80)")
     run.add_argument("--animate", nargs="?", const="animation.gif", default=None,
                      metavar="FILE", help="also write an animation (.gif, or .mp4 with "
                      "ffmpeg); a bare name goes into the output folder (default: "
@@ -301,7 +304,8 @@ def _run(args: argparse.Namespace) -> int:
               f"figures not written", file=sys.stderr)
         return exit_code(late)
     try:
-        figures = [] if args.no_figures else save_figures(result, sc, out)
+        shadows = {"auto": None, "on": True, "off": False}[args.shadows]
+        figures = [] if args.no_figures else save_figures(result, sc, out, shadows=shadows)
         if movie is not None:
             figures.append(result.animate(movie, sc))
     except OSError as exc:

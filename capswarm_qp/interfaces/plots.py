@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from ..atomic import write_atomic
 from ..scenario.record import Scenario
 from ..sim.result import Result
+from .view import drawn_shadows, marker_size, unit_colour_bar, unit_colours, view_of
 
 
 def shadow_lines(scenario: Scenario, length: float = 20.0) -> list[NDArray[np.float64]]:
@@ -69,24 +70,31 @@ def _decimate(P: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.concatenate([P[::stride], P[-1:]])
 
 
-def figure_3d(result: Result, scenario: Scenario) -> Figure:
-    """3-D trajectories, start markers (triangles), objectives, obstacles, ground shadows."""
+def figure_3d(result: Result, scenario: Scenario, shadows: bool | None = None) -> Figure:
+    """3-D trajectories, start markers (triangles), objectives, obstacles, ground shadows
+    (the view, colours and shadows as :mod:`.view` says)."""
     fig = Figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
-    P = _decimate(result.positions)
-    for i in range(P.shape[1]):  # one line per unit: plotting, not the control loop
-        ax.plot(P[:, i, 0], P[:, i, 1], P[:, i, 2], lw=1.2, label=f"unit {i + 1}")
-    ax.scatter(P[0, :, 0], P[0, :, 1], P[0, :, 2], marker="^", s=50, c="k", label="start")
+    view = view_of(result, scenario)
+    P = view.clipped(_decimate(result.positions))
+    n = P.shape[1]
+    colours, named = unit_colours(n)
+    for i in range(n):  # one line per unit: plotting, not the control loop
+        ax.plot(P[:, i, 0], P[:, i, 1], P[:, i, 2], lw=1.2 if named else 0.8,
+                c=colours[i], label=f"unit {i + 1}" if named else None)
+    ax.scatter(P[0, :, 0], P[0, :, 1], P[0, :, 2], marker="^", s=marker_size(n, 50), c="k",
+               label="start")
     O = scenario.objective_positions
     ax.scatter(O[:, 0], O[:, 1], O[:, 2], marker="*", s=120, c="r", label="objectives")
-    top = max(float(P[:, :, 2].max()), float(O[:, 2].max()), 1.0)
+    top = max(float(np.nanmax(P[:, :, 2])), float(O[:, 2].max()), 1.0)
     for group in scenario.obstacles.groups:
         group.draw_3d(ax, top)
-    lim = _limits(result, scenario)
-    for seg in shadow_lines(scenario):
+    lim = view.lim
+    edges, left_out = drawn_shadows(shadow_lines(scenario), shadows)
+    for seg in edges:
         seg = _clip_segment(seg, lim)
         ax.plot(seg[:, 0], seg[:, 1], [0.0, 0.0], "k:", lw=0.8)
-    tops = shadow_tops(scenario)
+    tops = shadow_tops(scenario) if edges else []
     # the lines start at the obstacles' tops and rise: drawn up to 1.25 x the highest
     # start (or 1.5 x the motion's height)
     cap = max([1.5 * top] + [1.25 * float(e[0, 2]) for e in tops])
@@ -94,11 +102,21 @@ def figure_3d(result: Result, scenario: Scenario) -> Figure:
         part = _clip_segment_3d(edge, lim, cap)
         if part is not None:
             ax.plot(part[:, 0], part[:, 1], part[:, 2], "k--", lw=0.6, alpha=0.6)
+    ax.set_xlim(lim[0], lim[1])
+    ax.set_ylim(lim[2], lim[3])
+    z_hi = max(cap if tops else top, top)
+    ax.set_zlim(min(0.0, float(np.nanmin(P[:, :, 2]))), z_hi)
+    # equal scale on x and y (z keeps its own: the motion is flat next to the scene)
+    ax.set_box_aspect((lim[1] - lim[0], lim[3] - lim[2],
+                       max(0.35 * max(lim[1] - lim[0], lim[3] - lim[2]), 1e-9)))
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
-    ax.set_title(f"{scenario.name}: 3-D motion (shadows at z = 0; dashed: shadow tops)")
+    ax.set_title(f"{scenario.name}: 3-D motion (shadows at z = 0; dashed: shadow tops"
+                 f"{left_out}){view.note()}", fontsize=9)
     ax.legend(fontsize=7, loc="upper left")
+    if not named:
+        unit_colour_bar(fig, ax, n, pad=0.16)
     return fig
 
 
@@ -144,21 +162,29 @@ def figure_coverage_modalities(result: Result, scenario: Scenario) -> Figure:
     return fig
 
 
-def figure_top(result: Result, scenario: Scenario) -> Figure:
-    """Top-down view: trajectories, obstacles, objectives and shadow lines (dotted)."""
+def figure_top(result: Result, scenario: Scenario, shadows: bool | None = None) -> Figure:
+    """Top-down view: trajectories, obstacles, objectives and shadow lines (dotted) (the
+    view, colours and shadows as :mod:`.view` says)."""
     fig = Figure(figsize=(6, 6))
     ax = fig.add_subplot()
     P = _decimate(result.positions)
-    for i in range(P.shape[1]):
-        ax.plot(P[:, i, 0], P[:, i, 1], lw=1.2, label=f"unit {i + 1}")
-    ax.scatter(P[0, :, 0], P[0, :, 1], marker="^", c="k", s=40, label="start", zorder=3)
-    ax.scatter(P[-1, :, 0], P[-1, :, 1], marker="o", c="k", s=15, label="end", zorder=3)
+    n = P.shape[1]
+    colours, named = unit_colours(n)
+    for i in range(n):
+        ax.plot(P[:, i, 0], P[:, i, 1], lw=1.2 if named else 0.8, c=colours[i],
+                label=f"unit {i + 1}" if named else None)
+    ax.scatter(P[0, :, 0], P[0, :, 1], marker="^", c="k", s=marker_size(n, 40),
+               label="start", zorder=3)
+    ax.scatter(P[-1, :, 0], P[-1, :, 1], marker="o", c="k", s=marker_size(n, 15),
+               label="end", zorder=3)
     O = scenario.objective_positions
     ax.scatter(O[:, 0], O[:, 1], marker="*", c="r", s=120, label="objectives", zorder=3)
     for group in scenario.obstacles.groups:
         group.draw_top(ax)
-    lim = _limits(result, scenario)
-    for seg in shadow_lines(scenario):
+    view = view_of(result, scenario)
+    lim = view.lim
+    edges, left_out = drawn_shadows(shadow_lines(scenario), shadows)
+    for seg in edges:
         seg = _clip_segment(seg, lim)
         ax.plot(seg[:, 0], seg[:, 1], "k:", lw=0.8)
     ax.set_xlim(lim[0], lim[1])
@@ -166,16 +192,12 @@ def figure_top(result: Result, scenario: Scenario) -> Figure:
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"{scenario.name}: top-down view")
+    ax.set_title(f"{scenario.name}: top-down view{left_out.replace(';', ',')}{view.note()}",
+                 fontsize=9)
     ax.legend(fontsize=7)
+    if not named:
+        unit_colour_bar(fig, ax, P.shape[1])
     return fig
-
-
-def _limits(result: Result, scenario: Scenario) -> tuple[float, float, float, float]:
-    pts = np.concatenate([result.positions[:, :, :2].reshape(-1, 2),
-                          scenario.objective_positions[:, :2], scenario.obstacles.extent_xy()])
-    lo, hi = pts.min(axis=0) - 1.0, pts.max(axis=0) + 1.0
-    return float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])
 
 
 def _clip_segment(seg: NDArray[np.float64], lim: tuple[float, float, float, float]
@@ -196,16 +218,20 @@ def _save_png(fig: Figure, fh: IO[Any]) -> None:
     fig.savefig(fh, format="png", dpi=110)
 
 
-def save_figures(result: Result, scenario: Scenario, directory: str | Path) -> list[Path]:
+def save_figures(result: Result, scenario: Scenario, directory: str | Path,
+                 shadows: bool | None = None) -> list[Path]:
     """Write ``trajectories_3d.png``, ``coverage.png``, ``top_down.png`` and
-    ``speed.png`` atomically."""
+    ``speed.png`` atomically; ``shadows`` as :func:`figure_top`."""
     from .plot_speed import figure_speed
 
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
-    for name, make in (("trajectories_3d.png", figure_3d), ("coverage.png", figure_coverage),
-                       ("top_down.png", figure_top), ("speed.png", figure_speed)):
+    makers: tuple[tuple[str, Any], ...] = (
+        ("trajectories_3d.png", partial(figure_3d, shadows=shadows)),
+        ("coverage.png", figure_coverage),
+        ("top_down.png", partial(figure_top, shadows=shadows)), ("speed.png", figure_speed))
+    for name, make in makers:
         fig = make(result, scenario)
         path = out / name
         write_atomic(path, partial(_save_png, fig))

@@ -11,13 +11,17 @@ Setpoints per control step dt (a multiple of the state controller's 0.01 s): vel
 (the command) and a position p_sp that integrates u but is kept within
 :data:`LEASH` of the measured position,
 
-    p_sp <- p + clip(p_sp + dt u - p, LEASH)   (radially),
+    p_sp <- p + clip_xy(p_sp + dt u - p, LEASH) + clip_z(p_sp + dt u - p, LEASH),
 
-so that the firmware's position loop removes the drift of its mass mismatch without
-running away after a lag. The world is shifted up by :attr:`CrazyflowPlant.shift` (the
-simulator's floor is z = 0); positions and velocities are reported in the scenario's
-frame. The rotors start stopped: every unit hovers :data:`HOVER_SECONDS` at its start
-before t = 0. Contacts are not simulated: collisions are judged from the positions.
+the horizontal part clipped radially and the vertical part on its own, so that the
+firmware's position loop removes the drift of its mass mismatch without running away
+after a lag. (One clip of the 3-D offset lets a horizontal lag use the whole leash and
+squeeze out the ~2 cm upward offset that holds the vehicle against its hover sag: units
+cruising near their limit sank up to 1.05 m below their track.) The world is shifted up
+by :attr:`CrazyflowPlant.shift` (the simulator's floor is z = 0); positions and velocities
+are reported in the scenario's frame. The rotors start stopped: every unit hovers
+:data:`HOVER_SECONDS` at its start before t = 0. Contacts are not simulated: collisions
+are judged from the positions.
 """
 
 from __future__ import annotations
@@ -52,6 +56,21 @@ DRONE = "cf2x_L250"
 FREQ, STATE_FREQ = 500, 100
 #: Largest distance of the position setpoint from the measured position [m].
 LEASH = 0.05
+
+
+def leashed(target: NDArray[np.float64], measured: NDArray[np.float64]
+            ) -> NDArray[np.float64]:
+    """The position setpoint ``(n, 3)`` [m]: ``target`` kept within :data:`LEASH` of the
+    measured position horizontally (radially in xy) and, separately, vertically (module
+    docstring)."""
+    ahead = target - measured
+    h = np.sqrt(np.einsum("na,na->n", ahead[:, :2], ahead[:, :2]))
+    out = measured.copy()
+    out[:, :2] += ahead[:, :2] * (LEASH / np.maximum(h, LEASH))[:, None]
+    out[:, 2] += np.clip(ahead[:, 2], -LEASH, LEASH)
+    return out
+
+
 #: Hover before t = 0 (the rotors start at 0 rpm) [s].
 HOVER_SECONDS = 3.0
 #: Height of the lowest start or objective above the simulator's floor [m].
@@ -231,9 +250,7 @@ class CrazyflowPlant(Plant):
             self.reset(self.positions)
         u = np.asarray(command, dtype=float)
         measured = self.positions + np.array([0.0, 0.0, self.shift])
-        ahead = self._setpoint + self.dt * u - measured
-        norm = np.sqrt(np.einsum("na,na->n", ahead, ahead))
-        self._setpoint = measured + ahead * (LEASH / np.maximum(norm, LEASH))[:, None]
+        self._setpoint = leashed(self._setpoint + self.dt * u, measured)
         steps = int(round(self.dt * FREQ))
         self._record(self._worker_or_fail().ask("step", self._setpoint, u, steps))
 
