@@ -153,6 +153,22 @@ def test_repulsion_cap_spans_the_quadrotors_response(example_3a: cq.Scenario) ->
         assert ctx.repulsion_slope(2.0) == pytest.approx(ONE_STEP_ETA / (2 * horizon * 1000))
 
 
+def test_a_law_without_rate_limit_is_refused_on_the_vehicle(
+        example_3a: cq.Scenario) -> None:
+    """Issue 24, item 7: the paper's law flipped 5 of 12 quadrotors on urban.toml; it is
+    refused before a simulator starts, and flies with its rate limit on."""
+    before = len(_workers())
+    with pytest.raises(OptionError, match="flies only rate-limited commands"):
+        cq.simulate(example_3a, "pinv", plant="crazyflow", law="paper", duration=0.1)
+    paper = example_3a.replace(controller=example_3a.controller.updated(law="paper"))
+    with pytest.raises(OptionError, match="law 'paper' without controller.rate_limit"):
+        cq.simulate(paper, "qp", plant="crazyflow", duration=0.1)
+    assert len(_workers()) == before  # refused before any simulator started
+    from capswarm_qp.sim.simulate import _check_flyable
+    _check_flyable("crazyflow", paper, {"rate_limit": True})  # allowed
+    _check_flyable("first_order", paper, {})  # a model, not a vehicle
+
+
 def test_scenario_file_selects_the_quadrotors(tmp_path: Path) -> None:
     text = (Path(__file__).resolve().parent.parent / "scenarios" / "example_3a.toml"
             ).read_text()

@@ -23,7 +23,7 @@ from ..settings import SettingError
 from ..timegrid import step_count
 from ..values import real_number
 from .controller import Controller, check_scenario
-from .plants import Plant, make_plant
+from .plants import Plant, make_plant, plant_class
 from .result import Result
 
 #: Largest result a run may allocate [bytes].
@@ -94,6 +94,7 @@ def simulate(
             a run too large to allocate.
     """
     dt, duration, steps = run_length(scenario, duration, dt)
+    _check_flyable(plant, scenario, options)
     units = make_plant(plant, scenario, dt)
     try:  # a plant built here may hold a child process (crazyflow): always released
         ctrl = Controller(scenario, backend, dt=dt, plant=units.model(), **options)
@@ -101,6 +102,28 @@ def simulate(
     finally:
         if units is not plant:  # a plant passed in is the caller's to close (or reuse)
             units.close()
+
+
+def _check_flyable(plant: str | Plant | None, scenario: Scenario,
+                   options: dict[str, Any]) -> None:
+    """Refuse, before a simulator starts, commands that a vehicle plant cannot fly: a law
+    without a rate limit jumps to the speed limit in one step (~200 m/s^2), and the
+    crazyflow firmware then tilts units past what their thrust holds (5 of 12 flipped on
+    ``urban.toml`` with the paper's law; ``formulations/plants.md``)."""
+    cls = type(plant) if isinstance(plant, Plant) else plant_class(plant, scenario)
+    if not cls.vehicle:
+        return
+    names = set(scenario.controller.as_dict())
+    try:
+        settings = scenario.controller.updated(
+            **{k: v for k, v in options.items() if k in names})
+    except SettingError:
+        return  # the controller names the bad option
+    if not settings.rate_limited:
+        raise OptionError(
+            f"plant {cls.name!r} flies only rate-limited commands: law {settings.law!r} "
+            f"without controller.rate_limit changes a command by up to its speed limit in "
+            f"one step; use law = 'smooth' or controller.rate_limit = true")
 
 
 def _closed_loop(ctrl: Controller, units: Plant, steps: int, dt: float, duration: float,

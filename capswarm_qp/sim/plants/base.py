@@ -35,6 +35,9 @@ class Plant(ABC):
     name: ClassVar[str]
     #: The controller's model kind (``capswarm_qp.step.plant_model.MODELS``).
     model_kind: ClassVar[str]
+    #: A real vehicle's dynamics (attitude, thrust limits): it flies only rate-limited
+    #: commands (a law without a rate limit is refused before the plant starts).
+    vehicle: ClassVar[bool] = False
 
     def __init__(self, scenario: Scenario, dt: float) -> None:
         self.scenario = scenario

@@ -180,6 +180,7 @@ class CrazyflowPlant(Plant):
 
     name: ClassVar[str] = "crazyflow"
     model_kind: ClassVar[str] = "first_order"
+    vehicle: ClassVar[bool] = True
 
     def __init__(self, scenario: Scenario, dt: float) -> None:
         check_installed()
