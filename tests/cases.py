@@ -230,3 +230,47 @@ def assert_same(batched: cq.Result, alone: cq.Result) -> None:
                                    rtol=0, atol=1e-12, err_msg=name)
     assert batched.meta["scenario"] == alone.meta["scenario"]
     assert batched.meta["steps"] == alone.meta["steps"]
+
+
+class StepWatcher:
+    """Reads a ``capswarm run`` child's stderr (its progress bar, ``| 12/60000 [``) in a
+    thread, so that a test can wait until the closed loop has taken steps instead of
+    sleeping a fixed time (an empty numba cache or a loaded machine delays the first
+    step by seconds)."""
+
+    def __init__(self, proc: Any) -> None:
+        import re
+        import threading
+
+        self.proc, self.chunks = proc, []  # type: ignore[var-annotated]
+        self._steps = re.compile(r"\| *(\d+)/\d+ \[")
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        while True:
+            ch = self.proc.stderr.read(64)
+            if not ch:
+                return
+            self.chunks.append(ch)
+
+    def steps(self) -> int:
+        """The last step count the progress bar showed (0 before any)."""
+        found = self._steps.findall("".join(self.chunks)[-4000:])
+        return int(found[-1]) if found else 0
+
+    def wait_for(self, steps: int, timeout: float = 120.0) -> None:
+        """Return once the bar shows at least ``steps`` steps; fail on exit or timeout."""
+        import time
+
+        deadline = time.monotonic() + timeout
+        while self.steps() < steps:
+            assert self.proc.poll() is None, "the run ended: " + "".join(self.chunks)
+            assert time.monotonic() < deadline, "no progress: " + "".join(self.chunks)
+            time.sleep(0.05)
+
+    def finish(self, timeout: float = 120.0) -> str:
+        """Wait for the child to exit and return all it wrote to stderr."""
+        self.proc.wait(timeout=timeout)
+        self._thread.join(timeout=10.0)
+        return "".join(self.chunks)

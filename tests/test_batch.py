@@ -4,6 +4,7 @@ split and the isolation of a failing swarm."""
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -132,6 +133,26 @@ def test_empty_batch() -> None:
 def test_bad_option_is_refused_before_running() -> None:
     with pytest.raises(cq.OptionError, match="unknown option 'gain'"):
         cq.simulate_batch([varied("free", 0)], gain=2.0)
+
+
+@pytest.mark.parametrize(("call", "match"), [
+    (lambda sc: cq.simulate_batch(None), "scenarios: expected a sequence of Scenario, got "
+     "NoneType"),
+    (lambda sc: cq.simulate_batch(sc), "got Scenario"),
+    (lambda sc: cq.simulate_batch([sc, "x.toml"]), r"scenarios\[1\]: expected a Scenario"),
+    (lambda sc: cq.simulate_batch([sc], max_bytes=float("nan")), "max_bytes: expected a "
+     "finite number"),
+    (lambda sc: cq.simulate_batch([sc], max_bytes=0), "max_bytes"),
+    # ten runs of 1 GB each (each alone within the 8 GB of a run, not together)
+    (lambda sc: cq.simulate_batch([sc] * 10, duration=36000.0), r"10 runs would hold "
+     r"1\d\.\d GB of results together"),
+])
+def test_bad_batches_are_refused_before_anything_runs(call: Any, match: str) -> None:
+    sc = varied("free", 0)
+    t0 = time.perf_counter()
+    with pytest.raises(cq.OptionError, match=match):
+        call(sc)
+    assert time.perf_counter() - t0 < 1.0
 
 
 def test_failing_swarm_is_isolated(monkeypatch: pytest.MonkeyPatch) -> None:

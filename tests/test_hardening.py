@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cases import ALL, EXTRA, VALID
+from cases import ALL, EXTRA, VALID, StepWatcher
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
@@ -239,19 +239,20 @@ def test_interrupted_run_saves_a_partial_result(scenarios_dir: Path, tmp_path: P
     out = tmp_path / "o"
     proc = subprocess.Popen([sys.executable, "-m", "capswarm_qp", "run",
                              str(scenarios_dir / "example_3b.toml"), "--out", str(out),
-                             "--no-progress", "--duration", "600"],
+                             "--duration", "600"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             # a shell without job control starts background jobs with
                             # SIGINT ignored, and Python then never raises
                             # KeyboardInterrupt: give the child the default disposition
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    time.sleep(4.0)
+    watch = StepWatcher(proc)
+    watch.wait_for(10)  # the closed loop steps (not a fixed sleep)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+    err = watch.finish()
     assert proc.returncode == 130, err
     assert "interrupted" in err and "partial result" in err and "Traceback" not in err
     res = cq.Result.load(out)
-    assert res.meta["complete"] is False and 0 < res.n_steps < 60000
+    assert res.meta["complete"] is False and 10 <= res.n_steps < 60000
     assert res.positions.shape[0] == res.n_steps + 1
 
 

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from cases import StepWatcher
 
 import capswarm_qp as cq
 from capswarm_qp.backends.qp.solvers import SOLVERS
@@ -51,23 +52,19 @@ def test_termination_signals_save_a_partial_result(scenarios_dir: Path, tmp_path
     # see the run ignore SIGHUP and finish
     proc = subprocess.Popen([sys.executable, "-m", "capswarm_qp", "run",
                              str(scenarios_dir / "example_3b.toml"), "--out", str(out),
-                             "--no-progress", "--duration", "600"],
+                             "--duration", "600"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(sig, signal.SIG_DFL))
     # the signal must land once the run steps, not while the interpreter still imports
-    # (a fixed 3 s sleep failed once on a loaded machine): the output folder is made just
-    # before the closed loop starts
-    deadline = time.monotonic() + 90.0
-    while not out.exists() and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert out.exists(), proc.communicate()[1]
-    time.sleep(2.0)
+    # or compiles (fixed sleeps failed on a loaded machine): wait for the progress bar
+    watch = StepWatcher(proc)
+    watch.wait_for(10)
     proc.send_signal(sig)
-    _, err = proc.communicate(timeout=120)
+    err = watch.finish()
     assert proc.returncode == 128 + sig, err
     assert "partial result" in err and "Traceback" not in err
     res = cq.Result.load(out)
-    assert res.meta["complete"] is False and 0 < res.n_steps < 60000
+    assert res.meta["complete"] is False and 10 <= res.n_steps < 60000
     assert res.positions.shape[0] == res.n_steps + 1 and np.all(np.isfinite(res.positions))
 
 

@@ -27,8 +27,9 @@ results' arrays (one block per batch, each result a contiguous view of it).
 
 from __future__ import annotations
 
+import math
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -38,12 +39,13 @@ from ..backends.qp.batch import BatchQP
 from ..backends.qp.batch import batchable as qp_batchable
 from ..backends.solution import DIAGNOSTIC_FIELDS
 from ..enums import Backend, Stage
+from ..errors import OptionError
 from ..scenario.record import Scenario
 from ..settings import ControllerSettings, QPOptions
 from ..step.batch import BatchBuilder, batch_key, take
 from .controller import split_options
 from .result import Result
-from .simulate import run_length, simulate, versions
+from .simulate import MAX_RESULT_BYTES, result_bytes, run_length, simulate, versions
 
 #: Working memory a batch may use [bytes]; larger batches are split.
 MAX_BATCH_BYTES = 256e6
@@ -77,11 +79,23 @@ def simulate_batch(scenarios: Sequence[Scenario], backend: str = "pinv", *,
         One :class:`Result` per scenario, in order.
 
     Raises:
-        OptionError: invalid options or run lengths (before anything runs).
+        OptionError: invalid scenarios, options, run lengths or memory budget, or results
+            that together would exceed :data:`~capswarm_qp.sim.simulate.MAX_RESULT_BYTES`
+            (before anything runs).
     """
-    scenarios = list(scenarios)
+    scenarios = _scenario_list(scenarios)
+    if (isinstance(max_bytes, bool) or not isinstance(max_bytes, int | float)
+            or not math.isfinite(max_bytes) or max_bytes <= 0):
+        raise OptionError(f"max_bytes: expected a finite number of bytes > 0, got "
+                          f"{max_bytes!r}")
     plans = [_plan(sc, backend, duration, dt, options)  # checks every scenario first
              for sc in scenarios]
+    total = sum(result_bytes(sc, steps) for sc, (*_r, steps) in zip(scenarios, plans,
+                                                                     strict=True))
+    if total > MAX_RESULT_BYTES:
+        raise OptionError(f"scenarios: {len(scenarios)} runs would hold {total / 1e9:.3g} GB "
+                          f"of results together (limit {MAX_RESULT_BYTES / 1e9:g} GB): run "
+                          f"them in smaller calls, shorten them or enlarge dt")
     results: list[Result | None] = [None] * len(scenarios)
     groups: dict[Any, list[int]] = {}
     for i, (key, *_rest) in enumerate(plans):
@@ -102,6 +116,18 @@ def simulate_batch(scenarios: Sequence[Scenario], backend: str = "pinv", *,
                 results[i] = res
     assert all(r is not None for r in results)
     return [r for r in results if r is not None]
+
+
+def _scenario_list(scenarios: Any) -> list[Scenario]:
+    """``scenarios`` as a list, each checked to be a :class:`Scenario`."""
+    if isinstance(scenarios, str | bytes | Scenario) or not isinstance(scenarios, Iterable):
+        raise OptionError(f"scenarios: expected a sequence of Scenario, got "
+                          f"{type(scenarios).__name__}")
+    out = list(scenarios)
+    for i, sc in enumerate(out):
+        if not isinstance(sc, Scenario):
+            raise OptionError(f"scenarios[{i}]: expected a Scenario, got {type(sc).__name__}")
+    return out
 
 
 def _key(sc: Scenario, settings: ControllerSettings, own: Any, backend: str, dt: float,

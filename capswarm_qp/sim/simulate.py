@@ -188,9 +188,7 @@ def run_length(scenario: Scenario, duration: Any = None, dt: Any = None
     check_scenario(scenario)
     dt, duration = _time_grid(scenario, duration, dt)
     ratio = duration / dt
-    n, m = scenario.n_units, scenario.n_task  # m: task rows
-    # positions, velocities, coverage, desired and diagnostics are allocated up front
-    need = (ratio + 1) * (8 * (6 * n + 2 * m) + 64)
+    need = result_bytes(scenario, ratio)
     if not math.isfinite(ratio) or need > MAX_RESULT_BYTES:
         raise OptionError(f"duration / dt = {ratio:.3g} steps would need "
                           f"{need / 1e9:.3g} GB of result arrays (limit "
@@ -200,6 +198,13 @@ def run_length(scenario: Scenario, duration: Any = None, dt: Any = None
     except SettingError as exc:
         raise OptionError(f"duration {duration:g} s with dt {dt:g} s: {exc.message}") from None
     return dt, duration, steps
+
+
+def result_bytes(scenario: Scenario, steps: float) -> float:
+    """Memory of the result arrays of a run of ``steps`` steps [bytes]: positions,
+    velocities, coverage, desired and diagnostics, allocated up front."""
+    n, m = scenario.n_units, scenario.n_task  # m: task rows
+    return (steps + 1) * (8 * (6 * n + 2 * m) + 64)
 
 
 def _time_grid(scenario: Scenario, duration: Any, dt: Any) -> tuple[float, float]:
