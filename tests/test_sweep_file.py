@@ -164,6 +164,27 @@ def test_unreachable_scheduler_exits_2_before_any_run(
     assert not out.exists() and time.perf_counter() - t0 < 20
 
 
+@pytest.mark.parametrize(("args", "key"), [
+    (["--scheduler", "foo://x:1"], "--scheduler"),  # unknown scheme (was a traceback)
+    (["--scheduler", "tcp://host-without-port"], "--scheduler"),
+    (["--connect-timeout", "nan"], "--connect-timeout"),  # (was a KeyError traceback)
+    (["--connect-timeout", "-1"], "--connect-timeout"),
+    (["--workers", "100000"], "--workers"),  # (was minutes starting a cluster)
+    (["--workers", "0"], "--workers"),
+])
+def test_sweep_arguments_are_checked_before_anything_starts(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str],
+        key: str) -> None:
+    out = tmp_path / "out"
+    t0 = time.perf_counter()
+    with pytest.raises(SystemExit) as stop:  # argparse: usage and one error line, exit 2
+        main(["sweep", str(write(tmp_path, GRID)), "--out", str(out), *args])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and f"argument {key}: expected" in err
+    assert "Traceback" not in err and not out.exists()
+    assert time.perf_counter() - t0 < 1.0
+
+
 def test_dry_run_lists_every_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     plan = expand(load_sweep(write(tmp_path, GRID)))
     assert main(["sweep", str(write(tmp_path, GRID)), "--dry-run"]) == 0

@@ -8,11 +8,56 @@ line prints as one line and exits 2 with; Ctrl-C exits 130 with every completed 
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 EXIT_INTERRUPTED = 130
+#: Schemes of Dask's communication layers that --scheduler may name.
+SCHEMES = ("tcp", "tls", "ws", "wss", "inproc", "ucx")
+#: LocalCluster workers per core, at most (more processes only compete for the cores).
+WORKERS_PER_CORE = 4
+
+
+def _scheduler(text: str) -> str:
+    """``SCHEME://HOST:PORT`` (or ``HOST:PORT``, Dask's tcp) with a known scheme."""
+    url = urlsplit(text if "://" in text else f"tcp://{text}")
+    try:
+        port = url.port
+    except ValueError:
+        port = None
+    if url.scheme not in SCHEMES or not url.hostname or (port is None
+                                                          and url.scheme != "inproc"):
+        raise argparse.ArgumentTypeError(
+            f"expected SCHEME://HOST:PORT with SCHEME one of {', '.join(SCHEMES)}, got "
+            f"{text!r}")
+    return text
+
+
+def _timeout(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or not 0.0 < value <= 3600.0:
+        raise argparse.ArgumentTypeError(f"expected seconds in (0, 3600], got {text!r}")
+    return value
+
+
+def _workers(text: str) -> int:
+    top = WORKERS_PER_CORE * (os.cpu_count() or 1)
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not 1 <= value <= top:
+        raise argparse.ArgumentTypeError(
+            f"expected an integer from 1 to {top} ({WORKERS_PER_CORE} per core of this "
+            f"machine), got {text!r}")
+    return value
 
 
 def _chunk_size(text: str) -> int | None:
@@ -32,10 +77,10 @@ def add_parsers(sub: Any) -> None:
     s = sub.add_parser("sweep", help="run a parameter study (sweep file) on Dask")
     s.add_argument("sweep", help="sweep TOML file (see sweeps/README.md)")
     s.add_argument("--out", default=None, help="results folder (default: runs/<sweep name>)")
-    s.add_argument("--scheduler", default=None,
+    s.add_argument("--scheduler", type=_scheduler, default=None,
                    help="address of a running 'dask scheduler' (tcp://HOST:8786); default: "
                         "an embedded LocalCluster")
-    s.add_argument("--workers", type=int, default=None,
+    s.add_argument("--workers", type=_workers, default=None,
                    help="LocalCluster worker processes (default: one per core)")
     s.add_argument("--chunk-size", type=_chunk_size, default=None, metavar="N|auto",
                    help="runs per Dask task; runs of one shape in a task are stepped as "
@@ -49,7 +94,7 @@ def add_parsers(sub: Any) -> None:
     s.add_argument("--dry-run", action="store_true", help="list the runs, run nothing")
     s.add_argument("--retry-errors", action="store_true",
                    help="run again the runs stored with an error")
-    s.add_argument("--connect-timeout", type=float, default=10.0,
+    s.add_argument("--connect-timeout", type=_timeout, default=10.0,
                    help="seconds to reach --scheduler (default 10)")
     s.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     r = sub.add_parser("sweep-report", help="figures and a markdown summary of a sweep")
