@@ -97,6 +97,10 @@ CATALOGUE = [
 
 
 EXTRA = [
+    ("huge plant time constant", VALID + '[dynamics]\nmodel = "first_order"\ntau = 1e300\n',
+     "dynamics.tau", "must be <= 100, got 1e+300"),
+    ("huge unit time constant", rep("max_speed = 1.0", "max_speed = 1.0\ntau = 1e3"),
+     "units[0].tau", "must be <= 100, got 1000"),
     ("zero unit radius", rep("max_speed = 1.0", "max_speed = 1.0\nradius = 0.0"),
      "units[0].radius", "> 0"),
     ("negative obstacle radius", rep("radius = 0.5", "radius = -0.5"), "obstacles[0].radius",

@@ -268,7 +268,9 @@ class DynamicsSettings(SettingsGroup):
                          choices=("single_integrator", "first_order", "double_integrator",
                                   "crazyflow"))
     tau: float = setting(0.2, "s", "velocity time constant of the first-order plant "
-                         "([[units]] may override)", low=0.0, low_open=True)
+                         "([[units]] may override; above 100 s the unit hardly responds "
+                         "and the controller's braking model loses its precision)",
+                         low=0.0, low_open=True, high=100.0)
 
 
 @dataclass(frozen=True)

@@ -92,7 +92,8 @@ def _num(x: float) -> str:
         return "pi/2"
     if x == -math.pi / 2:
         return "-pi/2"
-    return repr(int(x)) if float(x).is_integer() else repr(x)
+    # whole numbers without a decimal point, up to where repr switches to an exponent
+    return repr(int(x)) if float(x).is_integer() and abs(x) < 1e16 else repr(x)
 
 
 def kind_name(value: Any) -> str:
