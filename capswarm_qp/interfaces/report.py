@@ -141,7 +141,7 @@ def format_summary(s: Summary) -> str:
         f"min obstacle clearance     {clear}",
         f"line of sight at the end   {_sight(s)}",
         f"speed-correction iters     mean {s.iterations_mean:.2f}, max {s.iterations_max}, "
-        f"capped steps {s.unconverged_steps}",
+        f"unconverged steps {s.unconverged_steps}",
         f"steps with promoted avoid. {s.promoted_steps}",
     ]
     if s.outcome is not None:
