@@ -36,6 +36,8 @@ TASK_MET = 1e-3
 PROGRESS = 0.05
 #: A pair within this of d_safe counts as held at d_safe [m].
 PAIR_MARGIN = 0.05
+#: Samples per block of the displacement test.
+BLOCK = 512
 #: Evaluated samples per window for the pair test (a loop over time, never over pairs).
 PAIR_SAMPLES = 10
 
@@ -100,9 +102,12 @@ def deadlocks(result: Result, radius: NDArray[np.float64], d_safe: float,
     unmet = err > task_met
     # window ending at sample k + W: unmet at both ends, and no progress
     unmet_w = unmet[W:] & unmet[:-W] & (err[W:] >= (1.0 - PROGRESS) * err[:-W])
-    step = pos[W:] - pos[:-W]
-    still = np.sqrt(np.einsum("kna,kna->kn", step, step)) <= rest_speed * W * dt  # (K, n)
-    n = pos.shape[1]
+    K, n = t.size - W, pos.shape[1]
+    still = np.empty((K, n), dtype=bool)  # net displacement over the window, per unit
+    for a in range(0, K, BLOCK):  # blocks of samples: no (T, n, 3) temporary
+        b = min(K, a + BLOCK)
+        step = pos[a + W:b + W] - pos[a:b]
+        still[a:b] = np.einsum("kna,kna->kn", step, step) <= (rest_speed * W * dt) ** 2
     swarm = still.all(axis=1) & unmet_w
     found = [Deadlock("swarm", float(t[a]), float(t[b + W]), tuple(range(n)))
              for a, b in _runs(swarm, W)]
