@@ -23,3 +23,16 @@ def test_no_test_module_imports_another() -> None:
                     words[1].startswith("test_") or words[1] == "conftest"):
                 offenders.append(f"{f.name}: {line}")
     assert not offenders, offenders
+
+
+def test_the_version_is_written_once() -> None:
+    """pyproject.toml reads it from capswarm_qp.__version__; CITATION.cff repeats it."""
+    import tomllib
+
+    import capswarm_qp
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert "version" not in project and project["dynamic"] == ["version"]
+    cff = [line for line in (ROOT / "CITATION.cff").read_text().splitlines()
+           if line.startswith("version:")]
+    assert cff == [f'version: "{capswarm_qp.__version__}"']
