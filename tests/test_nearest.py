@@ -12,6 +12,7 @@ import warnings
 import cvxpy as cp
 import numpy as np
 import pytest
+from scipy.optimize import lsq_linear
 
 import capswarm_qp as cq
 from capswarm_qp.backends.nearest import NEAREST_WEIGHT
@@ -53,6 +54,42 @@ def reference(J: np.ndarray, x0: np.ndarray, r: np.ndarray, center: np.ndarray |
     return np.asarray(x.value)
 
 
+def kkt_distance(J: np.ndarray, x0: np.ndarray, r: np.ndarray, center: np.ndarray | None,
+                 rate: float | np.ndarray | None, weight: float | None,
+                 x: np.ndarray) -> float:
+    """An optimality certificate, independent of any solver's stopping rule: a bound on
+    |x - x*| for the problem of :func:`reference` at a feasible x.
+
+    f(x) = |x - x0|^2 (+ w |P (x - x0)|^2, P = J^+ J) is strongly convex with modulus 2;
+    with e = grad f(x) + sum_k l_k grad h_k(x) (+ J^T v for the task's equality), l >= 0 on
+    the balls active at x, every feasible y has f(y) - f(x) >= e.(y - x) + |y - x|^2, so
+    |x* - x| <= |e|. The multipliers are the bounded least squares that minimise |e|."""
+    n = r.size
+    X = x.reshape(n, 3)
+    g = 2.0 * (x - x0)
+    if weight is not None:
+        g = g + 2.0 * weight * (np.linalg.pinv(J) @ (J @ (x - x0)))
+    cols = []
+    balls = [(X, np.broadcast_to(r, (n,)))]
+    if center is not None and rate is not None:
+        balls.append((X - center, np.broadcast_to(rate, (n,))))
+    for Y, radius in balls:
+        norm = np.linalg.norm(Y, axis=1)
+        for i in np.flatnonzero(norm >= radius * (1.0 - 1e-9)):  # active: on the sphere
+            c = np.zeros(3 * n)
+            c[3 * i:3 * i + 3] = Y[i] / norm[i]
+            cols.append(c)
+    M = np.column_stack(cols) if cols else np.zeros((3 * n, 0))
+    lower = [0.0] * M.shape[1]
+    if weight is None:  # the task's equality: free multipliers
+        M = np.column_stack([M, J.T])
+        lower += [-np.inf] * J.shape[0]
+    if M.shape[1] == 0:
+        return float(np.linalg.norm(g))
+    fit = lsq_linear(M, -g, bounds=(lower, [np.inf] * M.shape[1]), method="bvls", tol=1e-15)
+    return float(np.linalg.norm(g + M @ fit.x))
+
+
 def test_binding_limits_give_the_exact_projection(binding_family: Family) -> None:
     worst, worst_task = 0.0, 0.0
     for sc, prob in binding_family[:60]:
@@ -72,9 +109,17 @@ def test_binding_limits_give_the_exact_projection(binding_family: Family) -> Non
     assert worst <= 1e-8 and worst_task <= 1e-10
 
 
-def test_rate_limits_against_clarabel(binding_family: Family) -> None:
+def test_rate_limits_meet_the_optimality_certificate(binding_family: Family) -> None:
+    """With rate balls too, the command is the optimum of the problem of
+    :func:`reference` (exact when the task is kept, penalised when it cannot be): the KKT
+    certificate bounds its distance to the optimum by 1e-12 when the task is kept (the
+    exact projection) and by 1e-7 m/s when it is penalised (the dual Newton method's
+    stopping rule; measured: 3.0e-8 at worst). Clarabel's answer, at its tightest
+    tolerances, moved by 1.7e-6 with the CPU's BLAS kernels (OpenBLAS on Nehalem kernels,
+    numpy without X86_V3): a reference that cannot be trusted to 1e-6 (issue 24, item 9)."""
     rng = np.random.default_rng(5)
-    worst, checked, penalised = 0.0, 0, 0
+    worst = {True: 0.0, False: 0.0}  # converged (task kept) or penalised
+    counts = {True: 0, False: 0}
     for sc, prob in binding_family[:30]:
         n = prob.n
         x0 = paper_command(prob)
@@ -88,12 +133,14 @@ def test_rate_limits_against_clarabel(binding_family: Family) -> None:
         q = sol.qdot
         assert np.all(np.linalg.norm(q, axis=1) <= prob.max_speed * (1 + 1e-12))
         assert np.all(np.linalg.norm(q - center, axis=1) <= rate * (1 + 1e-12))
-        ref = reference(prob.J, x0, prob.max_speed, center, rate,
-                        None if sol.converged else NEAREST_WEIGHT)
-        worst = max(worst, float(np.abs(q.reshape(-1) - ref).max()))
-        checked += int(sol.converged)
-        penalised += int(not sol.converged)
-    assert checked >= 6 and penalised >= 3 and worst <= 1e-6
+        if sol.converged:
+            assert np.linalg.norm(prob.J @ (q.reshape(-1) - x0)) <= 1e-10
+        bound = kkt_distance(prob.J, x0, prob.max_speed, center, rate,
+                             None if sol.converged else NEAREST_WEIGHT, q.reshape(-1))
+        worst[sol.converged] = max(worst[sol.converged], bound)
+        counts[sol.converged] += 1
+    assert counts[True] >= 6 and counts[False] >= 3, counts
+    assert worst[True] <= 1e-12 and worst[False] <= 1e-7, worst
 
 
 def test_unattainable_task_gives_the_penalised_command(infeasible_family: Family) -> None:
