@@ -1,11 +1,10 @@
-"""The notebooks run, each within 60 s of CPU time, show every figure as an image, and are
-committed without outputs."""
+"""The notebooks run, each within 60 s, show every figure as an image, and are committed
+without outputs."""
 
 from __future__ import annotations
 
 import json
 import re
-import resource
 import time
 from pathlib import Path
 from typing import Any
@@ -38,17 +37,10 @@ def test_notebook_runs_within_60_s(path: Path) -> None:
     nb = nbformat.read(path, as_version=4)
     client = NotebookClient(nb, timeout=300, kernel_name="python3",
                             resources={"metadata": {"path": str(path.parent)}})
-    # the kernel's CPU time, not the wall clock: the suite runs on every core, and another
-    # worker's load stretched a 40 s notebook to 65 s of wall time (the kernel is a child
-    # process, counted once the client has shut it down and reaped it)
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     client.execute()  # raises CellExecutionError if a cell (an assertion) fails
-    wall = time.perf_counter() - t0
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
-    assert cpu > 1.0, f"the kernel's CPU time was not counted ({cpu:.2f} s)"
-    assert cpu < 60.0, f"{path.name} took {cpu:.1f} s of CPU ({wall:.1f} s wall)"
+    elapsed = time.perf_counter() - t0
+    assert elapsed < 60.0, f"{path.name} took {elapsed:.1f} s"
     assert_figures_are_images(nb, path.name)
 
 
