@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from ..atomic import write_atomic
 from ..scenario.record import Scenario
 from ..sim.result import Result
-from .view import drawn_shadows, marker_size, unit_colour_bar, unit_colours, view_of
+from .view import draw_paths, drawn_shadows, marker_size, unit_colour_bar, view_of
 
 
 def shadow_lines(scenario: Scenario, length: float = 20.0) -> list[NDArray[np.float64]]:
@@ -78,10 +78,7 @@ def figure_3d(result: Result, scenario: Scenario, shadows: bool | None = None) -
     view = view_of(result, scenario)
     P = view.clipped(_decimate(result.positions))
     n = P.shape[1]
-    colours, named = unit_colours(n)
-    for i in range(n):  # one line per unit: plotting, not the control loop
-        ax.plot(P[:, i, 0], P[:, i, 1], P[:, i, 2], lw=1.2 if named else 0.8,
-                c=colours[i], label=f"unit {i + 1}" if named else None)
+    named = draw_paths(ax, P, three_d=True)
     ax.scatter(P[0, :, 0], P[0, :, 1], P[0, :, 2], marker="^", s=marker_size(n, 50), c="k",
                label="start")
     O = scenario.objective_positions
@@ -169,10 +166,7 @@ def figure_top(result: Result, scenario: Scenario, shadows: bool | None = None) 
     ax = fig.add_subplot()
     P = _decimate(result.positions)
     n = P.shape[1]
-    colours, named = unit_colours(n)
-    for i in range(n):
-        ax.plot(P[:, i, 0], P[:, i, 1], lw=1.2 if named else 0.8, c=colours[i],
-                label=f"unit {i + 1}" if named else None)
+    named = draw_paths(ax, P, three_d=False)
     ax.scatter(P[0, :, 0], P[0, :, 1], marker="^", c="k", s=marker_size(n, 40),
                label="start", zorder=3)
     ax.scatter(P[-1, :, 0], P[-1, :, 1], marker="o", c="k", s=marker_size(n, 15),

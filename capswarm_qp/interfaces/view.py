@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.cm import ScalarMappable
-from matplotlib.colors import Normalize
+from matplotlib.colors import Normalize, to_rgba_array
 from numpy.typing import NDArray
 
 from ..scenario.record import Scenario
@@ -92,12 +92,35 @@ def view_of(result: Result, scenario: Scenario) -> View:
                 float(dist.max(initial=0.0)))
 
 
-def unit_colours(n: int) -> tuple[list[Any], bool]:
-    """Colours of ``n`` units and whether each gets a legend entry (module docstring)."""
+def unit_colours(n: int) -> tuple[NDArray[np.float64], bool]:
+    """RGBA colours of ``n`` units ``(n, 4)`` and whether each gets a legend entry
+    (module docstring): the default cycle up to :data:`LEGEND_UNITS`, a colour map beyond."""
     if n <= LEGEND_UNITS:
-        return [f"C{i % 10}" for i in range(n)], True
-    cmap = colormaps["viridis"]
-    return [cmap(i / max(n - 1, 1)) for i in range(n)], False
+        return np.asarray(to_rgba_array([f"C{i}" for i in range(n)])), True
+    return np.asarray(colormaps["viridis"](np.linspace(0.0, 1.0, n))), False
+
+
+def draw_paths(ax: Any, P: NDArray[np.float64], three_d: bool) -> bool:
+    """Each unit's path ``P`` ``(T, n, 3)``: one line with a legend entry per unit up to
+    :data:`LEGEND_UNITS` units, beyond one collection of all paths (one draw call, not n).
+    Returns whether the units were named."""
+    n = P.shape[1]
+    colours, named = unit_colours(n)
+    if named:  # at most LEGEND_UNITS lines
+        for i in range(n):
+            xyz = (P[:, i, 0], P[:, i, 1]) + ((P[:, i, 2],) if three_d else ())
+            ax.plot(*xyz, lw=1.2, c=colours[i], label=f"unit {i + 1}")
+        return True
+    paths = np.swapaxes(P if three_d else P[..., :2], 0, 1)  # (n, T, d)
+    if three_d:
+        from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+        ax.add_collection3d(Line3DCollection(paths, colors=colours, linewidths=0.8))
+    else:
+        from matplotlib.collections import LineCollection
+
+        ax.add_collection(LineCollection(list(paths), colors=colours, linewidths=0.8))
+    return False
 
 
 def unit_colour_bar(fig: Any, ax: Any, n: int, pad: float = 0.02) -> None:
