@@ -165,8 +165,8 @@ def test_a_law_without_rate_limit_is_refused_on_the_vehicle(
         cq.simulate(paper, "qp", plant="crazyflow", duration=0.1)
     assert len(_workers()) == before  # refused before any simulator started
     from capswarm_qp.sim.simulate import _check_flyable
-    _check_flyable("crazyflow", paper, {"rate_limit": True})  # allowed
-    _check_flyable("first_order", paper, {})  # a model, not a vehicle
+    _check_flyable("crazyflow", paper, "pinv", {"rate_limit": True})  # allowed
+    _check_flyable("first_order", paper, "pinv", {})  # a model, not a vehicle
 
 
 def test_scenario_file_selects_the_quadrotors(tmp_path: Path) -> None:

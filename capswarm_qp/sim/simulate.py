@@ -22,7 +22,7 @@ from ..scenario.record import Scenario
 from ..settings import SettingError
 from ..timegrid import step_count
 from ..values import real_number
-from .controller import Controller, check_scenario
+from .controller import Controller, check_scenario, split_options
 from .plants import Plant, make_plant, plant_class
 from .result import Result
 
@@ -94,7 +94,7 @@ def simulate(
             a run too large to allocate.
     """
     dt, duration, steps = run_length(scenario, duration, dt)
-    _check_flyable(plant, scenario, options)
+    _check_flyable(plant, scenario, backend, options)
     units = make_plant(plant, scenario, dt)
     try:  # a plant built here may hold a child process (crazyflow): always released
         ctrl = Controller(scenario, backend, dt=dt, plant=units.model(), **options)
@@ -104,7 +104,7 @@ def simulate(
             units.close()
 
 
-def _check_flyable(plant: str | Plant | None, scenario: Scenario,
+def _check_flyable(plant: str | Plant | None, scenario: Scenario, backend: str,
                    options: dict[str, Any]) -> None:
     """Refuse, before a simulator starts, commands that a vehicle plant cannot fly: a law
     without a rate limit jumps to the speed limit in one step (~200 m/s^2), and the
@@ -113,12 +113,7 @@ def _check_flyable(plant: str | Plant | None, scenario: Scenario,
     cls = type(plant) if isinstance(plant, Plant) else plant_class(plant, scenario)
     if not cls.vehicle:
         return
-    names = set(scenario.controller.as_dict())
-    try:
-        settings = scenario.controller.updated(
-            **{k: v for k, v in options.items() if k in names})
-    except SettingError:
-        return  # the controller names the bad option
+    settings, _ = split_options(backend, options, scenario.controller)  # checks them too
     if not settings.rate_limited:
         raise OptionError(
             f"plant {cls.name!r} flies only rate-limited commands: law {settings.law!r} "
