@@ -274,3 +274,58 @@ def test_retry_errors_reruns_only_the_failed_runs(
     failed = {r["run_key"] for r in before if r["status"] == "error"}
     assert comparable([r for r in after if r["run_key"] not in failed]) == comparable(
         [r for r in before if r["run_key"] not in failed])
+
+
+def test_sigterm_stops_the_sweep_with_143_and_keeps_completed_rows(tmp_path: Path) -> None:
+    """``kill PID`` (SIGTERM, as batch schedulers and ``timeout`` send it) to the client
+    alone: 128 + 15, the rows so far stored, the workers closed with the client."""
+    path = tmp_path / "slow.toml"
+    path.write_text(SWEEP.replace("duration = 0.2", "duration = 4.0"))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "capswarm_qp", "sweep", str(path), "--out",
+                             str(out), "--workers", "2", "--no-progress"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=interruptible_group)
+    deadline = time.monotonic() + 120
+    while not list((out / "rows").glob("part-*.parquet")):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, (proc.returncode, err)
+    assert "interrupted by SIGTERM: " in err and "rerun the same command to resume" in err
+    assert "Traceback" not in err, err
+    stored = read_rows(out).to_pylist()
+    assert 1 <= len(stored) < 24 and all(r["status"] == "ok" for r in stored)
+    deadline = time.monotonic() + 30
+    while True:  # the LocalCluster's processes end with the client
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        assert time.monotonic() < deadline, "worker processes outlived the client"
+        time.sleep(0.1)
+
+
+def test_workers_drop_the_traceback_of_a_heartbeat_at_shutdown(
+        caplog: pytest.LogCaptureFixture) -> None:
+    """The traceback distributed logs when a worker's heartbeat meets the closing
+    scheduler (seen beside the one-line message after SIGTERM) is dropped; other errors
+    of the worker are kept."""
+    import logging
+
+    from capswarm_qp.study import engine
+
+    log = logging.getLogger("distributed.worker")
+    engine.QuietShutdown().setup(None)
+    try:
+        with caplog.at_level(logging.ERROR, logger="distributed.worker"):
+            try:
+                raise OSError("Stream is closed")
+            except OSError:
+                log.exception(engine.HEARTBEAT_FAILURE)
+                log.exception("Unexpected exception during heartbeat. Closing worker.")
+    finally:
+        log.removeFilter(engine._not_a_heartbeat_failure)
+    assert [r.getMessage() for r in caplog.records] == [
+        "Unexpected exception during heartbeat. Closing worker."]

@@ -25,6 +25,10 @@ BACKEND_OPTIONS: dict[str, frozenset[str]] = {
     name: frozenset(n for n, *_ in kind.options.declarations()) if kind.options
     else frozenset() for name, kind in BACKENDS.items()}
 RUN_OPTIONS = frozenset(SIM_OPTIONS).union(*BACKEND_OPTIONS.values())
+#: Most runs one sweep may expand to (value combinations x replicates, counted before any
+#: run is built: validating a run takes about 1.7 ms, so 10,000 runs list in 17 s on 2
+#: cores). An axis may have at most as many values.
+MAX_RUNS = 10_000
 
 _GRID = ("values", "linspace", "logspace", "range")
 _RANDOM = {"uniform": ("low", "high"), "loguniform": ("low", "high"),
@@ -91,6 +95,10 @@ def parse_axis(source: str, index: int, tbl: Any) -> Axis:
         raise SweepError(source, f"{where}.key", "missing: the key path or run option the "
                                                  "axis varies (e.g. controller.K)")
     label = f"{where} ({key})"
+    if not key.isprintable() or key != key.strip():
+        raise SweepError(source, f"{where}.key", "expected a key path or run option without "
+                                                 "control characters (newline, tab, ...) or "
+                                                 "white space around it, got " + repr(key))
     if key not in RUN_OPTIONS:
         try:
             keypath.parse(key)
@@ -107,6 +115,9 @@ def parse_axis(source: str, index: int, tbl: Any) -> Axis:
         raise SweepError(source, f"{label}.{how}", str(exc)) from None
     if not values:
         raise SweepError(source, f"{label}.{how}", "the axis has no values")
+    if len(values) > MAX_RUNS:
+        raise SweepError(source, f"{label}.{how}", f"{len(values):,} values; an axis may "
+                                                   f"have at most {MAX_RUNS:,} (MAX_RUNS)")
     kinds = {_kind(v) for v in values}
     if len(kinds) != 1 or None in kinds:
         raise SweepError(source, f"{label}.{how}", "values must be all numbers, all "
@@ -144,6 +155,18 @@ def _count(value: Any) -> int:
     return int(value)
 
 
+def _bounded(values: range) -> list[int]:
+    """``values`` as a list, refused before it is built when it is longer than an axis
+    may be (:data:`MAX_RUNS`)."""
+    try:
+        values[MAX_RUNS]  # len() overflows for ranges beyond 2**63 entries
+    except IndexError:
+        return list(values)
+    size = (values.stop - values.start + values.step - (1 if values.step > 0 else -1)
+            ) // values.step
+    raise ValueError(f"{size:,} values; an axis may have at most {MAX_RUNS:,} (MAX_RUNS)")
+
+
 def _grid(how: str, value: Any) -> tuple[list[Any], bool]:
     if how == "values":
         if not isinstance(value, list):
@@ -153,9 +176,10 @@ def _grid(how: str, value: Any) -> tuple[list[Any], bool]:
         nums = _numbers(value, "[start, stop] or [start, stop, step] integers", (2, 3))
         if not all(v.is_integer() for v in nums) or (len(nums) == 3 and nums[2] == 0):
             raise ValueError(f"expected integers and a step other than 0, got {value!r}")
-        return list(range(*(int(v) for v in nums))), False
+        return _bounded(range(*(int(v) for v in nums))), False
     start, stop, num = _numbers(value, "[start, stop, num]", (3,))
     n = _count(num)
+    _bounded(range(n))
     if how == "logspace":
         if start <= 0 or stop <= 0:
             raise ValueError(f"logspace needs start and stop > 0, got {value!r}")
@@ -176,6 +200,7 @@ def _random(tbl: dict[str, Any]) -> tuple[list[Any], bool]:
     seed = _count(tbl.get("seed", 0))
     if count < 1 or seed < 0:
         raise ValueError(f"needs count >= 1 and seed >= 0, got count {count}, seed {seed}")
+    _bounded(range(count))
     rng = np.random.default_rng(seed)
     if dist == "normal":
         if b <= 0:

@@ -2,7 +2,8 @@
 
 :func:`add_parsers` adds the two subcommands to the main parser; :func:`main` runs one.
 Bad input raises a :class:`~capswarm_qp.errors.CapswarmError`, which the main command
-line prints as one line and exits 2 with; Ctrl-C exits 130 with every completed row stored.
+line prints as one line and exits 2 with; a stop signal exits 128 + its number (Ctrl-C
+130, SIGTERM 143, SIGHUP 129) with every completed row stored.
 """
 
 from __future__ import annotations
@@ -15,7 +16,9 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
-EXIT_INTERRUPTED = 130
+from ..interrupts import exit_code
+from ..scenario.names import default_folder
+
 #: Schemes of Dask's communication layers that --scheduler may name.
 SCHEMES = ("tcp", "tls", "ws", "wss", "inproc", "ucx")
 #: LocalCluster workers per core, at most (more processes only compete for the cores).
@@ -131,7 +134,7 @@ def main(args: argparse.Namespace) -> int:
         return 0
     from .engine import SweepInterrupted, run_sweep
 
-    out = Path(args.out) if args.out else Path("runs") / plan.sweep.name
+    out = Path(args.out) if args.out else default_folder(plan.sweep.name)  # in runs/
     try:
         s = run_sweep(plan, out, scheduler=args.scheduler, workers=args.workers,
                       chunk_size=args.chunk_size, retry_errors=args.retry_errors,
@@ -139,7 +142,7 @@ def main(args: argparse.Namespace) -> int:
                       connect_timeout=args.connect_timeout, progress=not args.no_progress)
     except SweepInterrupted as exc:
         print(f"capswarm: {exc}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return exit_code(exc.signum)
     print(f"{s.name}: {s.total} runs: {s.skipped} already stored, {s.ran} run now "
           f"({s.errors} failed) in {s.wall_time:.1f} s; rows in {s.out}/rows"
           + (f"; report: capswarm sweep-report {s.out}" if s.ran or s.skipped else ""))

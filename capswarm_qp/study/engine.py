@@ -33,6 +33,7 @@ from distributed import Client, LocalCluster, as_completed
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from ..errors import CapswarmError, OptionError
+from ..interrupts import signal_name
 from .chunks import plan_chunks
 from .runner import RunOutput, RunSpec, SimulateFn, run_chunk, warm_up
 from .store import SweepStore, row_schema
@@ -47,7 +48,8 @@ class SweepSummary:
         name / out: The sweep and its results folder.
         total: Runs of the sweep; skipped: already stored; ran: run now (errors
             included); errors: runs of this call that failed.
-        interrupted: Ctrl-C stopped the sweep (every completed row is stored).
+        interrupted: A stop signal (Ctrl-C, SIGTERM, SIGHUP) stopped the sweep (every
+            completed row is stored); signum: which one (None: none).
         dashboard: The Dask dashboard address, or why there is none.
         wall_time: Seconds from the first submission to the last row [s].
         startup_time: Seconds to start or reach the cluster [s].
@@ -60,6 +62,7 @@ class SweepSummary:
     ran: int = 0
     errors: int = 0
     interrupted: bool = False
+    signum: int | None = None
     dashboard: str = ""
     wall_time: float = 0.0
     startup_time: float = 0.0
@@ -67,12 +70,15 @@ class SweepSummary:
 
 
 class SweepInterrupted(CapswarmError):
-    """Ctrl-C during a sweep; ``.summary`` says how far it got (rows so far are stored)."""
+    """A stop signal during a sweep (Ctrl-C, SIGTERM, SIGHUP: ``.signum``); ``.summary``
+    says how far it got (rows so far are stored)."""
 
     def __init__(self, summary: SweepSummary) -> None:
         self.summary = summary
-        super().__init__(f"interrupted: {summary.skipped + summary.ran} of {summary.total} "
-                         f"runs stored in {summary.out}; rerun the same command to resume")
+        self.signum = int(summary.signum if summary.signum is not None else signal.SIGINT)
+        super().__init__(f"interrupted by {signal_name(self.signum)}: "
+                         f"{summary.skipped + summary.ran} of {summary.total} runs stored "
+                         f"in {summary.out}; rerun the same command to resume")
 
 
 def _say(verbose: bool, text: str) -> None:
@@ -89,6 +95,26 @@ class LeaveCtrlCToTheClient(WorkerPlugin):
     def setup(self, worker: Any) -> None:
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+#: What a worker logs, with a traceback, when its heartbeat meets the scheduler closing.
+HEARTBEAT_FAILURE = "Failed to communicate with scheduler during heartbeat."
+
+
+def _not_a_heartbeat_failure(record: logging.LogRecord) -> bool:
+    return record.getMessage() != HEARTBEAT_FAILURE
+
+
+class QuietShutdown(WorkerPlugin):
+    """Workers of the embedded LocalCluster drop the log of a heartbeat that fails
+    (:data:`HEARTBEAT_FAILURE`): the scheduler runs in the client's process, so the
+    heartbeat fails only while the client closes the cluster (at the end, after Ctrl-C or
+    SIGTERM), and distributed would print its traceback beside the one-line message."""
+
+    name = "capswarm-quiet-shutdown"
+
+    def setup(self, worker: Any) -> None:
+        logging.getLogger("distributed.worker").addFilter(_not_a_heartbeat_failure)
 
 
 #: Dask settings of the embedded LocalCluster. Measured on 2 cores (40 runs of 0.14 s,
@@ -145,6 +171,7 @@ def connect(scheduler: str | None, workers: int | None, timeout: float,
                                silence_logs=logging.ERROR)
     client = Client(cluster, set_as_default=False)
     client.register_plugin(LeaveCtrlCToTheClient())
+    client.register_plugin(QuietShutdown())
     if not dashboard:
         link = "off (--dashboard starts it)"
     else:
@@ -200,6 +227,7 @@ def run_sweep(
         raise OptionError(f"--chunk-size must be an integer >= 1 or auto, got "
                           f"{chunk_size!r}")
     store = SweepStore(out)
+    store.check_folder()  # a file in the way: one line, before any cluster starts
     old = store.manifest() if store.out.exists() else None
     if old is not None and old.get("name") != plan.sweep.name:
         store.prepare(plan)  # raises: another sweep's folder
@@ -262,8 +290,9 @@ def run_sweep(
                     on_row(o.row)
         summary.wall_time = time.perf_counter() - t_start
         _store(store, schema, [], compact=True)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # Interrupted (signals_as_interrupts) names its signal
         summary.interrupted = True
+        summary.signum = int(getattr(exc, "signum", signal.SIGINT))
         raise SweepInterrupted(summary) from None
     finally:
         if bar is not None:

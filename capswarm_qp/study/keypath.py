@@ -54,15 +54,17 @@ def parse(path: str) -> tuple[Segment, ...]:
     """Split a key path into segments.
 
     Raises:
-        KeyPathError: an empty or malformed path.
+        KeyPathError: an empty or malformed path (white space or a newline around a
+            segment included).
     """
     if not isinstance(path, str) or not path.strip():
         raise KeyPathError(f"expected a key path like controller.K, got {path!r}")
     out = []
     for part in path.split("."):
-        m = _SEGMENT.match(part.strip())
+        m = _SEGMENT.fullmatch(part)  # no white space or newline around a segment
         if m is None:
-            raise KeyPathError(f"{path}: malformed key path at {part!r}")
+            raise KeyPathError(f"{path}: malformed key path at {part!r} (expected name or "
+                               f"name[selector], without spaces)")
         out.append(Segment(m.group(1), m.group(2)))
     return tuple(out)
 

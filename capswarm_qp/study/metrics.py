@@ -53,6 +53,9 @@ TIMING: frozenset[str] = frozenset({
     "build_time_mean", "solve_time_mean", "solve_time_p90", "solve_time_max", "wall_time",
     "cpu_time",
     "host", "worker", "pid", "started_at", "finished_at"})
+#: Columns ``capswarm sweep-report`` can draw (``--metric``, ``[report] metric``): every
+#: metric and the run's wall time [s].
+REPORT_METRICS: frozenset[str] = frozenset(METRICS) | {"wall_time"}
 
 
 def unit_gaps(positions: NDArray[np.float64], radius: NDArray[np.float64], reach: float

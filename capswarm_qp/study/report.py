@@ -19,10 +19,10 @@ from typing import IO, Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..atomic import write_atomic
+from ..atomic import probe_folder, write_atomic
 from ..errors import OptionError, ResultError
-from .metrics import METRICS
-from .store import SweepStore
+from .metrics import REPORT_METRICS
+from .store import MANIFEST, SweepStore
 
 _SUMMARY_METRICS = ("final_error_max", "settling_time_max", "min_unit_gap",
                     "min_obstacle_gap", "max_speed_ratio", "distance_violations",
@@ -168,7 +168,11 @@ def write_report(results: str | Path, out: str | Path | None = None, *,
     """Write the figures and ``summary.md`` of the sweep stored in ``results``.
 
     Raises:
-        ResultError: no sweep there, or no rows yet. OptionError: unknown metric or axis.
+        ResultError: no sweep there, no rows yet, or a ``report`` table in the manifest
+            that the sweep file could not have held.
+        OptionError: unknown metric or axis (naming the option or ``[report]`` key it
+            came from); a report folder that cannot be created or written (a file in the
+            way).
     """
     store = SweepStore(results)
     manifest = store.manifest()
@@ -179,23 +183,40 @@ def write_report(results: str | Path, out: str | Path | None = None, *,
     rows = [r for r in store.read().to_pylist() if r["run_key"] in wanted]
     if not rows:
         raise ResultError(f"{results}: no rows stored yet")
-    cfg = manifest.get("report", {})
+    cfg = _config(store.out / MANIFEST, manifest.get("report", {}))
+    given = {"metric": metric is not None, "x": x is not None, "heatmap": heatmap is not None}
     metric = metric or cfg.get("metric", "settling_time_max")
-    if metric not in METRICS and metric != "wall_time":
-        raise OptionError(f"--metric {metric}: unknown metric (expected one of: "
-                          f"{', '.join(sorted(METRICS))}, wall_time)")
+    if metric not in REPORT_METRICS:
+        raise OptionError(f"{_origin(given, 'metric', '--metric')} {metric}: unknown metric "
+                          f"(expected one of: {', '.join(sorted(REPORT_METRICS))})")
     group = cfg.get("group", "backend")
+    if not all(group in r for r in rows):
+        raise ResultError(f"{store.out / MANIFEST}: report.group {group!r}: not a column of "
+                          f"the rows")
     axes = {a["key"]: a for a in manifest["axes"] if a["key"] != group}
     varied = [k for k, a in axes.items() if len(a["values"]) > 1]
     numeric = [k for k in varied if all(isinstance(v, (int, float)) for v in axes[k]["values"])]
     x = x or cfg.get("x") or (numeric or varied or [None])[0]
     heat = tuple(heatmap or cfg.get("heatmap") or numeric[:2])
-    for k in ((x,) if x else ()) + heat:
-        if k not in axes:
-            raise OptionError(f"{k}: not an axis of sweep {manifest['name']!r} (axes: "
-                              f"{', '.join(axes) or 'none'})")
+    if given["heatmap"] and len(heat) != 2:
+        raise OptionError(f"--heatmap {','.join(heat)}: expected two axes, comma-separated "
+                          f"(A,B)")
+    for flag, keys in (("x", (x,) if x else ()), ("heatmap", heat)):
+        for k in keys:
+            if k not in axes:
+                raise OptionError(f"{_origin(given, flag, '--' + flag)} {k}: not an axis of "
+                                  f"sweep {manifest['name']!r} other than the group "
+                                  f"{group!r} (axes: {', '.join(axes) or 'none'})")
     folder = Path(out) if out is not None else store.out / "report"
-    folder.mkdir(parents=True, exist_ok=True)
+    flag = "--out" if out is not None else "report folder"
+    if (folder.exists() or folder.is_symlink()) and not folder.is_dir():
+        raise OptionError(f"{flag} {folder}: exists and is not a folder (the report writes "
+                          f"its figures and summary.md into a folder)")
+    try:
+        probe_folder(folder)
+    except OSError as exc:
+        raise OptionError(f"{flag} {folder}: cannot write there ({exc.strerror or exc})"
+                          ) from None
     ok = [r for r in rows if r["status"] == "ok"]
     title = manifest["name"]
     written: list[Path] = []
@@ -206,14 +227,48 @@ def write_report(results: str | Path, out: str | Path | None = None, *,
     if len(heat) == 2 and ok:
         figs.append((f"{_safe(metric)}_heatmap_{_safe(heat[0])}_{_safe(heat[1])}.png",
                      _heatmap(ok, metric, heat[0], heat[1], group, title)))
-    for name, fig in figs:
-        path = folder / name
-        write_atomic(path, functools.partial(_save_png, fig))
-        written.append(path)
-    text = _summary(manifest, rows, expected, metric, x, group, [p.name for p in written])
-    md = folder / "summary.md"
-    write_atomic(md, lambda fh: fh.write(text), binary=False)
+    try:
+        for name, fig in figs:
+            path = folder / name
+            write_atomic(path, functools.partial(_save_png, fig))
+            written.append(path)
+        text = _summary(manifest, rows, expected, metric, x, group,
+                        [p.name for p in written])
+        md = folder / "summary.md"
+        write_atomic(md, lambda fh: fh.write(text), binary=False)
+    except OSError as exc:  # e.g. a folder in the way of a figure's name
+        what = exc.filename2 or exc.filename or folder
+        raise OptionError(f"report folder {folder}: cannot write {what} "
+                          f"({exc.strerror or exc})") from None
     return [*written, md]
+
+
+def _origin(given: dict[str, bool], key: str, flag: str) -> str:
+    """Where a report option came from: the command line's ``flag`` or the sweep file's
+    ``[report]`` table."""
+    return flag if given[key] else f"[report] {key}"
+
+
+def _config(path: Path, cfg: Any) -> dict[str, Any]:
+    """The manifest's ``report`` table, its values of the types the sweep file allows
+    (``sweepfile`` checked them when the sweep was stored; an edited manifest may not).
+
+    Raises:
+        ResultError: naming the manifest and the key.
+    """
+    if not isinstance(cfg, dict):
+        raise ResultError(f"{path}: report: expected a table")
+    for key, value in cfg.items():
+        if key == "heatmap":
+            good = (isinstance(value, list) and len(value) == 2
+                    and all(isinstance(v, str) for v in value))
+        else:
+            good = key in ("metric", "x", "group") and isinstance(value, str)
+        if not good:
+            raise ResultError(f"{path}: report.{key}: unknown key or a value of the wrong "
+                              f"type ({value!r}); expected metric, x, group (strings) and "
+                              f"heatmap (two axis keys)")
+    return cfg
 
 
 def _summary(manifest: dict[str, Any], rows: list[dict[str, Any]], expected: list[str],

@@ -11,6 +11,11 @@ Every file is written to a temporary name and renamed, so an interrupted or kill
 leaves only complete files. A row can be stored twice (a crash between a merge and the
 removal of its parts, or an error retried): :meth:`SweepStore.read` keeps one row per run
 key, a successful one before an error, the latest first.
+
+``rows/`` belongs to the store: a ``*.parquet`` file there that the store did not write
+(another name, or a table without the row columns) is refused with its path, as a
+foreign manifest is, before anything is read, merged or removed; other files (not
+``*.parquet``) are left alone.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -47,6 +53,18 @@ _FIXED: dict[str, pa.DataType] = {
     "finished_at": pa.float64()}
 _TYPES = {"double": pa.float64(), "int64": pa.int64(), "bool": pa.bool_(),
           "list<double>": pa.list_(pa.float64())}
+#: Names of the row files the store writes: parts (time_ns, pid, sequence), merged files.
+ROW_FILE = re.compile(r"(?:part-[0-9]+-[0-9]+-[0-9]+|all-[0-9]+)\.parquet")
+#: Temporary names of row files being written (:func:`~capswarm_qp.atomic.write_atomic`).
+_TEMPORARY = re.compile(r"\.(?:part-[0-9]+-[0-9]+-[0-9]+|all-[0-9]+)\.parquet"
+                        r"\.[0-9a-f]{12}\.tmp")
+#: Columns every row file the store writes holds, with the kind of their type.
+_ROW_COLUMNS: dict[str, tuple[str, Any]] = {
+    "run_key": ("a string", lambda t: pa.types.is_string(t) or pa.types.is_large_string(t)),
+    "index": ("an integer", pa.types.is_integer),
+    "status": ("a string", lambda t: pa.types.is_string(t) or pa.types.is_large_string(t)),
+    "error": ("a string", lambda t: pa.types.is_string(t) or pa.types.is_large_string(t)),
+    "finished_at": ("a number", pa.types.is_floating)}
 
 
 def _value_type(values: list[Any]) -> pa.DataType:
@@ -100,6 +118,28 @@ class SweepStore:
         self.traj_dir = self.out / TRAJECTORIES
         self._seq = 0
 
+    # ------------------------------------------------------------------ folder
+    def check_folder(self, flag: str = "--out") -> None:
+        """Refuse, before anything runs or is written, a results folder that cannot be
+        one: ``out`` (or the nearest of its parents that exists) is a file or anything
+        else but a folder, or ``rows/`` or ``trajectories/`` in it is not a folder.
+
+        Raises:
+            OptionError: naming ``flag``, ``out`` and the path in the way.
+        """
+        for path in (self.out, *self.out.parents):
+            if path.exists() or path.is_symlink():
+                break
+        if not path.is_dir():
+            where = "" if path == self.out else f" {path}"
+            raise OptionError(f"{flag} {self.out}:{where} exists and is not a folder "
+                              f"(expected a results folder, or a path where one can be "
+                              f"created)")
+        for sub in (self.rows_dir, self.traj_dir):
+            if (sub.exists() or sub.is_symlink()) and not sub.is_dir():
+                raise OptionError(f"{flag} {self.out}: {sub} exists and is not a folder "
+                                  f"(the store writes its files there)")
+
     # ------------------------------------------------------------------ manifest
     def manifest(self) -> dict[str, Any] | None:
         """The stored manifest, or None for a new folder.
@@ -146,7 +186,8 @@ class SweepStore:
         text = json.dumps(manifest, indent=1, default=str)
         write_atomic(self.out / MANIFEST, lambda fh: fh.write(text), binary=False)
         for stale in self.rows_dir.glob(".*.tmp"):  # left by a killed client
-            stale.unlink(missing_ok=True)
+            if _TEMPORARY.fullmatch(stale.name):  # only the store's own
+                stale.unlink(missing_ok=True)
 
     # ------------------------------------------------------------------ rows
     def write_rows(self, rows: list[dict[str, Any]], schema: pa.Schema) -> Path:
@@ -158,18 +199,38 @@ class SweepStore:
         return path
 
     def parts(self) -> list[Path]:
-        if not self.rows_dir.exists():
+        """The row files in ``rows/`` (``part-*.parquet``, ``all-*.parquet``), sorted.
+
+        Raises:
+            ResultError: a ``*.parquet`` entry the store did not write (not a regular
+                file, or another name); nothing is read or removed.
+        """
+        if not self.rows_dir.is_dir():
             return []
-        return sorted(p for p in self.rows_dir.glob("*.parquet") if not p.name.startswith("."))
+        found = sorted(p for p in self.rows_dir.glob("*.parquet") if not p.name.startswith("."))
+        for p in found:
+            if not p.is_file():
+                raise ResultError(_foreign(p, "not a regular file"))
+            if not ROW_FILE.fullmatch(p.name):
+                raise ResultError(_foreign(p, "its name is not one the store writes: "
+                                              "part-*.parquet or all-*.parquet"))
+        return found
 
     def read(self, files: list[Path] | None = None) -> pa.Table:
-        """Every stored row, one per run key (ok before error, latest first)."""
+        """Every stored row, one per run key (ok before error, latest first).
+
+        Raises:
+            ResultError: an unreadable row file, or one that is not the store's (a name
+                or a table the store does not write: :meth:`parts`, :func:`check_rows`).
+        """
         tables = []
         for p in files if files is not None else self.parts():
             try:
-                tables.append(pq.read_table(p))
+                table = pq.read_table(p)
             except (OSError, pa.ArrowException) as exc:
                 raise ResultError(f"{p}: unreadable row file ({exc})") from None
+            check_rows(p, table)
+            tables.append(table)
         if not tables:
             return pa.table({"run_key": pa.array([], pa.string())})
         table = pa.concat_tables(tables, promote_options="permissive")
@@ -208,6 +269,29 @@ class SweepStore:
         path = self.traj_dir / f"{key}.npz"
         write_atomic(path, lambda fh: fh.write(buf.getvalue()))
         return path
+
+
+def _foreign(path: Path, why: str) -> str:
+    return (f"{path}: not a row file of this sweep ({why}); the store reads and merges "
+            f"every *.parquet file in {path.parent}: move it elsewhere")
+
+
+def check_rows(path: Path, table: pa.Table) -> None:
+    """Refuse a table that the store did not write: one without the row columns
+    ``run_key``, ``index``, ``status``, ``error``, ``finished_at`` (of the store's
+    types), or with a row without a run key.
+
+    Raises:
+        ResultError: naming ``path`` and the column at fault.
+    """
+    for name, (kind, test) in _ROW_COLUMNS.items():
+        if name not in table.column_names:
+            raise ResultError(_foreign(path, f"no {name} column"))
+        typ = table.schema.field(name).type
+        if not test(typ):
+            raise ResultError(_foreign(path, f"column {name} is {typ}, expected {kind}"))
+    if table.column("run_key").null_count:
+        raise ResultError(_foreign(path, "rows without a run_key"))
 
 
 def dedupe(table: pa.Table) -> pa.Table:

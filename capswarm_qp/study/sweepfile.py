@@ -4,8 +4,9 @@ A sweep is a base scenario (a scenario file relative to the sweep file, or an in
 ``[scenario]`` document, e.g. with ``[scenario.generate]``), axes over key paths of the
 scenario document or run options, fixed run options (``[run]``) and replicates.
 :func:`expand` turns it into :class:`~capswarm_qp.study.runner.RunSpec` objects, each
-validated by the scenario loader and the controller before any run starts; an error names
-the sweep file and the axis.
+validated by the scenario loader and the controller before any run starts, once the run
+count (:func:`run_count`, at most :data:`~capswarm_qp.study.axes.MAX_RUNS`) is known to
+fit; an error names the sweep file and the axis.
 """
 
 from __future__ import annotations
@@ -22,15 +23,28 @@ from typing import Any
 
 from ..errors import CapswarmError, OptionError, ScenarioError
 from ..scenario.loader import load_scenario, scenario_from_dict
+from ..scenario.names import name_problem, safe_name
 from ..settings import QPOptions
 from ..sim.controller import Controller
 from . import keypath
-from .axes import BACKEND_OPTIONS, RUN_OPTIONS, SIM_OPTIONS, Axis, SweepError, parse_axis
+from .axes import (
+    BACKEND_OPTIONS,
+    MAX_RUNS,
+    RUN_OPTIONS,
+    SIM_OPTIONS,
+    Axis,
+    SweepError,
+    parse_axis,
+)
+from .metrics import REPORT_METRICS
 from .runner import RunSpec
 
 _TOP_KEYS = {"name", "description", "scenario", "axes", "run", "replicates",
              "replicate_key", "trajectories", "report"}
 _REPORT_KEYS = {"metric", "x", "heatmap", "group"}
+#: Parameter columns every row holds besides the axis keys and the ``[run]`` options.
+_ROW_PARAMETERS = ("backend", "duration", "dt", "solver", "formulation",
+                   "distance_constraints", "replicate")
 
 
 @dataclass(frozen=True)
@@ -39,7 +53,9 @@ class Sweep:
 
     Attributes:
         source: The sweep file (for messages).
-        name / description: From the file (name defaults to the file's stem).
+        name / description: From the file. The name is a plain folder name (results go
+            to ``runs/<name>``; the rule of scenario names,
+            :func:`~capswarm_qp.scenario.names.name_problem`); default: the file's stem.
         base: The base scenario document (loader schema; may hold ``[generate]``).
         base_dir: Folder that relative paths of an inline document resolve against.
         axes: The axes, in file order (the first varies slowest).
@@ -77,8 +93,8 @@ class Plan:
 
 
 def load_sweep(path: str | Path) -> Sweep:
-    """Read and check a sweep file (its axes and options; runs are checked by
-    :func:`expand`).
+    """Read and check a sweep file (its name, axes, run count, options and ``[report]``
+    table; runs are checked by :func:`expand`).
 
     Raises:
         SweepError / ScenarioError: naming the file and the key.
@@ -138,16 +154,126 @@ def sweep_from_dict(doc: dict[str, Any], source: str = "<memory>",
     rkey = doc.get("replicate_key", "generate.seed" if generated else None)
     if rkey is not None and not isinstance(rkey, str):
         raise SweepError(source, "replicate_key", "expected a key path")
-    report = doc.get("report", {})
-    if not isinstance(report, dict) or set(report) - _REPORT_KEYS:
-        raise SweepError(source, "report", f"expected a table with keys among "
-                                           f"{', '.join(sorted(_REPORT_KEYS))}")
-    name = doc.get("name", Path(source).stem)
+    _check_count(source, axes, reps)
+    report = _report(source, doc.get("report", {}), axes, run)
+    name = doc.get("name", safe_name(Path(source).stem))
+    if not isinstance(name, str):
+        raise SweepError(source, "name", f"expected a string, a plain folder name (results "
+                                         f"go to runs/<name>), got {name!r}")
+    why = name_problem(name)  # the rule of scenario names: no path, no control character
+    if why is not None:
+        raise SweepError(source, "name", f"{why}, got {name!r}")
     description = doc.get("description", "")
-    if not isinstance(name, str) or not name or not isinstance(description, str):
-        raise SweepError(source, "name", "expected a non-empty string")
+    if not isinstance(description, str):
+        raise SweepError(source, "description", f"expected a string, got {description!r}")
     return Sweep(source, name, description, base, base_dir, axes, dict(run), reps, rkey,
-                 traj, dict(report), text)
+                 traj, report, text)
+
+
+def _report(source: str, report: Any, axes: tuple[Axis, ...], run: dict[str, Any]
+            ) -> dict[str, Any]:
+    """Check the ``[report]`` table: known keys, a metric, axes and a parameter column.
+
+    Raises:
+        SweepError: naming ``report.KEY`` and what it expects.
+    """
+    if not isinstance(report, dict):
+        raise SweepError(source, "report", f"expected a table ([report]) with keys among: "
+                                           f"{', '.join(sorted(_REPORT_KEYS))}")
+    for k in report:
+        if k not in _REPORT_KEYS:
+            raise SweepError(source, f"report.{k}", f"unknown key (expected one of: "
+                                                    f"{', '.join(sorted(_REPORT_KEYS))})")
+    keys = [a.key for a in axes]
+    columns = dict.fromkeys([*_ROW_PARAMETERS, *run, *keys])
+    group = report.get("group", "backend")
+    if not isinstance(group, str) or group not in columns:
+        raise SweepError(source, "report.group", f"expected the name of a parameter column "
+                                                 f"(one of: {', '.join(columns)}), got "
+                                                 f"{group!r}")
+    plotted = [k for k in keys if k != group]
+    shown = ", ".join(plotted) or "none"
+    metric = report.get("metric", "settling_time_max")
+    if not isinstance(metric, str) or metric not in REPORT_METRICS:
+        raise SweepError(source, "report.metric", f"expected a metric column (one of: "
+                                                  f"{', '.join(sorted(REPORT_METRICS))}), "
+                                                  f"got {metric!r}")
+    if "x" in report and (not isinstance(report["x"], str) or report["x"] not in plotted):
+        raise SweepError(source, "report.x", f"expected the key of an axis other than the "
+                                             f"group {group!r} (one of: {shown}), got "
+                                             f"{report['x']!r}")
+    heat = report.get("heatmap", [])
+    if "heatmap" in report and (not isinstance(heat, list) or len(heat) != 2
+                                or not all(isinstance(k, str) and k in plotted for k in heat)
+                                or heat[0] == heat[1]):
+        raise SweepError(source, "report.heatmap", f"expected two different axis keys "
+                                                   f"other than the group {group!r} (among: "
+                                                   f"{shown}), got {heat!r}")
+    return dict(report)
+
+
+def _dims(source: str, axes: tuple[Axis, ...]) -> list[list[Axis]]:
+    """The dimensions of the grid: each ungrouped axis alone, each group's axes together
+    (in the order of their first axis).
+
+    Raises:
+        SweepError: axes of one group with different numbers of values.
+    """
+    dims: list[list[Axis]] = []
+    groups: dict[str, list[Axis]] = {}
+    for a in axes:
+        if a.group is None:
+            dims.append([a])
+        elif a.group in groups:
+            groups[a.group].append(a)
+        else:
+            groups[a.group] = [a]
+            dims.append(groups[a.group])
+    for dim in dims:
+        n = len(dim[0].values)
+        for a in dim[1:]:
+            if len(a.values) != n:
+                raise SweepError(source, a.label, f"group {a.group!r} zips axes of "
+                                 f"equal length: {len(a.values)} values against "
+                                 f"{n} in {dim[0].label}")
+    return dims
+
+
+def run_count(sweep: Sweep) -> int:
+    """Runs the sweep expands to before identical ones are merged: the product of the
+    axes' lengths (a zipped group counts once) times the replicates. Builds no run."""
+    return _product(_dims(sweep.source, sweep.axes), sweep.replicates)
+
+
+def _product(dims: list[list[Axis]], replicates: int) -> int:
+    count = replicates
+    for dim in dims:
+        count *= len(dim[0].values)
+    return count
+
+
+def _check_count(source: str, axes: tuple[Axis, ...], replicates: int) -> None:
+    """Refuse a sweep of more than :data:`~capswarm_qp.study.axes.MAX_RUNS` runs, naming
+    the axes that multiply up to it.
+
+    Raises:
+        SweepError: key ``axes`` (``replicates`` when the axes alone fit), with the
+            product spelled out.
+    """
+    dims = _dims(source, axes)
+    count = _product(dims, replicates)
+    if count <= MAX_RUNS:
+        return
+    parts = [(f"{dim[0].label}" if len(dim) == 1 else
+              f"group {dim[0].group!r} ({', '.join(a.label for a in dim)})")
+             + f" {len(dim[0].values):,}" for dim in dims]
+    if replicates > 1:
+        parts.append(f"replicates {replicates:,}")
+    key = "axes" if _product(dims, 1) > MAX_RUNS else "replicates"
+    raise SweepError(source, key,
+                     f"{' x '.join(parts)} = {count:,} runs; a sweep may have at most "
+                     f"{MAX_RUNS:,} (MAX_RUNS): use fewer values or replicates, or split "
+                     f"it into several sweeps")
 
 
 def _int(source: str, doc: dict[str, Any], key: str, default: int, low: int) -> int:
@@ -160,25 +286,10 @@ def _int(source: str, doc: dict[str, Any], key: str, default: int, low: int) -> 
 def points(sweep: Sweep) -> list[dict[int, Any]]:
     """Every combination of axis values, as ``{axis index: value}`` (first axis slowest;
     axes of one group zipped)."""
-    dims: list[list[Axis]] = []
-    groups: dict[str, list[Axis]] = {}
-    for a in sweep.axes:
-        if a.group is None:
-            dims.append([a])
-        elif a.group in groups:
-            groups[a.group].append(a)
-        else:
-            groups[a.group] = [a]
-            dims.append(groups[a.group])
     choices = []
-    for dim in dims:
-        n = len(dim[0].values)
-        for a in dim[1:]:
-            if len(a.values) != n:
-                raise SweepError(sweep.source, a.label, f"group {a.group!r} zips axes of "
-                                 f"equal length: {len(a.values)} values against "
-                                 f"{n} in {dim[0].label}")
-        choices.append([{a.index: a.values[i] for a in dim} for i in range(n)])
+    for dim in _dims(sweep.source, sweep.axes):
+        choices.append([{a.index: a.values[i] for a in dim}
+                        for i in range(len(dim[0].values))])
     return [dict(kv for part in combo for kv in part.items())
             for combo in itertools.product(*choices)]
 
@@ -190,8 +301,11 @@ def expand(sweep: Sweep) -> Plan:
     which has no solver) are kept once.
 
     Raises:
-        SweepError: naming the sweep file and the axis (or the run) at fault.
+        SweepError: naming the sweep file and the axis (or the run) at fault; more than
+            :data:`~capswarm_qp.study.axes.MAX_RUNS` runs (:func:`run_count`), before any
+            run is built.
     """
+    _check_count(sweep.source, sweep.axes, sweep.replicates)  # before any run is built
     plan = Plan(sweep, [])
     by_key: set[str] = set()
     cache: dict[str, dict[str, Any]] = {}
