@@ -39,11 +39,16 @@ class DocumentReader:
     Args:
         source: The file the document came from (``"<memory>"`` for dictionaries).
         base_dir: Folder that relative paths in the document are resolved against.
+        root: Folder that the mesh files a scenario file names must lie in (symlinks
+            resolved; the scenario file's folder); ``None`` for documents given from
+            Python, whose paths may also be absolute.
     """
 
-    def __init__(self, source: str, base_dir: Path | None = None) -> None:
+    def __init__(self, source: str, base_dir: Path | None = None,
+                 root: Path | None = None) -> None:
         self.source = source
         self.base_dir = base_dir
+        self.root = root
 
     def fail(self, key: str, message: str) -> ScenarioError:
         return ScenarioError(self.source, key, message)

@@ -4,12 +4,16 @@ tests, the broad phase, and one-line errors for bad files."""
 
 from __future__ import annotations
 
+import os
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 import trimesh
+from cases import VALID
 
 import capswarm_qp as cq
 from capswarm_qp.testing import make_doc
@@ -242,3 +246,193 @@ def test_the_mesh_inside_test_is_exact_where_rays_meet_shared_edges_and_vertices
     # the issue's point: the centre of the 2 m box is 1 m inside
     sc = with_obstacles([{"type": "mesh", "file": "m0.ply"}], tmp_path)
     np.testing.assert_allclose(sc.obstacles.surface_distance(np.zeros((1, 3)))[0], -1.0)
+
+
+def _mesh_scenario(folder: Path, name: str) -> Path:
+    """A scenario file in ``folder`` whose obstacles[1] is the mesh ``name`` (far from the
+    units and the objective)."""
+    path = folder / "s.toml"
+    path.write_text(VALID + f'[[obstacles]]\ntype = "mesh"\nfile = "{name}"\n'
+                            "translation = [20.0, 20.0, 5.0]\n")
+    return path
+
+
+def _mesh_folders(tmp_path: Path) -> tuple[Path, Path]:
+    """``scen/`` (the scenario's folder, a box mesh in ``scen/parts/``) and ``outside/``
+    beside it (the same box, a glTF buffer)."""
+    scen, outside = tmp_path / "scen", tmp_path / "outside"
+    (scen / "parts").mkdir(parents=True)
+    outside.mkdir()
+    box = trimesh.creation.box(extents=[1.0, 1.0, 1.0])
+    for folder in (scen / "parts", outside):
+        box.export(str(folder / "b.stl"))
+    return scen, outside
+
+
+def _symlink_out(s: Path, o: Path) -> str:
+    (s / "parts" / "l.stl").symlink_to(o / "b.stl")
+    return "parts/l.stl"
+
+
+def _device(s: Path, o: Path) -> str:
+    (s / "z.stl").symlink_to("/dev/zero")
+    return "z.stl"
+
+
+def _fifo(s: Path, o: Path) -> str:
+    os.mkfifo(s / "p.obj")
+    return "p.obj"
+
+
+def _folder(s: Path, o: Path) -> str:
+    (s / "d.ply").mkdir()
+    return "d.ply"
+
+
+def _oversized(s: Path, o: Path) -> str:
+    with open(s / "big.stl", "wb") as fh:  # sparse: nothing is written
+        fh.truncate((64 << 20) + 1)
+    return "big.stl"
+
+
+def _archive(s: Path, o: Path) -> str:
+    import zipfile
+
+    with zipfile.ZipFile(s / "b.zip", "w") as z:
+        z.write(s / "parts" / "b.stl", "b.stl")
+    return "b.zip"
+
+
+def _no_extension(s: Path, o: Path) -> str:
+    (s / "parts" / "b.stl").rename(s / "parts" / "b")
+    return "parts/b"
+
+
+def _gltf_out(s: Path, o: Path) -> str:
+    _gltf(s / "parts", "../../outside/buf.bin")
+    return "parts/m.gltf"
+
+
+MESH_PATH_CASES: dict[str, tuple[Callable[[Path, Path], str], str]] = {
+    "absolute": (lambda s, o: str(o / "b.stl"), "expected a path relative to the scenario"),
+    "dot-dot": (lambda s, o: "parts/../../outside/b.stl", "lies outside the scenario file"),
+    "symlink out": (_symlink_out, "(resolves to"),
+    "device by symlink": (_device, "lies outside the scenario file"),
+    "fifo": (_fifo, "is a FIFO (named pipe), expected a regular mesh file"),
+    "folder": (_folder, "is a directory, expected a regular mesh file"),
+    "oversized": (_oversized, "more than the 64 MiB a mesh file may hold"),
+    "archive": (_archive, "expected a mesh file named .obj, .stl, .ply"),
+    "no extension": (_no_extension, "got no extension"),
+    "glTF buffer outside": (_gltf_out, "outside the mesh's folder"),
+}
+
+
+def _gltf(folder: Path, uri: str) -> None:
+    """A glTF box in ``folder`` whose first buffer is the file ``uri``."""
+    import json
+
+    files = trimesh.creation.box(extents=[1.0, 1.0, 1.0]).export(file_type="gltf")
+    tree = json.loads(files.pop("model.gltf"))
+    for name, data in files.items():
+        (folder / name).write_bytes(data)
+    tree["buffers"][0]["uri"] = uri
+    (folder / "m.gltf").write_text(json.dumps(tree))
+
+
+@pytest.mark.parametrize("case", list(MESH_PATH_CASES))
+def test_a_mesh_file_must_be_a_bounded_regular_file_in_the_scenario_folder(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], case: str) -> None:
+    """Issue 24, item 1: a mesh path that leaves the scenario file's folder (absolute,
+    ``..``, a symlink, a device behind one), a FIFO, a folder, a file over the bound, an
+    archive or a referenced file outside is refused at once naming obstacles[1].file;
+    on the command line in one line with exit code 2."""
+    from capswarm_qp.interfaces.cli import main
+
+    scen, outside = _mesh_folders(tmp_path)
+    make, message = MESH_PATH_CASES[case]
+    path = _mesh_scenario(scen, make(scen, outside))
+    start = time.perf_counter()
+    with pytest.raises(cq.ScenarioError) as info:
+        cq.load_scenario(path)
+    assert time.perf_counter() - start < 5.0
+    assert info.value.key == "obstacles[1].file" and message in str(info.value), str(
+        info.value)
+    assert main(["check", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{path}: obstacles[1].file: " in err[0], err
+    assert "Traceback" not in err[0]
+
+
+def test_a_mesh_with_too_many_triangles_is_refused(tmp_path: Path,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    from capswarm_qp.geometry.shapes import mesh as mesh_module
+
+    scen, _ = _mesh_folders(tmp_path)
+    monkeypatch.setattr(mesh_module, "MAX_MESH_FACES", 11)
+    with pytest.raises(cq.ScenarioError, match=r"obstacles\[1\]\.file: .*b\.stl holds 12 "
+                                               r"triangles, more than the 11 a mesh may"):
+        cq.load_scenario(_mesh_scenario(scen, "parts/b.stl"))
+
+
+def test_mesh_paths_inside_the_scenario_folder_load(tmp_path: Path) -> None:
+    """Paths that stay in the folder tree load (``..`` inside it, a symlink within it, a
+    glTF with its buffers beside it), store the resolved path and reload from Python."""
+    scen, _ = _mesh_folders(tmp_path)
+    (scen / "parts" / "inner.stl").symlink_to(scen / "parts" / "b.stl")
+    _gltf(scen / "parts", "gltf_buffer_0.bin")
+    for name in ("parts/b.stl", "parts/../parts/./b.stl", "parts/inner.stl", "parts/m.gltf"):
+        sc = cq.load_scenario(_mesh_scenario(scen, name))
+        stored = sc.to_dict()["obstacles"][1]["file"]
+        assert Path(stored).is_absolute() and ".." not in stored, stored
+        again = cq.scenario_from_dict(sc.to_dict())
+        P = np.array([[20.0, 20.0, 5.0], [20.0, 20.0, 7.0]])
+        np.testing.assert_allclose(again.obstacles.surface_distance(P)[0][:, 1], [-0.5, 1.5])
+    shipped = cq.load_scenario(Path(__file__).resolve().parent.parent / "scenarios"
+                               / "site_mesh.toml")
+    assert shipped.obstacles.describe() == "2 mesh"
+
+
+@pytest.mark.parametrize("pose", [{"translation": [0.0, -3e155, 0.0]},
+                                  {"scale": [1.0, 1e156, 1.0]},
+                                  {"scale": 1e300, "yaw": 30.0},
+                                  {"scale": 1e60}])
+def test_a_mesh_of_extreme_magnitude_is_refused_before_python_fcl_sees_it(
+        capfd: pytest.CaptureFixture[str], pose: dict[str, Any]) -> None:
+    """Issue 24, item 3: python-fcl printed thousands of "eigen: too many iterations in
+    Jacobi transform." lines on the terminal when a mesh's world vertices reached about
+    1e154 m (its BVH's covariance overflows; from about 1e77 m its distances are wrong),
+    then a TypeError or a misleading error followed. The loader refuses such a mesh,
+    naming the key that took it there, and nothing reaches the process's stderr."""
+    with pytest.raises(cq.ScenarioError) as info:
+        with_obstacles([{"type": "mesh", "file": str(SITE), **pose}])
+    key = "translation" if "translation" in pose else "scale"
+    assert info.value.key == f"obstacles[0].{key}"
+    assert "at most 1e+50 m" in str(info.value)
+    assert capfd.readouterr().err == ""
+
+
+def test_far_points_and_long_segments_stay_out_of_python_fcl(
+        tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    """Issue 24, item 3: a point some 1e160 m from a mesh had no witness point in
+    python-fcl (a TypeError), and a segment 1e160 m long or far away printed eigen-solver
+    messages and missed the mesh it crosses. Far points get the box distance, segments
+    are clipped to the mesh's box before python-fcl builds their capsule."""
+    trimesh.creation.box(extents=[2.0, 2.0, 2.0]).export(str(tmp_path / "b.stl"))
+    sc = with_obstacles([{"type": "mesh", "file": "b.stl"}], tmp_path)
+    far = np.array([[1e160, 0.0, 0.0], [0.0, -1e300, 0.0], [3e77, 4e77, 0.0],
+                    [0.0, 0.0, 5.0]])
+    d, n = sc.obstacles.surface_distance(far)
+    np.testing.assert_allclose(d[:, 0], [1e160, 1e300, 5e77, 4.0], rtol=1e-12)
+    np.testing.assert_allclose(n[:, 0], np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0],
+                                                  [0.6, 0.8, 0.0], [0.0, 0.0, 1.0]]),
+                               atol=1e-12)
+    a = np.array([[-1e160, 0.2, 0.3], [1e200, 5.0, 0.0], [-3e77, 1.04, 0.0],
+                  [-3e77, 1.2, 0.0], [0.0, 0.0, 0.0]])
+    b = np.array([[1e160, 0.2, 0.3], [1e200, 6.0, 0.0], [3e77, 1.04, 0.0],
+                  [3e77, 1.2, 0.0], [0.0, 0.0, 0.0]])
+    for widen in (0.0, 0.05):
+        hit = sc.obstacles.blocks_segment(a, b, widen=widen)[:, 0]
+        # through the box; far off; 0.04 m beside its face (grown: hit); 0.2 m beside; a
+        # point segment inside (no triangle crossed, wholly inside counts)
+        assert hit.tolist() == [True, False, widen > 0.04, False, True], widen
+    assert capfd.readouterr().err == ""

@@ -77,13 +77,23 @@ def load_scenario(path: str | Path) -> Scenario:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(source, "", f"not valid TOML: {exc}") from None
-    return scenario_from_dict(doc, source=source, base_dir=path.parent)
+    return scenario_from_dict(doc, source=source, base_dir=path.parent, root=path.parent)
 
 
 def scenario_from_dict(doc: dict[str, Any], source: str = "<memory>",
-                       base_dir: Path | None = None) -> Scenario:
-    """Validate a parsed scenario document (same schema as the TOML file)."""
-    r = DocumentReader(source, base_dir)
+                       base_dir: Path | None = None, *, root: Path | None = None
+                       ) -> Scenario:
+    """Validate a parsed scenario document (same schema as the TOML file).
+
+    Args:
+        doc: The document.
+        source: Where it came from, for the messages.
+        base_dir: Folder that relative file paths are resolved against.
+        root: Folder that every mesh file must lie in, symlinks resolved
+            (:func:`load_scenario` passes the scenario file's folder); ``None``
+            accepts any path, absolute ones too (a document from Python or a result).
+    """
+    r = DocumentReader(source, base_dir, root)
     if not isinstance(doc, dict):
         raise r.fail("", f"expected a table of scenario keys, got {type(doc).__name__}")
     r.keys(doc, _TOP_KEYS, "")

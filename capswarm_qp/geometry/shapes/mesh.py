@@ -2,34 +2,41 @@
 
 Formulation document: ``formulations/secondary_fields.md`` (section "Obstacle shapes").
 
-Schema: ``file`` (OBJ, STL, PLY, GLB, ...; a path relative to the scenario file),
+Schema: ``file`` (OBJ, STL, PLY, OFF, GLB, glTF: :data:`MESH_FORMATS`; a path relative to
+the scenario file that stays in its folder tree, a regular file of at most
+:data:`MAX_MESH_BYTES` and :data:`MAX_MESH_FACES` triangles: :func:`mesh_file`),
 optional ``scale`` (a number or three, > 0), ``yaw`` [degrees] or ``quaternion`` (w, x,
-y, z) and ``translation = [x, y, z]`` [m], applied in that order to the file's vertices.
+y, z) and ``translation = [x, y, z]`` [m], applied in that order to the file's vertices,
+which must then lie within :data:`MAX_MESH_COORDINATE` of the origin.
 The mesh should be closed (watertight) for "inside" to mean anything; it is a triangle
 soup to python-fcl.
 
 - **Distance** (repulsion, distance rows, checks): a broad phase on the mesh's bounding
   box; only points whose box distance is below ``within`` are queried, one unsigned
   python-fcl distance each between a point-like sphere and the BVH (the witness point w
-  on the mesh). Beyond ``within`` the box distance stands in (a lower bound, >= within).
+  on the mesh). Beyond ``within``, and beyond :data:`MESH_FAR` from the box (where
+  python-fcl's arithmetic would overflow), the box distance stands in (a lower bound).
   The sign comes from a vectorised ray-parity test (a vertical ray, the triangles whose
   footprint boxes hold the point), run only for points inside the bounding box; a point
   whose ray grazes an edge or a vertex (a shared edge would count zero or two crossings)
   takes the generalised winding number instead, exact off the surface of a closed mesh; the
   normal is (p - w) / |p - w| outside and the opposite inside.
 - **Line of sight**: a vectorised segment-triangle test (Moeller-Trumbore) on the
-  triangles whose boxes meet the segment's box (python-fcl capsules when grown).
+  triangles whose boxes meet the segment's box (python-fcl capsules when grown, of the
+  segment's part within the grown box of the mesh).
 - **Shadow**: the convex hull of the vertices stands in for the mesh (``angular.py``).
 """
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ...files import read_regular
 from .angular import AngularExtents, AngularShadow, extents_from_points
 from .base import ObstacleShape, register
 from .kernels import axis_matrix
@@ -37,6 +44,7 @@ from .posed import ROTATION_KEYS, read_rotation
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     import fcl
+    import trimesh
     from matplotlib.axes import Axes
 
     from ...document import DocumentReader
@@ -52,6 +60,78 @@ DRAW_FACES = 3000
 RAY_TOLERANCE = 1e-9
 #: (point, triangle) pairs per chunk of the winding number.
 WINDING_CHUNK = 200_000
+#: Largest mesh file read, and largest file it may refer to (a glTF buffer, an OBJ's
+#: materials) [bytes]: about 1.3 million triangles of binary STL.
+MAX_MESH_BYTES = 64 << 20
+#: Most triangles of a mesh: building its python-fcl BVH takes about 10 us a triangle.
+MAX_MESH_FACES = 1_000_000
+#: Largest coordinate of a mesh's vertices in the world [m]: python-fcl forms fourth
+#: powers of coordinates (its distances go wrong from about 1e77 m) and squares in its
+#: BVH (from about 1e154 m its eigen solver fails, printing to stderr).
+MAX_MESH_COORDINATE = 1e50
+#: Points farther than this from a mesh's bounding box are not queried in python-fcl
+#: (which would overflow far away): the box distance stands in, within the box's
+#: diagonal of the exact distance [m].
+MESH_FAR = 1e50
+#: File extensions read as meshes (trimesh's mesh formats that are not archives: an
+#: archive's content would escape the size bound).
+MESH_FORMATS = ("obj", "stl", "ply", "off", "glb", "gltf")
+
+
+def _assets(file: Path) -> trimesh.resolvers.Resolver:
+    """The files the mesh file ``file`` (resolved) refers to (an OBJ's materials, a glTF's
+    buffers), for trimesh: read from its folder or below it, regular files of at most
+    :data:`MAX_MESH_BYTES`; anything else is missing to trimesh (``OSError``)."""
+    from trimesh.resolvers import Resolver
+
+    class Assets(Resolver):
+        def __init__(self, folder: Path, root: Path) -> None:
+            self.folder, self.root = folder, root
+
+        def get(self, name: str) -> bytes:
+            path = (self.folder / name.strip()).resolve()
+            if not path.is_relative_to(self.root):
+                raise FileNotFoundError(f"{name}: outside the mesh's folder")
+            return read_regular(path, MAX_MESH_BYTES)
+
+        def keys(self) -> list[str]:
+            return []
+
+        def namespaced(self, namespace: str) -> Assets:
+            return Assets(self.folder / namespace, self.root)
+
+        def write(self, name: str, data: Any) -> None:
+            raise OSError("a scenario's mesh is never written")
+
+    return Assets(file.parent, file.parent)
+
+
+def mesh_file(reader: DocumentReader, name: str, key: str) -> tuple[Path, Path]:
+    """The mesh file ``name`` names, as given and with symlinks resolved, checked against
+    the rule of ``scenarios/README.md`` (Obstacles): in a scenario file (``reader.root``
+    set) a path relative to the file that resolves inside the file's folder tree; a
+    format of :data:`MESH_FORMATS`."""
+    file = Path(name)
+    if reader.root is not None and file.is_absolute():
+        raise reader.fail(key, f"expected a path relative to the scenario file's folder, "
+                               f"got the absolute path {name}")
+    if not file.is_absolute() and reader.base_dir is not None:
+        file = reader.base_dir / file
+    try:
+        real = file.resolve()
+    except (OSError, RuntimeError) as exc:  # a symlink loop
+        raise reader.fail(key, f"{file}: cannot resolve the path ({exc})") from None
+    if reader.root is not None:
+        root = reader.root.resolve()
+        if not real.is_relative_to(root):
+            shown = "" if real == file.absolute() else f" (resolves to {real})"
+            raise reader.fail(key, f"{file}{shown} lies outside the scenario file's folder "
+                                   f"{root}: expected a mesh file in that folder or below it")
+    ext = real.suffix.lower().lstrip(".")
+    if ext not in MESH_FORMATS:
+        raise reader.fail(key, f"{file}: expected a mesh file named .{', .'.join(MESH_FORMATS)}"
+                               f", got {'.' + ext if ext else 'no extension'}")
+    return file, real
 
 
 def read_mesh(reader: DocumentReader, table: dict[str, Any], path: str
@@ -60,14 +140,21 @@ def read_mesh(reader: DocumentReader, table: dict[str, Any], path: str
     import trimesh
 
     key = f"{path}.file"
-    name = reader.string(table, "file", path)
-    file = Path(name)
-    if not file.is_absolute() and reader.base_dir is not None:
-        file = reader.base_dir / file
-    if not file.is_file():
-        raise reader.fail(key, f"mesh file not found: {file}")
+    file, real = mesh_file(reader, reader.string(table, "file", path), key)
     try:
-        mesh = trimesh.load(str(file), force="mesh", process=False)
+        data = read_regular(real, MAX_MESH_BYTES)
+    except FileNotFoundError:
+        raise reader.fail(key, f"mesh file not found: {file}") from None
+    except OSError as exc:  # a folder, FIFO, device, an oversized or unreadable file
+        text = str(exc)
+        text = text[len(f"{real}: "):] if text.startswith(f"{real}: ") else text
+        raise reader.fail(key, f"{file}: " + text.replace("expected a regular file",
+                          "expected a regular mesh file").replace("expected a file",
+                          "expected a regular mesh file").replace(
+                          "an input file may hold", "a mesh file may hold")) from None
+    try:
+        mesh = trimesh.load(io.BytesIO(data), file_type=real.suffix.lower().lstrip("."),
+                            force="mesh", process=False, resolver=_assets(real))
     except Exception as exc:  # trimesh raises many kinds for unreadable files
         reason = " ".join(str(exc).split())[:200] or type(exc).__name__
         raise reader.fail(key, f"not a readable mesh file: {file} ({reason})") from None
@@ -75,11 +162,14 @@ def read_mesh(reader: DocumentReader, table: dict[str, Any], path: str
     faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.intp)
     if faces.ndim != 2 or faces.shape[0] == 0 or faces.shape[1] != 3:
         raise reader.fail(key, f"{file} holds no triangles (an empty mesh)")
+    if faces.shape[0] > MAX_MESH_FACES:
+        raise reader.fail(key, f"{file} holds {faces.shape[0]:,} triangles, more than the "
+                               f"{MAX_MESH_FACES:,} a mesh may have (simplify it)")
     if not np.all(np.isfinite(verts)):
         raise reader.fail(key, f"{file} holds NaN or infinite vertices")
     if faces.min() < 0 or faces.max() >= verts.shape[0]:
         raise reader.fail(key, f"{file} has faces that name missing vertices")
-    keys: dict[str, Any] = {"file": str(file.resolve())}
+    keys: dict[str, Any] = {"file": str(real)}
     scale = np.ones(3)
     if "scale" in table:
         value = table["scale"]
@@ -97,7 +187,16 @@ def read_mesh(reader: DocumentReader, table: dict[str, Any], path: str
     if "translation" in table:
         shift = reader.vector(table, "translation", path, 3)
         keys["translation"] = [float(v) for v in shift]
-    world = (verts * scale) @ rot.T + shift
+    with np.errstate(over="ignore", invalid="ignore"):
+        scaled = verts * scale
+        world = scaled @ rot.T + shift
+    for part, where in ((verts, key), (scaled, f"{path}.scale"), (world, f"{path}.translation")):
+        reach = float(np.max(np.abs(part)))
+        if not reach <= MAX_MESH_COORDINATE:
+            raise reader.fail(where, f"the mesh's vertices reach {reach:.3g} m from the origin "
+                                     f"(file, then scale, rotation and translation): at most "
+                                     f"{MAX_MESH_COORDINATE:g} m, where python-fcl's arithmetic "
+                                     f"holds")
     area = np.linalg.norm(np.cross(world[faces[:, 1]] - world[faces[:, 0]],
                                    world[faces[:, 2]] - world[faces[:, 0]]), axis=1)
     if not area.max() > 0.0:
@@ -136,7 +235,10 @@ class _Mesh:
 
     def box_distance(self, p: Array) -> tuple[Array, Array]:
         q = np.maximum(np.maximum(self.lo - p, p - self.hi), 0.0)
-        d = np.sqrt(np.einsum("ka,ka->k", q, q))
+        big = np.max(q, axis=1)  # the norm scaled by the largest part: no overflow far off
+        with np.errstate(invalid="ignore", divide="ignore"):
+            r = q / np.where(big > 0, big, 1.0)[:, None]
+        d = big * np.sqrt(np.einsum("ka,ka->k", r, r))
         with np.errstate(invalid="ignore", divide="ignore"):
             n = np.where((d > 0)[:, None], q * np.sign(p - 0.5 * (self.lo + self.hi))
                          / d[:, None], [1.0, 0.0, 0.0])
@@ -242,6 +344,24 @@ class _Mesh:
         return out
 
 
+def _clip(a: Array, b: Array, lo: Array, hi: Array) -> tuple[Array, Array] | None:
+    """The part of the segment a-b inside the box [lo, hi] (Liang-Barsky), or None."""
+    t0, t1 = 0.0, 1.0
+    d = b - a
+    for k in range(3):
+        if d[k] == 0.0:
+            if not lo[k] <= a[k] <= hi[k]:
+                return None
+            continue
+        with np.errstate(over="ignore"):
+            u, v = (lo[k] - a[k]) / d[k], (hi[k] - a[k]) / d[k]
+        t0, t1 = max(t0, min(u, v)), min(t1, max(u, v))
+        if t0 > t1:
+            return None
+    return (a + t0 * d, a + t1 * d) if np.all(np.isfinite(d)) else (
+        np.clip(a + t0 * (b - a), lo, hi), np.clip(a + t1 * (b - a), lo, hi))
+
+
 @register
 class Meshes(ObstacleShape):
     """Triangle meshes (module docstring)."""
@@ -281,8 +401,8 @@ class Meshes(ObstacleShape):
         for c, mesh in enumerate(self.meshes):  # few meshes, each vectorised over points
             d_box, n_box = mesh.box_distance(p)
             d[:, c], normal[:, c] = d_box, n_box
-            near = np.flatnonzero(d_box < within) if within is not None else np.arange(
-                p.shape[0])
+            near = np.flatnonzero((d_box < within if within is not None else True)
+                                  & (d_box <= MESH_FAR))
             if near.size == 0:
                 continue
             d_u, n_u = mesh.exact(p[near])
@@ -314,12 +434,19 @@ class Meshes(ObstacleShape):
         import fcl
 
         out = np.zeros(A.shape[0], dtype=bool)
+        # only the part of a segment within widen of the mesh's box can meet it: clipped
+        # to that box, python-fcl sees no coordinates far beyond the mesh's
+        lo, hi = mesh.lo - widen, mesh.hi + widen
         for s in range(A.shape[0]):  # rare (drawing and checks), one capsule each
-            d = B[s] - A[s]
+            part = _clip(A[s], B[s], lo, hi)
+            if part is None:
+                continue
+            a, b = part
+            d = b - a
             length = float(np.linalg.norm(d))
             rot = axis_matrix(d[None] if length > 0 else np.array([[0.0, 0.0, 1.0]]))[0]
             capsule = fcl.CollisionObject(fcl.Capsule(widen, length),
-                                          fcl.Transform(rot, 0.5 * (A[s] + B[s])))
+                                          fcl.Transform(rot, 0.5 * (a + b)))
             out[s] = fcl.collide(capsule, mesh.object, fcl.CollisionRequest(),
                                  fcl.CollisionResult()) > 0
         return out
