@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -68,3 +70,76 @@ def test_bench_runs_scenario_files(tmp_path: Path) -> None:
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "missing.toml: file not found" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1 and not (out / "x").exists()
+
+
+BAD_BENCH = [  # (arguments, what the one line must name)
+    (["--batch", "5000000", "--sizes", "20x4", "--steps", "10"], "--batch 5000000: "),
+    (["--batch", "1,4", "--sizes", "4x2,12000x2"], "--sizes: size 12000x2: one swarm's batched"),
+    (["--batch", "1", "--sizes", "2000000x10"], "--sizes: size 2000000x10: "),
+    (["--batch", "2", "--steps", "0"], "--steps must be an integer >= 1"),
+    (["--batch", "2", "--seed", "-3"], "--seed must be an integer >= 0"),
+    (["--batch", "2", "--max-iterations", "-1"], "--max-iterations must be an integer >= 0"),
+    (["--batch", "2", "--backends", "pinv,nope"], "--backends: unknown backend 'nope'"),
+    (["--batch", "2", "--scenarios", "x.toml"], "--scenarios: not with --batch"),
+    (["--sizes", "100x10", "--steps", "2000000"], "--steps 2000000 and --warmup 5: "),
+    (["--sizes", "4x2", "--warmup", "100000000000"], "--warmup 100000000000: "),
+    (["--sizes", "2000000x10"], "--sizes: size 2000000x10: "),
+    (["--sizes", "4x2", "--warmup", "-1"], "--warmup must be an integer >= 0"),
+    (["--sizes", "4x2", "--backends", "pinv,nope"], "--backends: unknown backend 'nope'"),
+    (["--sizes", "4x2", "--formulations", "loose"], "--formulations: unknown formulation"),
+    (["--sizes", "4x2", "--law", "paper"], "--law: only with --batch"),
+]
+
+
+@pytest.fixture(scope="module")
+def warm_checks() -> None:
+    """The imports of a first check (the qp solvers), not counted in the timings."""
+    from capswarm_qp.interfaces.bench import check_bench
+
+    check_bench([(4, 2)], ("pinv", "qp"), ("dual-newton",))
+
+
+@pytest.mark.parametrize(("args", "named"), BAD_BENCH, ids=[" ".join(a) for a, _ in BAD_BENCH])
+def test_bench_refuses_every_bad_size_at_once_before_any_output(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], warm_checks: None,
+        args: list[str], named: str) -> None:
+    """Issue 24, item 2: batch sizes, unit and objective counts, steps, warm-up, seed,
+    iteration caps, names: refused in under a second before anything is made, printed
+    or written (no progress line first), one line naming the option, exit code 2."""
+    from capswarm_qp.interfaces.cli import main
+
+    out = tmp_path / "bench"
+    start = time.perf_counter()
+    code = main(["bench", *args, "--out", str(out)])
+    elapsed = time.perf_counter() - start
+    captured = capsys.readouterr()
+    assert code == 2 and captured.out == ""
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("capswarm: error: "), captured.err
+    assert named in err[0] and "Traceback" not in captured.err
+    assert elapsed < 1.0 and not out.exists()
+
+
+def test_the_benchmark_functions_check_their_arguments_first() -> None:
+    """The Python functions refuse the same (and the counts only Python passes: repeat,
+    alone, non-integers) before making a scenario."""
+    from capswarm_qp.interfaces.bench import run_bench
+    from capswarm_qp.interfaces.bench_batch import MAX_REPEAT, run_batch_bench
+
+    cases: list[tuple[Any, str]] = [
+        (lambda: run_batch_bench([(4, 2)], [10**9], steps=1), "--batch"),
+        (lambda: run_batch_bench([(4, 2)], [2], steps=2, repeat=MAX_REPEAT + 1), "repeat"),
+        (lambda: run_batch_bench([(4, 2)], [2], steps=2, alone=0), "alone"),
+        (lambda: run_batch_bench([(4, 2)], [2], steps=2.5), "--steps"),  # type: ignore[arg-type]
+        (lambda: run_batch_bench([(4, 2)], [2], options={"max_iterations": -1}),
+         "max_iterations"),
+        (lambda: run_batch_bench([(4, 2)], []), "--batch"),
+        (lambda: run_bench([(4, 2)], ("pinv",), steps=10**10), "--steps"),
+        (lambda: run_bench([(10**400, 2)], ("pinv",)), "--sizes: size about 10^400x2"),
+        (lambda: run_bench([(4, 2)], ("pinv",), warmup=True), "--warmup"),
+    ]
+    for call, named in cases:
+        start = time.perf_counter()
+        with pytest.raises(OptionError, match=named.replace("^", r"\^")):
+            call()
+        assert time.perf_counter() - start < 1.0, named

@@ -27,11 +27,16 @@ import numpy as np
 from ..atomic import write_atomic
 from ..enums import Stage
 from ..errors import OptionError
-from ..sim.batch import simulate_batch
-from ..sim.simulate import simulate, versions
-from .bench import _blas, bench_scenario
+from ..settings import ControllerSettings
+from ..sim.batch import batch_bytes, simulate_batch
+from ..sim.controller import split_options
+from ..sim.simulate import MAX_RESULT_BYTES, run_bytes, simulate, versions
+from ..values import count
+from .bench import _blas, bench_obstacles, bench_scenario, check_size, gigabytes, shown
 
 DEFAULT_BATCHES = (1, 4, 16, 64, 256, 1024)
+#: Most timings a row takes the best of.
+MAX_REPEAT = 100
 
 
 def parse_batches(text: str) -> list[int]:
@@ -46,21 +51,78 @@ def parse_batches(text: str) -> list[int]:
     return out
 
 
+def scenario_bytes(n: int, m: int, c: int) -> float:
+    """Memory one random scenario of the pool holds [bytes] (an upper estimate: about
+    7 kB at (4, 2) and 110 kB at (1000, 50) measured)."""
+    return 16e3 + 256.0 * (n + m + c)
+
+
+def check_batch_bench(sizes: Sequence[tuple[int, int]], batches: Sequence[int],
+                      steps: int = 50, seed: int = 0, repeat: int = 3, alone: int = 16,
+                      options: dict[str, Any] | None = None,
+                      backends: Sequence[str] = ("pinv",)) -> None:
+    """Refuse a batch benchmark :func:`run_batch_bench` cannot run, before any scenario
+    is made (in well under a second), with the rule of :func:`~capswarm_qp.simulate`:
+    counts that are not integers (batch sizes, ``steps``, ``repeat`` up to
+    :data:`MAX_REPEAT`, ``alone`` >= 1, ``seed`` >= 0), unknown backends or invalid
+    options, sizes beyond the random layout's bounds or whose single swarm's batched
+    step (:func:`~capswarm_qp.sim.batch.batch_bytes`) needs more than
+    :data:`~capswarm_qp.sim.simulate.MAX_RESULT_BYTES`, and a pool of the largest batch's
+    scenarios and results beyond that bound.
+
+    Raises:
+        OptionError: naming the option (``--batch``, ``--sizes``, ``--steps``, ...).
+    """
+    if isinstance(batches, str | bytes) or not batches:
+        raise OptionError(f"--batch: expected batch sizes like 1,4,16, got {batches!r}")
+    largest = max(count(b, "--batch", 1) for b in batches)
+    steps = count(steps, "--steps", 1)
+    seed = count(seed, "--seed", 0)
+    if count(repeat, "repeat", 1) > MAX_REPEAT:
+        raise OptionError(f"repeat must be an integer from 1 to {MAX_REPEAT}, got {repeat}")
+    count(alone, "alone", 1)
+    if not backends:
+        raise OptionError("--backends: expected at least one of pinv, qp")
+    for backend in backends:
+        if backend not in ("pinv", "qp"):
+            raise OptionError(f"--backends: unknown backend {backend!r} (expected pinv, qp)")
+        split_options(backend, dict(options or {}), ControllerSettings())
+    for n0, m0 in sizes:
+        n, m = check_size(n0, m0, seed)
+        c = bench_obstacles(n)
+        work = batch_bytes(n, m, c)
+        if work > MAX_RESULT_BYTES:
+            raise OptionError(f"--sizes: size {n}x{m}: one swarm's batched step needs "
+                              f"{gigabytes(work)} GB of working memory (limit "
+                              f"{MAX_RESULT_BYTES / 1e9:g} GB): use fewer units")
+        need = largest * (scenario_bytes(n, m, c) + run_bytes(n, m, steps))
+        if need > MAX_RESULT_BYTES:
+            raise OptionError(f"--batch {shown(largest)}: {shown(largest)} scenarios of "
+                              f"{n}x{m} and their results of {shown(steps)} step"
+                              f"{'s' * (steps != 1)} would "
+                              f"hold {gigabytes(need)} GB (limit "
+                              f"{MAX_RESULT_BYTES / 1e9:g} GB, as a run's results): use "
+                              f"smaller batches or fewer --steps")
+
+
 def run_batch_bench(sizes: Sequence[tuple[int, int]], batches: Sequence[int], steps: int = 50,
                     seed: int = 0, repeat: int = 3, alone: int = 16,
                     options: dict[str, Any] | None = None,
                     progress: Callable[[str], None] | None = None,
                     backends: Sequence[str] = ("pinv",)) -> dict[str, Any]:
-    """The batch benchmark; JSON-ready results (times in us per run-step)."""
+    """The batch benchmark; JSON-ready results (times in us per run-step). Every
+    argument is checked first (:func:`check_batch_bench`)."""
     from threadpoolctl import threadpool_limits
 
-    if steps < 1 or repeat < 1:
-        raise OptionError("--steps and the repeat count must be >= 1")
+    check_batch_bench(sizes, batches, steps, seed, repeat, alone, options, backends)
     options = dict(options or {})
     rows = []
     with threadpool_limits(1):
         blas = _blas()
         for n, m in sizes:
+            if progress is not None:
+                k = max(batches)
+                progress(f"{n}x{m}: making {k} scenario{'s' * (k != 1)}")
             pool = [bench_scenario(n, m, seed + b) for b in range(max(batches))]
             for backend in backends:
                 for B in batches:

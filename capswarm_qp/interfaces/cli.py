@@ -178,28 +178,25 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    """``capswarm bench``: every argument is checked (sizes, counts, memory, names, files)
+    before anything is written or run."""
     from tqdm import tqdm
 
-    from .bench import markdown_table, parse_sizes, run_bench, write_outputs
+    from .bench import check_bench, markdown_table, parse_sizes, run_bench, write_outputs
 
     sizes = parse_sizes(args.sizes)
     if args.batch is not None:
         return _bench_batch(args, sizes)
+    for flag, value in (("--law", args.law), ("--max-iterations", args.max_iterations)):
+        if value is not None:
+            raise OptionError(f"{flag}: only with --batch")
     backends = [b for b in args.backends.split(",") if b]
     solvers = [s for s in args.solvers.split(",") if s]
     forms = [f for f in args.formulations.split(",") if f]
-    for f in forms:
-        if f not in FORMULATIONS:
-            raise OptionError(f"--formulations: unknown formulation {f!r} (expected one of: "
-                              f"{', '.join(FORMULATIONS)})")
-    if "qp" in backends:
-        from ..backends.qp.solvers import make_chain
-        from ..settings import QPOptions
-
-        for s in solvers:  # fail before running anything
-            make_chain(QPOptions(solver=s), 1)
     given = ([load_scenario(f) for f in args.scenarios.split(",") if f]
              if args.scenarios else None)  # bad files fail before anything runs
+    check_bench(sizes, backends, solvers, forms, args.steps, args.warmup, args.seed,
+                given or None)
     if given:
         sizes = [(sc.n_units, sc.n_objectives) for sc in given]
     out = _output_folder(Path(args.out), "--out")  # before the benchmark, not after it
@@ -223,24 +220,28 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _bench_batch(args: argparse.Namespace, sizes: list[tuple[int, int]]) -> int:
+    from ..values import count
     from .bench_batch import (
         batch_markdown,
+        check_batch_bench,
         parse_batches,
         run_batch_bench,
         write_batch_outputs,
     )
 
     batches = parse_batches(args.batch)
-    out = _output_folder(Path(args.out), "--out")
+    if args.scenarios:
+        raise OptionError("--scenarios: not with --batch (the batches are random "
+                          "scenarios of --sizes)")
     options: dict[str, object] = {}
     if args.law is not None:
         options["law"] = args.law
     if args.max_iterations is not None:
-        options["max_iterations"] = args.max_iterations
+        options["max_iterations"] = count(args.max_iterations, "--max-iterations", 0)
     backends = [b for b in args.backends.split(",") if b]
-    for backend in backends:
-        if backend not in ("pinv", "qp"):
-            raise OptionError(f"--backends: unknown backend {backend!r} (expected pinv, qp)")
+    check_batch_bench(sizes, batches, args.steps, args.seed, options=options,
+                      backends=backends)
+    out = _output_folder(Path(args.out), "--out")
     results = run_batch_bench(sizes, batches, args.steps, args.seed, options=options,
                               progress=None if args.no_progress else print,
                               backends=backends)

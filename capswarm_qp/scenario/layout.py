@@ -32,8 +32,14 @@ def layout_bytes(n_units: int, n_objectives: int, n_obstacles: int, side: int) -
             + 120.0 * cells + 32.0 * min(cells, _CHUNK) * n_objectives)
 
 
-def _sizes(n_units: object, n_objectives: object, n_obstacles: object, seed: object
-           ) -> tuple[int, int, int, int]:
+def check_sizes(n_units: object, n_objectives: object, n_obstacles: object = 0,
+                seed: object = 0) -> tuple[int, int, int, int]:
+    """The sizes of :func:`random_document` as integers, checked without building
+    anything (in microseconds): the rules of its ``Raises``.
+
+    Raises:
+        OptionError: naming the size at fault.
+    """
     n = count(n_units, "n_units", 1)
     m = count(n_objectives, "n_objectives", 1)
     c = count(n_obstacles, "n_obstacles", 0)
@@ -47,6 +53,7 @@ def _sizes(n_units: object, n_objectives: object, n_obstacles: object, seed: obj
         need = layout_bytes(n, m, c, int(np.ceil((2 * n) ** (1 / 3))))
     if need > MAX_LAYOUT_BYTES:
         shown = (f"{need / 1e9:.3g}" if math.isfinite(need)
+                 else f"more than {exact / 1e9:.3g}" if exact < 10**300
                  else f"about 10^{len(str(exact)) - 10}")
         raise OptionError(f"n_units = {_big(n)} and n_objectives = {_big(m)} would need "
                           f"{shown} GB to lay out (limit {MAX_LAYOUT_BYTES / 1e9:g} GB): use "
@@ -78,7 +85,7 @@ def random_document(
             seed >= 0), more than :data:`MAX_OBSTACLES` obstacles, or a layout beyond
             :data:`MAX_LAYOUT_BYTES`.
     """
-    n, m, c, seed = _sizes(n_units, n_objectives, n_obstacles, seed)
+    n, m, c, seed = check_sizes(n_units, n_objectives, n_obstacles, seed)
     rng = np.random.default_rng(seed)
     side = int(np.ceil((2 * n) ** (1 / 3)))  # grid with room to spare
     while True:

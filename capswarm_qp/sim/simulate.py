@@ -198,8 +198,16 @@ def run_length(scenario: Scenario, duration: Any = None, dt: Any = None
 def result_bytes(scenario: Scenario, steps: float) -> float:
     """Memory of the result arrays of a run of ``steps`` steps [bytes]: positions,
     velocities, coverage, desired and diagnostics, allocated up front."""
-    n, m = scenario.n_units, scenario.n_task  # m: task rows
-    return (steps + 1) * (8 * (6 * n + 2 * m) + 64)
+    return run_bytes(scenario.n_units, scenario.n_task, steps)  # n_task: task rows
+
+
+def run_bytes(n_units: float, n_task: float, steps: float) -> float:
+    """:func:`result_bytes` of a run of ``n_units`` units and ``n_task`` task rows, before
+    there is a scenario (e.g. a benchmark's sizes); ``inf`` beyond floating point."""
+    try:
+        return float((steps + 1) * (8 * (6 * n_units + 2 * n_task) + 64))
+    except OverflowError:  # integers beyond float
+        return math.inf
 
 
 def _time_grid(scenario: Scenario, duration: Any, dt: Any) -> tuple[float, float]:
