@@ -4,6 +4,7 @@ units' colours and the shadow edges drawn."""
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 import pytest
@@ -67,3 +68,39 @@ def test_many_shadow_edges_are_left_out_unless_asked() -> None:
     assert len(drawn_shadows(edges, True)[0]) == MAX_SHADOW_EDGES + 2
     assert drawn_shadows(edges[:4], None) == (edges[:4], "")
     assert drawn_shadows(edges[:4], False) == ([], "")
+
+
+def _legend(ax: Any) -> list[str]:
+    legend = ax.get_legend()
+    assert legend is not None
+    return [t.get_text() for t in legend.get_texts()]
+
+
+def test_figures_number_units_and_objectives_from_0_as_the_api() -> None:
+    """Issue 24, item 4: the figures said "unit 1" for ``res.positions[:, 0]`` and
+    "V_1" for ``res.coverage[:, 0]`` while the summary, the files and the errors count
+    from 0. Every legend, colour bar and animation label now uses the API's numbers."""
+    from capswarm_qp.interfaces.animation import _scene
+    from capswarm_qp.interfaces.plot_speed import figure_speed
+    from capswarm_qp.interfaces.plots import figure_coverage
+    from capswarm_qp.interfaces.report import format_summary, summarize
+
+    sc = cq.random_scenario(5, 3, 1, seed=4, sim={"duration": 0.1})
+    res = cq.simulate(sc, "pinv")
+    units = [f"unit {i}" for i in range(sc.n_units)]
+    for make in (figure_top, figure_3d, figure_speed):
+        assert [t for t in _legend(make(res, sc).axes[0]) if t.startswith("unit")] == units
+    coverage = _legend(figure_coverage(res, sc).axes[0])
+    assert coverage == [f"{v}_{j}" for j in range(sc.n_objectives) for v in ("V", "Vd")]
+    fig, _ = _scene(res, sc, "top", 1.0)
+    ticks = [t.get_text() for t in fig.axes[1].get_xticklabels()]
+    assert ticks == [str(j) for j in range(sc.n_objectives)]
+    table = format_summary(summarize(res, sc)).splitlines()
+    first = table.index("unit   max speed / limit") + 1
+    assert [row.split()[0] for row in table[first:first + sc.n_units]] == [
+        str(i) for i in range(sc.n_units)]
+    big = cq.random_scenario(LEGEND_UNITS + 3, 2, 0, seed=2, sim={"duration": 0.05})
+    res = cq.simulate(big, "pinv")
+    for make in (figure_top, figure_3d):
+        bar = make(res, big).axes[-1]  # the colour bar: unit 0 to unit n - 1
+        assert bar.get_ylim() == (0.0, float(big.n_units - 1))

@@ -141,7 +141,7 @@ def _scene(result: Result, scenario: Scenario, view: str, trail: float) -> tuple
     bars = bars_ax.bar(x, result.coverage[0], width=0.5, color="tab:blue", label="V")
     targets = bars_ax.scatter(x, result.desired[0], marker="_", s=600, c="k", zorder=3,
                               label="Vd")
-    bars_ax.set_xticks(x, [f"{j + 1}" for j in range(m)])
+    bars_ax.set_xticks(x, [f"{j}" for j in range(m)])
     bars_ax.set_xlabel("objective")
     bars_ax.set_ylim(0.0, 1.15 * max(float(result.coverage.max()),
                                       float(result.desired.max()), 1e-9))

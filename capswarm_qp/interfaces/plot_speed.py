@@ -30,7 +30,7 @@ def figure_speed(result: Result, scenario: Scenario) -> Figure:
     n = speed.shape[1]
     if n <= MAX_LINES:
         for i in range(n):  # plotting, not the control loop
-            line, = ax_v.plot(t, speed[:, i], lw=1.0, label=f"unit {i + 1}")
+            line, = ax_v.plot(t, speed[:, i], lw=1.0, label=f"unit {i}")
             if plant is not None and not ideal:
                 ax_v.plot(result.t, np.linalg.norm(plant[:, i], axis=1)
                           / scenario.max_speed[i], "--", lw=0.8, c=line.get_color())

@@ -125,9 +125,9 @@ def figure_coverage(result: Result, scenario: Scenario) -> Figure:
     fig = Figure(figsize=(7, 4))
     ax = fig.add_subplot()
     for j in range(result.coverage.shape[1]):
-        line, = ax.plot(result.t, result.coverage[:, j], label=f"V_{j + 1}")
+        line, = ax.plot(result.t, result.coverage[:, j], label=f"V_{j}")
         ax.plot(result.t, result.desired[:, j], "--", c=line.get_color(), lw=0.8,
-                label=f"Vd_{j + 1}")
+                label=f"Vd_{j}")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("coverage")
     ax.set_title(f"{scenario.name}: capability coverage")
@@ -145,9 +145,9 @@ def figure_coverage_modalities(result: Result, scenario: Scenario) -> Figure:
     asked = ~np.isnan(result.desired[0])  # (m, K)
     for mu, (ax, name) in enumerate(zip(axes, names, strict=True)):
         for j in np.flatnonzero(asked[:, mu]):  # the few objectives asking for mu
-            line, = ax.plot(result.t, result.coverage[:, j, mu], label=f"V_{j + 1}")
+            line, = ax.plot(result.t, result.coverage[:, j, mu], label=f"V_{j}")
             ax.plot(result.t, result.desired[:, j, mu], "--", c=line.get_color(), lw=0.8,
-                    label=f"Vd_{j + 1}")
+                    label=f"Vd_{j}")
         ax.set_ylabel("coverage")
         ax.set_title(f"{name}", fontsize=9, loc="left")
         ax.grid(alpha=0.3)

@@ -7,7 +7,8 @@ the view's limits, the units' colours and which shadow edges are drawn.
   corner; :attr:`View.outside` names the units whose path leaves the view and the figures
   say so in their title.
 - **Colours.** Up to :data:`LEGEND_UNITS` units each gets a colour of the default cycle and
-  a legend entry; beyond, a colour map by unit number and a colour bar, no per-unit entry.
+  a legend entry (``unit 0``, ``unit 1``, ...: numbered from 0 as in the files and the API);
+  beyond, a colour map by unit number and a colour bar, no per-unit entry.
 - **Shadows.** ``shadows=None`` (the default) draws the shadow edges when there are at most
   :data:`MAX_SHADOW_EDGES` of them (each objective and obstacle adds two), and says in the
   title that it left them out otherwise; True or False forces either.
@@ -109,7 +110,7 @@ def draw_paths(ax: Any, P: NDArray[np.float64], three_d: bool) -> bool:
     if named:  # at most LEGEND_UNITS lines
         for i in range(n):
             xyz = (P[:, i, 0], P[:, i, 1]) + ((P[:, i, 2],) if three_d else ())
-            ax.plot(*xyz, lw=1.2, c=colours[i], label=f"unit {i + 1}")
+            ax.plot(*xyz, lw=1.2, c=colours[i], label=f"unit {i}")
         return True
     paths = np.swapaxes(P if three_d else P[..., :2], 0, 1)  # (n, T, d)
     if three_d:
@@ -124,8 +125,9 @@ def draw_paths(ax: Any, P: NDArray[np.float64], three_d: bool) -> bool:
 
 
 def unit_colour_bar(fig: Any, ax: Any, n: int, pad: float = 0.02) -> None:
-    """The colour bar of the units' colour map (more than :data:`LEGEND_UNITS` units)."""
-    mappable = ScalarMappable(norm=Normalize(1, n), cmap=colormaps["viridis"])
+    """The colour bar of the units' colour map (more than :data:`LEGEND_UNITS` units), by
+    unit number from 0 as in the files and the API."""
+    mappable = ScalarMappable(norm=Normalize(0, n - 1), cmap=colormaps["viridis"])
     fig.colorbar(mappable, ax=ax, label="unit", shrink=0.7, pad=pad)
 
 
