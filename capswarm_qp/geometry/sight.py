@@ -69,6 +69,10 @@ _OFFSETS = np.array([(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1)
                      for dz in (-1, 0, 1) if (dx, dy, dz) > (0, 0, 0)], dtype=np.intp)
 
 
+#: the offsets of a cell's 8 corners ``(8, 3)``
+CORNERS = np.array([[(c >> 2) & 1, (c >> 1) & 1, c & 1] for c in range(8)], dtype=np.intp)
+
+
 def grid_dims(extent: Array, cells: int) -> NDArray[np.intp]:
     """Points per axis ``(3,)`` of a grid over a box of ``extent`` ``(3,)`` [m] with at most
     about ``cells`` points, spaced alike on every axis."""
@@ -115,9 +119,14 @@ class SightPool:
         self.dims = np.array([s.dims for s in self.swarms])  # (B, 3): each swarm its own
         #: phi of every built (swarm, served set), flat, one after the other
         self.grids: list[Array] = []
+        #: per built grid, phi and its central differences (one-sided on the border)
+        #: ``(cells, 4)``: the trilinear look-up reads 8 rows, not 56 values
+        self._tables: list[Array] = []
         self._flat: Array | None = None
         self._start = np.zeros(0, dtype=np.intp)
         self._index: dict[bytes, int] = {}
+        #: the last call of :meth:`_entries`: its rows and its answer
+        self._last: tuple[NDArray[np.intp], NDArray[np.bool_], NDArray[np.intp]] | None = None
 
     # -- construction ------------------------------------------------------------
     def _masks(self, b: int) -> _Swarm:
@@ -178,7 +187,12 @@ class SightPool:
 
     def _entries(self, b: NDArray[np.intp], served: NDArray[np.bool_]) -> NDArray[np.intp]:
         """Pool index of each (swarm, served set) row ``b`` ``(k,)``, ``served`` ``(k, m)``,
-        building the new ones (a dictionary look-up per distinct row, not per unit)."""
+        building the new ones (a dictionary look-up per distinct row, not per unit; the
+        last answer again when the rows are the last call's, as on most steps)."""
+        last = self._last
+        if (last is not None and last[0].shape == b.shape and last[1].shape == served.shape
+                and np.array_equal(last[0], b) and np.array_equal(last[1], served)):
+            return last[2]
         rows = np.column_stack([b.astype(np.int64).view(np.uint8).reshape(b.size, -1),
                                 np.packbits(served, axis=1)])
         uniq, first, inverse = np.unique(rows, axis=0, return_index=True,
@@ -190,10 +204,24 @@ class SightPool:
             if got is None:
                 got = len(self.grids)
                 self.grids.append(self._build(int(b[r]), served[r]))
+                self._tables.append(self._table(int(b[r]), self.grids[-1]))
                 self._index[key] = got
                 self._flat = None
             ids[u] = got
         out: NDArray[np.intp] = ids[inverse.reshape(-1)]
+        self._last = (b.copy(), served.copy(), out)
+        return out
+
+    def _table(self, b: int, phi: Array) -> Array:
+        """phi ``(cells,)`` of swarm ``b`` with its gradient by central differences
+        (one-sided on the border): ``(cells, 4)``."""
+        dims = tuple(int(d) for d in self.dims[b])
+        grid = phi.reshape(dims)
+        out = np.empty((phi.size, 4))
+        out[:, 0] = phi
+        for a in range(3):
+            out[:, 1 + a] = np.gradient(grid, float(self.h[b, a]), axis=a,
+                                        edge_order=1).ravel()
         return out
 
     # -- evaluation --------------------------------------------------------------
@@ -203,7 +231,7 @@ class SightPool:
         ``b`` on pool entries ``entry`` (trilinear; outside the grid, continued by the
         distance to its box)."""
         if self._flat is None:
-            self._flat = np.concatenate(self.grids)
+            self._flat = np.concatenate(self._tables)
             self._start = np.cumsum([0] + [g.size for g in self.grids[:-1]]).astype(np.intp)
         grid, dims = self._flat, self.dims[b]  # (k, 3) per point: its swarm's grid
         stride = np.stack([dims[:, 1] * dims[:, 2], dims[:, 2], np.ones_like(dims[:, 2])],
@@ -219,24 +247,11 @@ class SightPool:
         clamped = np.clip(x, 0.0, dims - 1.0)
         away = (x - clamped) * self.h[b]  # (k, 3) [m]
         gone = np.sqrt(np.einsum("ka,ka->k", away, away))
-        phi = np.zeros(p.shape[0])
-        grad = np.zeros((p.shape[0], 3))
-
-        def at(c: NDArray[np.intp]) -> Array:
-            out: Array = grid[base + np.einsum("ka,ka->k", c, stride)]
-            return out
-
-        for corner in range(8):
-            o = np.array([(corner >> 2) & 1, (corner >> 1) & 1, corner & 1])
-            w = np.prod(np.where(o == 1, t, 1.0 - t), axis=1)
-            c = i0 + o
-            phi += w * at(c)
-            for a in range(3):  # central differences (one-sided on the border)
-                up, dn = c.copy(), c.copy()
-                up[:, a] = np.minimum(c[:, a] + 1, dims[:, a] - 1)
-                dn[:, a] = np.maximum(c[:, a] - 1, 0)
-                span = (up[:, a] - dn[:, a]) * self.h[b, a]
-                grad[:, a] += w * (at(up) - at(dn)) / span
+        # the 8 corners at once: weights (k, 8), rows of the table (k, 8)
+        w = np.prod(np.where(CORNERS[None] == 1, t[:, None, :], 1.0 - t[:, None, :]), axis=2)
+        cell = base[:, None] + np.einsum("kca,ka->kc", i0[:, None, :] + CORNERS[None], stride)
+        both = np.einsum("kc,kcv->kv", w, grid[cell])  # phi and its gradient, trilinear
+        phi, grad = both[:, 0].copy(), both[:, 1:].copy()
         out = ~inside
         if out.any():
             phi[out] += gone[out]
