@@ -116,6 +116,8 @@ class DistanceModel:
         resolved = detection if detection is not None else safety.detection
         self.detection = float(resolved if resolved is not None else 1.0)
         self.objective_radius = safety.objective_radius
+        #: the share of a unit's braking one row counts on (``safety.brake_share``)
+        self.brake_share = safety.brake_share
         self.radius = radius
         self.vmax = max_speed
         self.prune = True  # leave out the rows that provably cannot bind

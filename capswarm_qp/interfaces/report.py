@@ -46,6 +46,14 @@ class Summary:
             the commands).
         tracking_rms: RMS of |v_plant - command| over the run [m/s] (None: ideal).
         plant_name: The plant that ran.
+        min_unit_gap: Smallest surface gap between two unit bodies over the run [m]
+            (inf for one unit; negative: bodies overlapped).
+        d_safe: The scenario's ``safety.d_safe`` [m].
+        relaxed_steps: qp backend with distance rows: steps on which a distance row was
+            relaxed (its slack above the solvers' tolerance): a fault, since the speed
+            and rate limits could not hold every pair at its barrier; None for a run
+            without distance rows.
+        max_relaxation: The largest slack of a relaxed row [m/s].
         plant_info: Figures the plant measured itself (crazyflow: ``min_altitude`` [m]
             above its floor, ``max_tilt_deg``, the world's ``shift`` [m]).
     """
@@ -70,6 +78,10 @@ class Summary:
     closest_obstacle: str = ""
     plant_info: dict[str, float] = field(default_factory=dict)
     outcome: Outcome | None = None
+    min_unit_gap: float = float("inf")
+    d_safe: float = 0.0
+    relaxed_steps: int | None = None
+    max_relaxation: float = 0.0
 
 
 def summarize(result: Result, scenario: Scenario) -> Summary:
@@ -79,7 +91,13 @@ def summarize(result: Result, scenario: Scenario) -> Summary:
     d = result.diagnostics
     it = d.get("iterations", np.zeros(0))
     ratio = result.speed_ratio(scenario.max_speed)
+    rows = "relaxed" in d and bool(d["rows"].max(initial=0) > 0 or d["relaxed"].any())
     return Summary(
+        min_unit_gap=float(result.min_unit_gap(scenario.radius).min()),
+        d_safe=scenario.safety.d_safe,
+        relaxed_steps=int((d["relaxed"] > 0).sum()) if rows else None,
+        max_relaxation=(float(d["max_relaxation"].max(initial=0.0))
+                        if rows and "max_relaxation" in d else 0.0),
         final_V=V[-1], final_Vd=Vd[-1],
         settling_time=result.settling_time(0.02),
         min_unit_distance=float(result.min_unit_distance().min()),
@@ -135,8 +153,12 @@ def format_summary(s: Summary) -> str:
     lines.append("")
     clear = (f"{s.min_obstacle_clearance:.4f} m to {s.closest_obstacle}"
              if np.isfinite(s.min_obstacle_clearance) else "no obstacles")
+    gap = (f"{s.min_unit_gap:.4f} m (d_safe {s.d_safe:g} m"
+           + (", BELOW IT)" if s.min_unit_gap < s.d_safe - 1e-9 else ")")
+           if np.isfinite(s.min_unit_gap) else "one unit")
     lines += [
-        f"min unit-unit distance     {s.min_unit_distance:.4f} m",
+        f"min unit-unit distance     {s.min_unit_distance:.4f} m (centres)",
+        f"min unit-unit gap          {gap}",
         f"obstacles                  {s.obstacles}",
         f"min obstacle clearance     {clear}",
         f"line of sight at the end   {_sight(s)}",
@@ -144,6 +166,11 @@ def format_summary(s: Summary) -> str:
         f"unconverged steps {s.unconverged_steps}",
         f"steps with promoted avoid. {s.promoted_steps}",
     ]
+    if s.relaxed_steps is not None:
+        lines.append("distance rows relaxed      " + (
+            "never" if s.relaxed_steps == 0 else
+            f"FAULT: on {s.relaxed_steps} steps, largest slack {s.max_relaxation:.3g} m/s "
+            f"(the speed and rate limits could not hold every row)"))
     if s.outcome is not None:
         lines += _outcome_lines(s.outcome)
     for label, sm in (("commands", s.commands), ("plant velocity", s.plant)):

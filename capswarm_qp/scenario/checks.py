@@ -108,9 +108,9 @@ def warn_barrier(sc: Scenario) -> None:
     rate_limited = sc.controller.rate_limited
     safety = sc.safety
     detection = (safety.detection if safety.detection is not None
-                 else plant.detection_range(safety.d_safe, rate_limited))
+                 else plant.detection_range(safety.d_safe, rate_limited, safety.brake_share))
     for key, message in plant.barrier_problems(safety.gamma, safety.d_safe, detection,
-                                               rate_limited):
+                                               rate_limited, safety.brake_share):
         warnings.warn(f"{sc.source}: {key}: {message} (the qp backend with distance "
                       f"constraints refuses to run)", CapswarmWarning, stacklevel=5)
 

@@ -250,6 +250,10 @@ class SafetySettings(SettingsGroup):
                                       "that braking distance)")
     objective_radius: float = setting(0.1, "m", "keep-out sphere around each objective",
                                       low=0.0)
+    brake_share: float = setting(0.5, "", "share of each unit's braking a_max dt that one "
+                                 "distance row counts on under the braking barrier "
+                                 "(`formulations/plants.md`, \"One unit, several rows\")", low=0.0,
+                                 low_open=True, high=1.0)
 
     def cross_check(self, prefix: str = "") -> None:
         if self.detection is not None and self.detection <= self.d_safe:

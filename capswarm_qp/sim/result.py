@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from ..atomic import write_atomic
 from ..errors import ResultError, ScenarioError
-from ..geometry.neighbours import min_pair_distance
+from ..geometry.neighbours import min_pair_distance, neighbour_pairs
 from ..geometry.obstacles import Obstacles
 from ..scenario.record import Scenario
 from .result_files import ARRAYS, FORMAT, META_MEMBER, load_result
@@ -154,6 +154,21 @@ class Result:
     def min_unit_distance(self) -> NDArray[np.float64]:
         """Smallest centre distance between two units at each sample ``(T+1,)`` [m]."""
         return np.array([min_pair_distance(p) for p in self.positions])
+
+    def min_unit_gap(self, radius: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Smallest surface gap between two unit bodies of radii ``radius`` ``(n,)`` at each
+        sample ``(T+1,)`` [m] (inf for one unit; negative: bodies overlap)."""
+        r = np.asarray(radius, dtype=float)
+        centre = self.min_unit_distance()
+        if r.size < 2 or float(r.max() - r.min()) == 0.0:
+            return centre - 2.0 * float(r.max(initial=0.0))
+        spread = 2.0 * float(r.max() - r.min())
+        out = np.empty(centre.shape)
+        for k, p in enumerate(self.positions):  # samples; the pairs come from a KD-tree
+            pairs = neighbour_pairs(p, float(centre[k]) + spread + 1e-12)
+            d = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
+            out[k] = float((d - r[pairs[:, 0]] - r[pairs[:, 1]]).min())
+        return out
 
     def speed_ratio(self, max_speed: NDArray[np.float64]) -> NDArray[np.float64]:
         """Commanded speed over each unit's limit ``(T, n)`` [-]."""

@@ -108,17 +108,18 @@ class PlantModel:
         """Whether the distance rows use the braking barrier (else the paper's row)."""
         return rate_limited or not self.ideal
 
-    def stopping_distance(self, rate_limited: bool) -> float:
+    def stopping_distance(self, rate_limited: bool, share: float = 1.0) -> float:
         """The braking distance [m] of the two fastest units closing head-on at full speed
-        (what the detection range must exceed for the rows to come in time); for the ideal
-        plant without rate limits, the distance they close in one step (it stops in one)."""
+        (what the detection range must exceed for the rows to come in time), each braking
+        at ``share`` of a_max (``safety.brake_share``); for the ideal plant without rate
+        limits, the distance they close in one step (it stops in one)."""
         order = np.argsort(self.max_speed)[::-1][:2]
         if not self.braking(rate_limited):
             return float(self.max_speed[order].sum()) * self.dt
         closing = np.array([float(self.max_speed[order].sum())])
         limited = rate_limited or self.kind == "double_integrator"
-        q = np.array([float(self.max_acceleration[order].sum()) * self.dt if limited
-                      else np.inf])
+        q = np.array([share * float(self.max_acceleration[order].sum()) * self.dt
+                      if limited else np.inf])
         if self.kind == "first_order":
             assert self.tau is not None
             beta = np.array([float(np.exp(-self.dt / self.tau[order].max()))])
@@ -131,12 +132,13 @@ class PlantModel:
             return float(0.5 * self.dt * closing[0] + self.dt * S[0])
         return float(self.dt * S[0])
 
-    def detection_range(self, d_safe: float, rate_limited: bool) -> float:
+    def detection_range(self, d_safe: float, rate_limited: bool, share: float = 1.0
+                        ) -> float:
         """The default ``safety.detection`` [m]: max(1, d_safe + 1.2 x stopping distance)."""
-        return max(1.0, d_safe + 1.2 * self.stopping_distance(rate_limited))
+        return max(1.0, d_safe + 1.2 * self.stopping_distance(rate_limited, share))
 
     def barrier_problems(self, gamma: float, d_safe: float, detection: float,
-                         rate_limited: bool) -> list[tuple[str, str]]:
+                         rate_limited: bool, share: float = 1.0) -> list[tuple[str, str]]:
         """Settings with which the distance rows cannot hold: ``(key, message)`` pairs."""
         out: list[tuple[str, str]] = []
         dt = self.dt
@@ -151,11 +153,12 @@ class PlantModel:
                             f"{reach:.3g} m in one step of {dt:g} s, more than detection - "
                             f"d_safe = {detection - d_safe:.3g} m: rows would come too late"))
             return out
-        stop = self.stopping_distance(rate_limited)
+        stop = self.stopping_distance(rate_limited, share)
         if stop >= detection - d_safe:
             out.append(("safety.detection", f"{detection:g} m is too short: two units closing "
                         f"at full speed need {stop:.3g} m to brake ({self.kind}, a_max "
-                        f"{float(self.max_acceleration.min()):g} m/s^2, dt {dt:g} s); use "
+                        f"{float(self.max_acceleration.min()):g} m/s^2, brake_share "
+                        f"{share:g}, dt {dt:g} s); use "
                         f">= {d_safe + 1.2 * stop:.3g} m or leave it out"))
         return out
 

@@ -37,7 +37,7 @@ from .formulations import FORMULATIONS, QPFormulation
 from .program import Program
 from .residuals import QPSolution, check
 from .row_fallback import keep_rows
-from .safety_first import least_relaxation
+from .safety_first import RELAXED, least_relaxation
 from .solvers import Declined, SolverAdapter, make_chain
 
 
@@ -147,7 +147,7 @@ class QPBackend:
         relax = rows.relaxable()
         if relax.size:
             slack = np.maximum(rows.bound[relax] - rows.values(x3)[relax], 0.0)
-            sol.relaxed = int((slack > 1e-9).sum())
+            sol.relaxed = int((slack > RELAXED).sum())
             sol.max_relaxation = float(slack.max(initial=0.0))
         self._last = z
         return sol

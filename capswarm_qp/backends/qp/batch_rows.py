@@ -60,6 +60,7 @@ class RowScreen:
         self.step_loss = (builder.rate_radius if self.braking else np.full((B, n), np.inf))
         if not rows:
             return
+        share = np.zeros(B)
         for b, (sc, st) in enumerate(zip(scenarios, settings, strict=True)):
             own = PlantModel("single_integrator", self.dt, sc.max_acceleration, sc.max_speed)
             limit = DistanceLimit.create(sc, st, True, own)
@@ -68,6 +69,9 @@ class RowScreen:
             self.detection[b], self.radius[b] = model.detection, model.radius
             self.objective_radius[b] = model.objective_radius
             self.d_safe[b], self.gamma[b] = model.d_safe, model.gamma
+            share[b] = model.brake_share
+        if self.braking:  # each row counts on brake_share of its units' braking
+            self.step_loss = self.step_loss * share[:, None]
 
     def near(self, positions: NDArray[np.float64]) -> NDArray[np.bool_]:
         """Swarms that may have distance rows at ``positions`` ``(B, n, 3)`` [m] ``(B,)``:

@@ -34,6 +34,9 @@ from .formulations.base import Chain
 
 #: slack left above the least relaxation [m/s]: the solvers' feasibility tolerance
 MARGIN = 1e-7
+#: a slack above this is a relaxed row, counted in ``relaxed`` and reported as a fault by
+#: the run summary [m/s]; below it, the solvers' tolerance (1e-8 m of gap in a 0.01 s step)
+RELAXED = 1e-6
 
 
 def least_relaxation(chain: Chain, problem: StepProblem, rows: DistanceRows,

@@ -28,12 +28,16 @@ class Braking:
         plant: The controller's model of the dynamics.
         velocity: The plant's velocities ``(n, 3)`` [m/s].
         rate_limited: Whether commands are rate limited.
+        gamma: The barrier rate inside d_safe [1/s].
+        share: The share of each unit's braking a_max dt that one row counts on
+            (``safety.brake_share``).
     """
 
     plant: PlantModel
     velocity: NDArray[np.float64]
     rate_limited: bool
     gamma: float
+    share: float = 1.0
 
     def __call__(self, i: NDArray[np.intp], j: NDArray[np.intp],
                  normal: NDArray[np.float64], gap: NDArray[np.float64]
@@ -47,7 +51,7 @@ class Braking:
         v_app = -np.einsum("ka,ka->k", normal, rel)
         limited = self.rate_limited or plant.kind == "double_integrator"
         a = plant.max_acceleration
-        q_unit = a * dt if limited else np.full(a.shape, np.inf)
+        q_unit = self.share * a * dt if limited else np.full(a.shape, np.inf)
         q = q_unit[i] + np.where(has_j, q_unit[jj], 0.0)
         beta = None
         if plant.kind == "first_order":
@@ -78,9 +82,10 @@ class DistanceLimit(Limit):
         safety = scenario.safety
         rate_limited = settings.rate_limited
         detection = (safety.detection if safety.detection is not None
-                     else plant.detection_range(safety.d_safe, rate_limited))
+                     else plant.detection_range(safety.d_safe, rate_limited,
+                                                safety.brake_share))
         problems = plant.barrier_problems(safety.gamma, safety.d_safe, detection,
-                                          rate_limited)
+                                          rate_limited, safety.brake_share)
         if problems:
             key, message = problems[0]
             raise ScenarioError(scenario.source, key, message)
@@ -94,7 +99,8 @@ class DistanceLimit(Limit):
         if plant is not None and plant.braking(rate_limited):
             velocity = ctx.velocity if ctx.velocity is not None else np.zeros_like(
                 ctx.positions)
-            braking = Braking(plant, velocity, rate_limited, self.model.gamma)
+            braking = Braking(plant, velocity, rate_limited, self.model.gamma,
+                              self.model.brake_share)
         rows = self.model.rows(ctx.positions, cov.dist, cov.diff, ctx.obstacle_geometry,
                                braking)
         if plant is not None and rows.count:

@@ -1,0 +1,96 @@
+"""Rows that do not give way (issue 24, item 2): seven units pressed together beside a
+sphere by a demand above the swarm's total capability (V_d = 50 against sum(G) = 7).
+
+Under the braking barrier each distance row counts on ``safety.brake_share`` of its units'
+braking a_max dt (``formulations/plants.md``, "One unit, several rows"). Counting on all of
+it (``brake_share = 1``), a unit pressed between two others is asked to brake for both at
+once, the limits cannot meet every row, rows are relaxed and the layouts below cross
+d_safe (by 2.1 mm, 0.14 mm and 0.06 mm, measured); with the default share of 1/2 they hold
+it, and any row that is still relaxed is reported by the run summary as a fault.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import capswarm_qp as cq
+from capswarm_qp.interfaces.report import format_summary, summarize
+
+#: the layouts (units' starts [m]) of the squeeze: around x = 2.8 m, beside a sphere of
+#: radius 1 m at (0, 0, 2) whose objective sits 0.15 m off its surface
+LAYOUTS = {
+    "a": [[3.541, 0.413, 2.480], [2.821, 0.412, 2.167], [3.076, -0.068, 1.337],
+          [3.263, -0.871, 1.892], [2.708, -0.469, 2.276], [2.710, -0.197, 2.234],
+          [2.586, 0.625, 2.158]],
+    "b": [[2.861, 1.04, 1.646], [3.061, -0.088, 2.255], [2.797, -0.253, 1.61],
+          [4.18, -0.035, 1.093], [2.508, 0.305, 1.775], [3.412, 0.451, 1.931],
+          [2.588, -0.452, 1.685]],
+    "c": [[2.224, -0.321, 2.279], [1.787, 0.174, 1.738], [2.849, -0.034, 2.091],
+          [3.112, -0.341, 2.639], [3.127, 0.38, 2.524], [3.154, 0.38, 2.034],
+          [2.158, -0.061, 1.654]],
+}
+
+
+def squeeze(layout: str, share: float | None = None) -> cq.Scenario:
+    safety = {} if share is None else {"brake_share": share}
+    data = {
+        "name": f"squeeze_{layout}", "sim": {"dt": 0.01, "duration": 3.0},
+        "controller": {"K": 0.2}, "safety": safety,
+        "capability": {"G": 1.0, "A": 0.3, "k": 1.0, "M": 2.0},
+        "defaults": {"max_speed": 1.0, "radius": 0.1},
+        "obstacles": [{"type": "sphere", "center": [0.0, 0.0, 2.0], "radius": 1.0}],
+        "units": [{"position": p} for p in LAYOUTS[layout]],
+        "objectives": [{"position": [1.15, 0.0, 2.0], "desired": 50.0}],
+    }
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", cq.CapswarmWarning)  # V_d above sum(G): meant
+        return cq.scenario_from_dict(data)
+
+
+def worst_gap(P: np.ndarray, sc: cq.Scenario) -> float:
+    """Smallest unit-unit surface gap over the samples ``P`` ``(T, n, 3)``, from all pairs
+    (n = 7) [m]."""
+    d = np.linalg.norm(P[:, :, None] - P[:, None], axis=3)
+    gap = d - sc.radius[None, :, None] - sc.radius[None, None, :]
+    gap[:, np.arange(sc.n_units), np.arange(sc.n_units)] = np.inf
+    return float(gap.min())
+
+
+@pytest.mark.parametrize("law", ["smooth", "paper"])
+@pytest.mark.parametrize("layout", ["a", "b"])
+def test_squeeze_holds_d_safe(layout: str, law: str) -> None:
+    sc = squeeze(layout)
+    assert worst_gap(sc.initial_positions[None], sc) > sc.safety.d_safe  # every start outside it
+    res = cq.simulate(sc, "qp", law=law)
+    assert worst_gap(res.positions, sc) >= sc.safety.d_safe - 1e-9
+    assert int(res.diagnostics["relaxed"].sum()) == 0
+    text = format_summary(summarize(res, sc))
+    assert "distance rows relaxed      never" in text
+    assert "BELOW" not in text
+
+
+def test_a_relaxed_row_is_reported_as_a_fault() -> None:
+    """Counting on all of each unit's braking, layout a relaxes rows and crosses d_safe:
+    the summary says so (the gap below d_safe, the relaxed steps as a fault)."""
+    sc = squeeze("a", share=1.0)
+    res = cq.simulate(sc, "qp", duration=1.5)
+    gap = worst_gap(res.positions, sc)
+    assert gap < sc.safety.d_safe - 1e-3
+    s = summarize(res, sc)
+    assert s.min_unit_gap == pytest.approx(gap, abs=1e-12)
+    assert s.relaxed_steps is not None and s.relaxed_steps > 0
+    assert s.max_relaxation > 0.01
+    text = format_summary(s)
+    assert "BELOW IT" in text and "distance rows relaxed      FAULT: on " in text
+
+
+@pytest.mark.acceptance
+@pytest.mark.parametrize("layout", sorted(LAYOUTS))
+def test_squeeze_holds_d_safe_for_longer(layout: str) -> None:
+    sc = squeeze(layout)
+    res = cq.simulate(sc, "qp", duration=8.0)
+    assert worst_gap(res.positions, sc) >= sc.safety.d_safe - 1e-9
+    assert int(res.diagnostics["relaxed"].sum()) == 0
