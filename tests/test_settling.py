@@ -399,6 +399,43 @@ def test_the_sight_distance_is_the_path_distance_to_the_lit_set() -> None:
     assert np.all(u[side != 0, 1] * side[side != 0] > 0)  # toward the nearer edge
 
 
+def test_the_sight_look_up_interpolates_phi_and_its_central_differences() -> None:
+    """phi and its gradient at points inside the grid, against the definition written out
+    point by point: trilinear weights of a cell's 8 corners, at each corner phi and its
+    central differences (one-sided on the grid's border)."""
+    cyl = {"type": "cylinder", "center": [3.0, 0.0], "radius": 0.5}
+    sc = _blind_unit([cyl], [6.0, 0.0, 1.0])
+    ctrl = cq.Controller(sc, backend="pinv")
+    pool = [f for f in ctrl.builder.fields if f.name == "line_of_sight"][0].sight
+    assert pool is not None
+    pool.escape(sc.initial_positions[None], None, np.ones((1, 1)))  # builds the grid
+    dims, lo, h = pool.dims[0], pool.lo[0], pool.h[0]
+    grid = pool.grids[0].reshape(tuple(int(d) for d in dims))
+    rng = np.random.default_rng(7)
+    x = rng.uniform(0.0, 1.0, size=(40, 3)) * (dims - 1)
+    # corners and faces of the grid (just inside: P = lo + x h rounds)
+    x[:4] = np.array([[0, 0, 0], dims - 1, [0.5, dims[1] - 1, 0.0],
+                      [dims[0] - 1.5, 0.25, 1.0]]) * (1 - 1e-12) + 1e-12
+    P = lo + x * h
+    phi, grad = pool._lookup(np.zeros(len(P), np.intp), np.zeros(len(P), np.intp), P)
+    for k, xk in enumerate(x):
+        i0 = np.minimum(np.floor(xk).astype(int), dims - 2)
+        t = xk - i0
+        want_phi, want_grad = 0.0, np.zeros(3)
+        for o in np.ndindex(2, 2, 2):
+            c = i0 + np.array(o)
+            w = float(np.prod([t[a] if o[a] else 1.0 - t[a] for a in range(3)]))
+            want_phi += w * grid[tuple(c)]
+            for a in range(3):
+                up, dn = c.copy(), c.copy()
+                up[a], dn[a] = min(c[a] + 1, dims[a] - 1), max(c[a] - 1, 0)
+                want_grad[a] += w * (grid[tuple(up)] - grid[tuple(dn)]) / (
+                    (up[a] - dn[a]) * h[a])
+        assert phi[k] == pytest.approx(want_phi, abs=1e-12)
+        np.testing.assert_allclose(grad[k], want_grad, rtol=1e-12, atol=1e-12)
+    assert np.abs(grad).max() > 0.1  # the points see the slope of phi, not a flat grid
+
+
 @pytest.mark.parametrize("law", ["smooth", "paper"])
 def test_the_obstacle_repulsion_range(law: str) -> None:
     """The smooth law shortens the obstacle repulsion per unit to r_i + d_safe + reach
