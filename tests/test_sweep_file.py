@@ -318,7 +318,7 @@ def test_the_run_count_is_bounded_before_any_run_is_built(
 
 def test_run_count_is_the_expansion_before_merging_and_the_bound_is_inclusive(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from capswarm_qp.study import sweepfile
+    from capswarm_qp.study import axes, sweepfile
 
     text = """replicates = 2
 [[axes]]
@@ -339,9 +339,9 @@ group = "z"
     sweep = load_sweep(write(tmp_path, text))
     plan = expand(sweep)
     assert sweepfile.run_count(sweep) == 2 * 2 * 3 * 2 == len(plan.runs) + plan.duplicates
-    monkeypatch.setattr(sweepfile, "MAX_RUNS", 24)
+    monkeypatch.setattr(axes, "MAX_RUNS", 24)
     assert len(expand(load_sweep(write(tmp_path, text))).runs) == 18  # 24 runs: allowed
-    monkeypatch.setattr(sweepfile, "MAX_RUNS", 23)
+    monkeypatch.setattr(axes, "MAX_RUNS", 23)
     with pytest.raises(cq.study.SweepError, match="= 24 runs; a sweep may have at most 23"):
         load_sweep(write(tmp_path, text))
 

@@ -3,11 +3,14 @@
 An axis is a grid (``values``, ``linspace = [start, stop, num]``, ``logspace = [start,
 stop, num]``, ``range = [start, stop(, step)]``) or random samples (``distribution`` with
 its parameters, ``count`` and ``seed``). Axes sharing a ``group`` name are zipped (they
-must have as many values each) instead of crossed. See ``sweeps/README.md``.
+must have as many values each) instead of crossed. The axes span a grid
+(:func:`dimensions`, :func:`points`) of at most :data:`MAX_RUNS` runs
+(:func:`check_run_count`). See ``sweeps/README.md``.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -216,3 +219,74 @@ def _random(tbl: dict[str, Any]) -> tuple[list[Any], bool]:
     if dist == "loguniform":
         return [float(v) for v in np.exp(rng.uniform(np.log(a), np.log(b), count))], True
     return [float(v) for v in rng.uniform(a, b, count)], False
+
+
+def dimensions(source: str, axes: tuple[Axis, ...]) -> list[list[Axis]]:
+    """The dimensions of the grid: each ungrouped axis alone, each group's axes together
+    (in the order of their first axis).
+
+    Raises:
+        SweepError: axes of one group with different numbers of values.
+    """
+    dims: list[list[Axis]] = []
+    groups: dict[str, list[Axis]] = {}
+    for a in axes:
+        if a.group is None:
+            dims.append([a])
+        elif a.group in groups:
+            groups[a.group].append(a)
+        else:
+            groups[a.group] = [a]
+            dims.append(groups[a.group])
+    for dim in dims:
+        n = len(dim[0].values)
+        for a in dim[1:]:
+            if len(a.values) != n:
+                raise SweepError(source, a.label, f"group {a.group!r} zips axes of "
+                                 f"equal length: {len(a.values)} values against "
+                                 f"{n} in {dim[0].label}")
+    return dims
+
+
+def points(source: str, axes: tuple[Axis, ...]) -> list[dict[int, Any]]:
+    """Every combination of axis values, as ``{axis index: value}`` (first axis slowest;
+    axes of one group zipped)."""
+    choices = []
+    for dim in dimensions(source, axes):
+        choices.append([{a.index: a.values[i] for a in dim}
+                        for i in range(len(dim[0].values))])
+    return [dict(kv for part in combo for kv in part.items())
+            for combo in itertools.product(*choices)]
+
+
+def grid_size(dims: list[list[Axis]], replicates: int) -> int:
+    """Runs of a grid of :func:`dimensions`: the product of their lengths times the
+    replicates."""
+    count = replicates
+    for dim in dims:
+        count *= len(dim[0].values)
+    return count
+
+
+def check_run_count(source: str, axes: tuple[Axis, ...], replicates: int) -> None:
+    """Refuse a sweep of more than :data:`MAX_RUNS` runs, naming the axes that multiply
+    up to it.
+
+    Raises:
+        SweepError: key ``axes`` (``replicates`` when the axes alone fit), with the
+            product spelled out.
+    """
+    dims = dimensions(source, axes)
+    count = grid_size(dims, replicates)
+    if count <= MAX_RUNS:
+        return
+    parts = [(f"{dim[0].label}" if len(dim) == 1 else
+              f"group {dim[0].group!r} ({', '.join(a.label for a in dim)})")
+             + f" {len(dim[0].values):,}" for dim in dims]
+    if replicates > 1:
+        parts.append(f"replicates {replicates:,}")
+    key = "axes" if grid_size(dims, 1) > MAX_RUNS else "replicates"
+    raise SweepError(source, key,
+                     f"{' x '.join(parts)} = {count:,} runs; a sweep may have at most "
+                     f"{MAX_RUNS:,} (MAX_RUNS): use fewer values or replicates, or split "
+                     f"it into several sweeps")

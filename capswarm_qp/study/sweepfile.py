@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import copy
 import hashlib
-import itertools
 import json
 import tomllib
 import warnings
@@ -29,12 +28,15 @@ from ..sim.controller import Controller
 from . import keypath
 from .axes import (
     BACKEND_OPTIONS,
-    MAX_RUNS,
     RUN_OPTIONS,
     SIM_OPTIONS,
     Axis,
     SweepError,
+    check_run_count,
+    dimensions,
+    grid_size,
     parse_axis,
+    points,
 )
 from .metrics import REPORT_METRICS
 from .runner import RunSpec
@@ -154,7 +156,7 @@ def sweep_from_dict(doc: dict[str, Any], source: str = "<memory>",
     rkey = doc.get("replicate_key", "generate.seed" if generated else None)
     if rkey is not None and not isinstance(rkey, str):
         raise SweepError(source, "replicate_key", "expected a key path")
-    _check_count(source, axes, reps)
+    check_run_count(source, axes, reps)
     report = _report(source, doc.get("report", {}), axes, run)
     name = doc.get("name", safe_name(Path(source).stem))
     if not isinstance(name, str):
@@ -212,70 +214,6 @@ def _report(source: str, report: Any, axes: tuple[Axis, ...], run: dict[str, Any
     return dict(report)
 
 
-def _dims(source: str, axes: tuple[Axis, ...]) -> list[list[Axis]]:
-    """The dimensions of the grid: each ungrouped axis alone, each group's axes together
-    (in the order of their first axis).
-
-    Raises:
-        SweepError: axes of one group with different numbers of values.
-    """
-    dims: list[list[Axis]] = []
-    groups: dict[str, list[Axis]] = {}
-    for a in axes:
-        if a.group is None:
-            dims.append([a])
-        elif a.group in groups:
-            groups[a.group].append(a)
-        else:
-            groups[a.group] = [a]
-            dims.append(groups[a.group])
-    for dim in dims:
-        n = len(dim[0].values)
-        for a in dim[1:]:
-            if len(a.values) != n:
-                raise SweepError(source, a.label, f"group {a.group!r} zips axes of "
-                                 f"equal length: {len(a.values)} values against "
-                                 f"{n} in {dim[0].label}")
-    return dims
-
-
-def run_count(sweep: Sweep) -> int:
-    """Runs the sweep expands to before identical ones are merged: the product of the
-    axes' lengths (a zipped group counts once) times the replicates. Builds no run."""
-    return _product(_dims(sweep.source, sweep.axes), sweep.replicates)
-
-
-def _product(dims: list[list[Axis]], replicates: int) -> int:
-    count = replicates
-    for dim in dims:
-        count *= len(dim[0].values)
-    return count
-
-
-def _check_count(source: str, axes: tuple[Axis, ...], replicates: int) -> None:
-    """Refuse a sweep of more than :data:`~capswarm_qp.study.axes.MAX_RUNS` runs, naming
-    the axes that multiply up to it.
-
-    Raises:
-        SweepError: key ``axes`` (``replicates`` when the axes alone fit), with the
-            product spelled out.
-    """
-    dims = _dims(source, axes)
-    count = _product(dims, replicates)
-    if count <= MAX_RUNS:
-        return
-    parts = [(f"{dim[0].label}" if len(dim) == 1 else
-              f"group {dim[0].group!r} ({', '.join(a.label for a in dim)})")
-             + f" {len(dim[0].values):,}" for dim in dims]
-    if replicates > 1:
-        parts.append(f"replicates {replicates:,}")
-    key = "axes" if _product(dims, 1) > MAX_RUNS else "replicates"
-    raise SweepError(source, key,
-                     f"{' x '.join(parts)} = {count:,} runs; a sweep may have at most "
-                     f"{MAX_RUNS:,} (MAX_RUNS): use fewer values or replicates, or split "
-                     f"it into several sweeps")
-
-
 def _int(source: str, doc: dict[str, Any], key: str, default: int, low: int) -> int:
     v = doc.get(key, default)
     if isinstance(v, bool) or not isinstance(v, int) or v < low:
@@ -283,15 +221,10 @@ def _int(source: str, doc: dict[str, Any], key: str, default: int, low: int) -> 
     return v
 
 
-def points(sweep: Sweep) -> list[dict[int, Any]]:
-    """Every combination of axis values, as ``{axis index: value}`` (first axis slowest;
-    axes of one group zipped)."""
-    choices = []
-    for dim in _dims(sweep.source, sweep.axes):
-        choices.append([{a.index: a.values[i] for a in dim}
-                        for i in range(len(dim[0].values))])
-    return [dict(kv for part in combo for kv in part.items())
-            for combo in itertools.product(*choices)]
+def run_count(sweep: Sweep) -> int:
+    """Runs the sweep expands to before identical ones are merged: the product of the
+    axes' lengths (a zipped group counts once) times the replicates. Builds no run."""
+    return grid_size(dimensions(sweep.source, sweep.axes), sweep.replicates)
 
 
 def expand(sweep: Sweep) -> Plan:
@@ -305,7 +238,7 @@ def expand(sweep: Sweep) -> Plan:
             :data:`~capswarm_qp.study.axes.MAX_RUNS` runs (:func:`run_count`), before any
             run is built.
     """
-    _check_count(sweep.source, sweep.axes, sweep.replicates)  # before any run is built
+    check_run_count(sweep.source, sweep.axes, sweep.replicates)  # before any run is built
     plan = Plan(sweep, [])
     by_key: set[str] = set()
     cache: dict[str, dict[str, Any]] = {}
@@ -316,7 +249,7 @@ def expand(sweep: Sweep) -> Plan:
         if a.kind == "generate" and not generated:
             raise SweepError(sweep.source, a.label, "the base scenario has no [generate] "
                                                     "table")
-    for values in points(sweep):
+    for values in points(sweep.source, sweep.axes):
         for r in range(sweep.replicates):
             spec = _run(sweep, axes, values, r, len(plan.runs), cache, plan.warnings)
             if spec.key in by_key:
