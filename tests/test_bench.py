@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from capswarm_qp.errors import OptionError
-from capswarm_qp.interfaces.bench import parse_sizes
+from capswarm_qp.interfaces.bench_args import parse_sizes
 
 
 def test_bench_smoke(tmp_path: Path) -> None:
@@ -94,7 +94,7 @@ BAD_BENCH = [  # (arguments, what the one line must name)
 @pytest.fixture(scope="module")
 def warm_checks() -> None:
     """The imports of a first check (the qp solvers), not counted in the timings."""
-    from capswarm_qp.interfaces.bench import check_bench
+    from capswarm_qp.interfaces.bench_args import check_bench
 
     check_bench([(4, 2)], ("pinv", "qp"), ("dual-newton",))
 

@@ -365,7 +365,7 @@ def test_a_mesh_file_must_be_a_bounded_regular_file_in_the_scenario_folder(
 
 def test_a_mesh_with_too_many_triangles_is_refused(tmp_path: Path,
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
-    from capswarm_qp.geometry.shapes import mesh as mesh_module
+    from capswarm_qp.geometry.shapes import mesh_files as mesh_module
 
     scen, _ = _mesh_folders(tmp_path)
     monkeypatch.setattr(mesh_module, "MAX_MESH_FACES", 11)

@@ -32,7 +32,8 @@ from ..sim.batch import batch_bytes, simulate_batch
 from ..sim.controller import split_options
 from ..sim.simulate import MAX_RESULT_BYTES, run_bytes, simulate, versions
 from ..values import count
-from .bench import _blas, bench_obstacles, bench_scenario, check_size, gigabytes, shown
+from .bench import _blas, bench_scenario
+from .bench_args import bench_obstacles, check_size, gigabytes, shown
 
 DEFAULT_BATCHES = (1, 4, 16, 64, 256, 1024)
 #: Most timings a row takes the best of.

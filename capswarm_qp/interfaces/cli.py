@@ -182,7 +182,8 @@ def _bench(args: argparse.Namespace) -> int:
     before anything is written or run."""
     from tqdm import tqdm
 
-    from .bench import check_bench, markdown_table, parse_sizes, run_bench, write_outputs
+    from .bench import markdown_table, run_bench, write_outputs
+    from .bench_args import check_bench, parse_sizes
 
     sizes = parse_sizes(args.sizes)
     if args.batch is not None:
