@@ -94,3 +94,36 @@ def test_squeeze_holds_d_safe_for_longer(layout: str) -> None:
     res = cq.simulate(sc, "qp", duration=8.0)
     assert worst_gap(res.positions, sc) >= sc.safety.d_safe - 1e-9
     assert int(res.diagnostics["relaxed"].sum()) == 0
+
+
+def test_rows_the_rate_balls_imply_are_left_out_with_the_same_answer(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A row with bound <= floor - s_i - s_j holds for every command of the rate balls:
+    the programs leave it out. On the same step problems (a benchmark scene, 60 steps from
+    rest), against a backend that keeps every row in its programs: every row of the step
+    is met by the answer, and where the task can be met (stage 2) the answers are the same
+    to 1e-9 m/s."""
+    from capswarm_qp.backends.qp import backend as qp_backend
+    from capswarm_qp.interfaces.bench import bench_scenario
+    from capswarm_qp.step.limits.distance import implied_rows_left_out
+
+    sc = bench_scenario(100, 10, 0)
+    pruned, full = cq.Controller(sc, backend="qp"), cq.Controller(sc, backend="qp")
+    res = cq.simulate(sc, "qp", duration=0.6)
+    left_out = compared = 0
+    for k in range(res.n_steps):
+        problem = pruned.build(res.positions[k], float(res.t[k]))
+        assert problem.rows is not None and problem.rate is not None
+        kept = implied_rows_left_out(problem.rows, problem.rate[1])
+        left_out += problem.rows.count - kept.count
+        a = pruned.solve(problem)
+        monkeypatch.setattr(qp_backend, "implied_rows_left_out", lambda rows, radius: rows)
+        b = full.solve(problem)
+        monkeypatch.undo()
+        assert a.stage == b.stage and a.rows == b.rows == problem.rows.count
+        assert problem.rows.violation(a.qdot).max(initial=0.0) <= 1e-9
+        if a.stage == cq.Stage.STAGE2:
+            np.testing.assert_allclose(a.qdot, b.qdot, atol=1e-9)
+            compared += 1
+        pruned.accept(a)
+    assert left_out >= 60 and compared >= 40

@@ -28,6 +28,7 @@ from ...enums import Stage, Status
 from ...errors import OptionError, SolveFailure
 from ...geometry.distance import DistanceRows
 from ...settings import ControllerSettings, QPOptions
+from ...step.limits.distance import implied_rows_left_out
 from ...step.problem import StepProblem
 from ..pinv import clip_sets, solve_pinv
 from ..row_space import RowSpace
@@ -109,7 +110,12 @@ class QPBackend:
             rows = problem.rows if problem.rows is not None else DistanceRows.empty()
         if not opts.distance_constraints:
             rows = DistanceRows.empty()
+        # the step's rows (counted in ``rows``, and the fallback's: its command may leave
+        # the rate balls); the programs leave out those the rate balls imply
+        every_row = rows
         sol = StepSolution(qdot=np.zeros((n, 3)), rows=rows.count)
+        if problem.rate is not None and rows.count:
+            rows = implied_rows_left_out(rows, problem.rate[1])
         row_space = RowSpace(problem.J, self.settings.rcond)
         sol.rank, sol.inverse = row_space.rank, row_space.method
         u = problem.u.reshape(-1)
@@ -133,7 +139,7 @@ class QPBackend:
             rows = least_relaxation(self._solve, problem, rows, opts, sol)
             answer = self.formulation.solve(self._solve, problem, rows, sol, self._last)
         except SolveFailure:
-            return self._fallback(problem, sol, rows)
+            return self._fallback(problem, sol, every_row)
         z = answer.z
         x3 = z[: 3 * n].reshape(n, 3)
         sol.task_residual = answer.residuals.task

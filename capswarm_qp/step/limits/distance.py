@@ -20,6 +20,10 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from ..context import StepContext
 
 
+#: How far inside the rate balls' reach a row must lie to be left out as implied [m/s]
+IMPLIED_MARGIN = 1e-9
+
+
 @dataclass(frozen=True)
 class Braking:
     """What the braking barrier of one step needs (``formulations/plants.md``).
@@ -110,3 +114,20 @@ class DistanceLimit(Limit):
                 # no row is ever relaxed below it
                 rows.floor = rows.values(ball[0])
         return rows
+
+
+def implied_rows_left_out(rows: DistanceRows, radius: NDArray[np.float64]) -> DistanceRows:
+    """``rows`` without those that every command of the rate balls meets: within the
+    balls |x_i - c_i| <= s_i (radii ``radius`` ``(n,)`` [m/s]), n . (x_i - x_j) >= floor
+    - s_i - s_j, so a row with bound <= floor - s_i - s_j - :data:`IMPLIED_MARGIN` cannot
+    bind and a program that holds the balls has the same answer without it (as the speed
+    cones' prune in :meth:`~capswarm_qp.geometry.distance.DistanceModel.rows`). The
+    problem keeps every row: a fallback whose command leaves the balls needs them all."""
+    has_j = rows.j >= 0
+    reach = radius[rows.i] + np.where(has_j, radius[np.maximum(rows.j, 0)], 0.0)
+    keep = rows.bound > rows.floors - reach - IMPLIED_MARGIN
+    if keep.all():
+        return rows
+    return DistanceRows(rows.i[keep], rows.j[keep], rows.kind[keep], rows.other[keep],
+                        rows.normal[keep], rows.gap[keep], rows.bound[keep],
+                        rows.floors[keep])
