@@ -239,8 +239,9 @@ def test_a_worker_killed_mid_sweep_loses_nothing(
     assert len(list((tmp_path / "out" / "trajectories").glob("*.npz"))) == 24
 
 
-def test_ctrl_c_keeps_completed_rows_and_a_rerun_completes(sweep_file: Path,
-                                                           tmp_path: Path) -> None:
+def start_slow_sweep(tmp_path: Path) -> tuple[subprocess.Popen[str], Path, Path]:
+    """``capswarm sweep`` of 4 s runs on 2 workers in a process group of its own: the
+    process, its sweep file and its results folder."""
     path = tmp_path / "slow.toml"
     path.write_text(SWEEP.replace("duration = 0.2", "duration = 4.0"))
     out = tmp_path / "out"
@@ -248,6 +249,12 @@ def test_ctrl_c_keeps_completed_rows_and_a_rerun_completes(sweep_file: Path,
                              str(out), "--workers", "2", "--no-progress"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=interruptible_group)
+    return proc, path, out
+
+
+def test_ctrl_c_keeps_completed_rows_and_a_rerun_completes(sweep_file: Path,
+                                                           tmp_path: Path) -> None:
+    proc, path, out = start_slow_sweep(tmp_path)
     deadline = time.monotonic() + 120
     while len(list((out / "rows").glob("part-*.parquet"))) < 3:
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
@@ -279,13 +286,7 @@ def test_retry_errors_reruns_only_the_failed_runs(
 def test_sigterm_stops_the_sweep_with_143_and_keeps_completed_rows(tmp_path: Path) -> None:
     """``kill PID`` (SIGTERM, as batch schedulers and ``timeout`` send it) to the client
     alone: 128 + 15, the rows so far stored, the workers closed with the client."""
-    path = tmp_path / "slow.toml"
-    path.write_text(SWEEP.replace("duration = 0.2", "duration = 4.0"))
-    out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "capswarm_qp", "sweep", str(path), "--out",
-                             str(out), "--workers", "2", "--no-progress"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=interruptible_group)
+    proc, path, out = start_slow_sweep(tmp_path)
     deadline = time.monotonic() + 120
     while not list((out / "rows").glob("part-*.parquet")):
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
