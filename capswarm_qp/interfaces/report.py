@@ -91,16 +91,17 @@ def summarize(result: Result, scenario: Scenario) -> Summary:
     d = result.diagnostics
     it = d.get("iterations", np.zeros(0))
     ratio = result.speed_ratio(scenario.max_speed)
-    rows = "relaxed" in d and bool(d["rows"].max(initial=0) > 0 or d["relaxed"].any())
+    rows = "relaxed" in d and bool(d["rows"].max(initial=0) > 0)  # a run with rows
+    centre = result.min_unit_distance()
     return Summary(
-        min_unit_gap=float(result.min_unit_gap(scenario.radius).min()),
+        min_unit_gap=float(result.min_unit_gap(scenario.radius, centre).min()),
         d_safe=scenario.safety.d_safe,
         relaxed_steps=int((d["relaxed"] > 0).sum()) if rows else None,
         max_relaxation=(float(d["max_relaxation"].max(initial=0.0))
                         if rows and "max_relaxation" in d else 0.0),
         final_V=V[-1], final_Vd=Vd[-1],
         settling_time=result.settling_time(0.02),
-        min_unit_distance=float(result.min_unit_distance().min()),
+        min_unit_distance=float(centre.min()),
         min_obstacle_clearance=float(result.obstacle_clearance(scenario.obstacles).min()),
         obstacles=scenario.obstacles.describe(), closest_obstacle=_closest(result, scenario),
         max_speed_ratio=ratio.max(axis=0) if ratio.size else np.zeros(scenario.n_units),

@@ -155,11 +155,14 @@ class Result:
         """Smallest centre distance between two units at each sample ``(T+1,)`` [m]."""
         return np.array([min_pair_distance(p) for p in self.positions])
 
-    def min_unit_gap(self, radius: NDArray[np.float64]) -> NDArray[np.float64]:
+    def min_unit_gap(self, radius: NDArray[np.float64],
+                     centre: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
         """Smallest surface gap between two unit bodies of radii ``radius`` ``(n,)`` at each
-        sample ``(T+1,)`` [m] (inf for one unit; negative: bodies overlap)."""
+        sample ``(T+1,)`` [m] (inf for one unit; negative: bodies overlap); ``centre``:
+        :meth:`min_unit_distance`, when the caller has it already."""
         r = np.asarray(radius, dtype=float)
-        centre = self.min_unit_distance()
+        if centre is None:
+            centre = self.min_unit_distance()
         if r.size < 2 or float(r.max() - r.min()) == 0.0:
             return centre - 2.0 * float(r.max(initial=0.0))
         spread = 2.0 * float(r.max() - r.min())
