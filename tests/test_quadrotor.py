@@ -80,6 +80,8 @@ def flight(sc: cq.Scenario, backend: str, plant: CrazyflowPlant, duration: float
             "max_tilt_deg": res.meta["plant_info"]["max_tilt_deg"],
             "min_centre": s.min_unit_distance, "two_radii": 2.0 * float(r.max()),
             "min_obstacle_gap": gap, "tracking_rms": s.tracking_rms,
+            "speed_ratio": float((np.linalg.norm(res.plant_velocities, axis=2)
+                                  / sc.max_speed[None]).max()),
             "dV": float(np.abs(s.final_V - si.final_V).max())}
 
 
@@ -92,6 +94,7 @@ def check_flight(f: dict[str, Any]) -> None:
     assert f["min_obstacle_gap"] > 0.0  # no obstacle penetration
     assert f["tracking_rms"] is not None and 0.0 < f["tracking_rms"] < 0.1
     assert f["dV"] <= 1e-3  # V as the ideal run's
+    assert f["speed_ratio"] <= 1.1  # issue 24, item 7: flown within 10 % of the limit
     res = f["res"]
     assert np.all(np.isfinite(res.positions)) and res.meta["plant"] == "crazyflow"
 
@@ -237,8 +240,9 @@ def test_braking_is_within_the_controllers_model(quad_4: CrazyflowPlant) -> None
 def test_units_cruising_at_their_limit_hold_their_height(quad_4: CrazyflowPlant) -> None:
     """Issue 24, item 7: four units cruise level at their 1 m/s limit for 20 s on a slow
     turn (0.3 rad/s; ramped at 2 m/s^2); none sinks more than 1 cm below its commanded
-    (level) track. With the leash clipped on its 3-D length they sank 5 cm here, and up
-    to 1.05 m on longer flights (``../shared/notes/quadrotor-sim.md``); now 0.000 m."""
+    (level) track. With a position setpoint whose 5 cm leash was clipped on its 3-D
+    length they sank 5 cm here, and up to 1.05 m on longer flights
+    (``../shared/notes/quadrotor-sim.md``); now 0.002 m."""
     sc, dt = quad_4.scenario, quad_4.dt
     quad_4.reset(sc.initial_positions)
     z0 = quad_4.positions[:, 2].copy()
@@ -255,14 +259,45 @@ def test_units_cruising_at_their_limit_hold_their_height(quad_4: CrazyflowPlant)
     assert sink <= 0.01, sink
 
 
-def test_leash_clips_across_and_along_the_vertical_apart() -> None:
-    measured = np.zeros((3, 3))
-    target = np.array([[0.3, 0.4, 0.02], [0.01, 0.0, -0.2], [0.0, 0.02, 0.03]])
-    got = crazyflow_.leashed(target, measured)
-    L = crazyflow_.LEASH
-    np.testing.assert_allclose(got[0], [0.3 * L / 0.5, 0.4 * L / 0.5, 0.02], rtol=1e-14)
-    np.testing.assert_allclose(got[1], [0.01, 0.0, -L], rtol=1e-14)
-    np.testing.assert_array_equal(got[2], target[2])  # within the leash: unchanged
+@pytest.mark.parametrize("ticks", [1, 7])
+def test_reference_is_the_first_order_closed_form(ticks: int) -> None:
+    """The setpoints' reference is a first-order lag solved exactly: from w0 under a
+    constant u, w(t) = u + (w0 - u) e^(-t/tau) and the distance u t + (w0 - u) tau
+    (1 - e^(-t/tau)), at every tick; the acceleration fed forward is w'(t)."""
+    rng = np.random.default_rng(4)
+    u, w0 = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
+    offset, vel, acc = crazyflow_.reference(u, w0, ticks)
+    t = np.arange(ticks + 1)[:, None, None] / crazyflow_.STATE_FREQ
+    tau = crazyflow_.REFERENCE_TAU
+    decay = np.exp(-t / tau)
+    np.testing.assert_allclose(vel, u + (w0 - u) * decay, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(offset, u * t + (w0 - u) * tau * (1.0 - decay),
+                               rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(acc, -(w0 - u) * decay[:-1] / tau, rtol=1e-12, atol=1e-14)
+    assert offset.shape == vel.shape == (ticks + 1, 5, 3) and acc.shape == (ticks, 5, 3)
+
+
+@pytest.mark.parametrize("v", [0.06, 0.5])
+def test_vehicles_do_not_outrun_their_command(quad_4: CrazyflowPlant, v: float) -> None:
+    """Issue 24, item 7: the command steps to a speed v along x, then up, then down (a
+    reversal), each time rate-limited at 2 m/s^2 as the smooth law issues it; the flown
+    speed stays within 5 % of v. 0.06 m/s is about the slowest unit of
+    ``random_scenario(8, 3, 3)``: with a position setpoint that integrated the command,
+    such steps overshot by 25-54 %; with the reference and no lead, by 8-23 %."""
+    sc, dt = quad_4.scenario, quad_4.dt
+    quad_4.reset(sc.initial_positions)
+    u, peak = np.zeros((sc.n_units, 3)), 0.0
+    for axis, sign in ((0, 1.0), (2, 1.0), (2, -1.0)):
+        goal = np.zeros((sc.n_units, 3))
+        goal[:, axis] = sign * v
+        for _ in range(150):
+            d = goal - u
+            size = np.linalg.norm(d, axis=1, keepdims=True)
+            u = u + d * np.minimum(1.0, 2.0 * dt / np.maximum(size, 1e-300))
+            quad_4.step(u)
+            peak = max(peak, float(np.linalg.norm(quad_4.velocities, axis=1).max()))
+    assert np.all(np.abs(quad_4.velocities[:, 2] + v) < 0.02 * v)  # they did fly it
+    assert peak <= 1.05 * v, peak / v
 
 
 def test_interrupted_run_ends_the_simulator(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,

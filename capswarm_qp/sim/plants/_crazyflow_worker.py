@@ -10,9 +10,11 @@ parent died).
 
 Requests and replies (arrays in the simulator's frame, SI units):
 
-    ("start", n, drone, freq, state_freq)   -> ("ready", {"mass": ..., "thrust_max": ...})
-    ("hover", positions (n,3), seconds)     -> ("state", pos, vel, quat)
-    ("step", pos_sp (n,3), vel_sp (n,3), physics_steps) -> ("state", pos, vel, quat)
+    ("start", n, drone, freq, state_freq)   -> ("ready", {"mass", "controller_mass",
+                                                          "drag" (3,), "gravity" (3,)})
+    ("hover", positions (n,3), acc_sp (n,3), seconds) -> ("state", pos, vel, quat)
+    ("step", pos_sp, vel_sp, acc_sp (ticks,n,3 each), physics_steps per tick)
+                                            -> ("state", pos, vel, quat)
     ("close",)                              -> exits
     any failure                             -> ("error", "one line")
 
@@ -42,11 +44,13 @@ def _serve(inp: Any, out: Any) -> None:
         return ("state", np.asarray(s.pos)[0].astype(float), np.asarray(s.vel)[0].astype(float),
                 np.asarray(s.quat)[0].astype(float))
 
-    def command(pos_sp: Any, vel_sp: Any) -> None:
+    def command(pos_sp: Any, vel_sp: Any, acc_sp: Any = None) -> None:
         n = pos_sp.shape[0]
         cmd = np.zeros((1, n, 16))
         cmd[0, :, 0:3] = pos_sp
         cmd[0, :, 3:6] = vel_sp
+        if acc_sp is not None:
+            cmd[0, :, 6:9] = acc_sp
         cmd[0, :, 12] = 1.0  # yaw setpoint 0: quaternion [0, 0, 0, 1]
         sim.state_control(cmd)
 
@@ -69,10 +73,15 @@ def _serve(inp: Any, out: Any) -> None:
                           freq=int(freq), state_freq=int(state_freq), device="cpu")
                 sim.reset()
                 params = sim.data.params
-                reply("ready", {"mass": float(np.asarray(params.mass).ravel()[0]),
-                                "freq": int(freq), "state_freq": int(state_freq)})
+                drag = np.asarray(params.drag_matrix).reshape(-1, 3, 3)[0]
+                reply("ready", {
+                    "mass": float(np.asarray(params.mass).ravel()[0]),
+                    "controller_mass": float(np.asarray(
+                        sim.data.controls.state.params["mass"]).ravel()[0]),
+                    "drag": np.abs(np.diag(drag)).astype(float),
+                    "gravity": np.asarray(params.gravity_vec).reshape(-1, 3)[0].astype(float)})
             elif kind == "hover":
-                _, positions, seconds = msg
+                _, positions, acc_sp, seconds = msg
                 import jax.numpy as jnp
 
                 sim.reset()
@@ -86,13 +95,14 @@ def _serve(inp: Any, out: Any) -> None:
                 sim.data = sim.data.replace(states=st)
                 per = sim.freq // sim.control_freq
                 for _ in range(int(round(seconds * sim.control_freq))):
-                    command(positions, np.zeros((n, 3)))
+                    command(positions, np.zeros((n, 3)), acc_sp)
                     sim.step(per)
                 reply(*state())
             elif kind == "step":
-                _, pos_sp, vel_sp, steps = msg
-                command(pos_sp, vel_sp)
-                sim.step(int(steps))
+                _, pos_sp, vel_sp, acc_sp, per = msg  # (ticks, n, 3) each
+                for k in range(pos_sp.shape[0]):
+                    command(pos_sp[k], vel_sp[k], acc_sp[k])
+                    sim.step(int(per))
                 reply(*state())
             else:
                 reply("error", f"unknown request {kind!r}")

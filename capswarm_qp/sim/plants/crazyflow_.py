@@ -7,21 +7,29 @@ controller at 100 Hz. The simulator runs in a child process (``_crazyflow_worker
 pickled requests over pipes): crazyflow must be imported before scipy and sets
 ``SCIPY_ARRAY_API=1``, which must not reach this process's scipy.
 
-Setpoints per control step dt (a multiple of the state controller's 0.01 s): velocity u
-(the command) and a position p_sp that integrates u but is kept within
-:data:`LEASH` of the measured position,
+Setpoints per state-controller tick h = 0.01 s (dt/h ticks per control step) follow a
+first-order model of the unit (:func:`reference`): the reference velocity w obeys
+w' = (u - w) / :data:`REFERENCE_TAU` (exact over each tick), and the firmware gets
 
-    p_sp <- p + clip_xy(p_sp + dt u - p, LEASH) + clip_z(p_sp + dt u - p, LEASH),
+- velocity w;
+- acceleration (u - w) / REFERENCE_TAU plus :data:`LEAD` times its rate, converted by
+  :meth:`CrazyflowPlant.feedforward` for the vehicle's mass, gravity and linear drag
+  (the firmware computes its thrust with a mass of its own);
+- horizontally, the measured position: no position error, so the firmware's position
+  and integral terms stay at zero and nothing makes it catch up a lag by flying faster
+  than w;
+- vertically, a height that integrates w_z but is kept within :data:`LEASH` of the
+  measured height, so that the position and integral terms hold the height.
 
-the horizontal part clipped radially and the vertical part on its own, so that the
-firmware's position loop removes the drift of its mass mismatch without running away
-after a lag. (One clip of the 3-D offset lets a horizontal lag use the whole leash and
-squeeze out the ~2 cm upward offset that holds the vehicle against its hover sag: units
-cruising near their limit sank up to 1.05 m below their track.) The world is shifted up
-by :attr:`CrazyflowPlant.shift` (the simulator's floor is z = 0); positions and velocities
-are reported in the scenario's frame. The rotors start stopped: every unit hovers
-:data:`HOVER_SECONDS` at its start before t = 0. Contacts are not simulated: collisions
-are judged from the positions.
+w is a convex combination of past commands, so |w| never exceeds the speed limit. (A
+position setpoint that integrated u and led the vehicle by up to 5 cm, with no
+feedforward, made the vehicles overshoot their limit by up to 54 %: catching up a lag
+needs speed above the command.) REFERENCE_TAU is shorter than the controller's model
+:data:`TAU` by more than the vehicle's own delay, so that a braking unit covers no more
+than the model says. The world is shifted up by :attr:`CrazyflowPlant.shift`
+(the simulator's floor is z = 0); positions and velocities are reported in the scenario's
+frame. The rotors start stopped: every unit hovers :data:`HOVER_SECONDS` at its start
+before t = 0. Contacts are not simulated: collisions are judged from the positions.
 """
 
 from __future__ import annotations
@@ -54,33 +62,49 @@ EXTRA = "pip install 'capswarm-qp[quadrotor]'"
 DRONE = "cf2x_L250"
 #: Physics and state-controller rates [Hz].
 FREQ, STATE_FREQ = 500, 100
-#: Largest distance of the position setpoint from the measured position [m].
+#: Largest distance of the height setpoint from the measured height [m].
 LEASH = 0.05
-
-
-def leashed(target: NDArray[np.float64], measured: NDArray[np.float64]
-            ) -> NDArray[np.float64]:
-    """The position setpoint ``(n, 3)`` [m]: ``target`` kept within :data:`LEASH` of the
-    measured position horizontally (radially in xy) and, separately, vertically (module
-    docstring)."""
-    ahead = target - measured
-    h = np.sqrt(np.einsum("na,na->n", ahead[:, :2], ahead[:, :2]))
-    out = measured.copy()
-    out[:, :2] += ahead[:, :2] * (LEASH / np.maximum(h, LEASH))[:, None]
-    out[:, 2] += np.clip(ahead[:, 2], -LEASH, LEASH)
-    return out
-
-
 #: Hover before t = 0 (the rotors start at 0 rpm) [s].
 HOVER_SECONDS = 3.0
 #: Height of the lowest start or objective above the simulator's floor [m].
 ALTITUDE = 1.0
-#: Measured velocity time constant of the closed loop (firmware + leashed setpoints) [s]:
-#: the controller's first-order model (``formulations/plants.md``).
+#: Time constant of the controller's first-order model of the vehicles
+#: (``formulations/plants.md``) [s].
 TAU = 0.2
+#: Time constant of the reference the vehicles follow (:func:`reference`) [s]: shorter
+#: than :data:`TAU` by the vehicle's own delay (about 7 ms) and a margin, so that a unit
+#: braking covers no more than the controller's model says.
+REFERENCE_TAU = 0.18
+#: How far ahead the acceleration setpoint looks [s]: the reference's acceleration plus
+#: LEAD times its rate, for the lag of the vehicle's thrust (rotor time constant about
+#: 0.14 s) and attitude. Without it, small steps of the command overshot by 8-23 %.
+LEAD = 0.1
 #: Most units one simulator flies (about 0.15 s per simulated second at 50).
 MAX_UNITS = 200
 _WORKER = Path(__file__).with_name("_crazyflow_worker.py")
+
+
+def reference(u: NDArray[np.float64], w: NDArray[np.float64], ticks: int,
+              h: float = 1.0 / STATE_FREQ, tau: float = REFERENCE_TAU
+              ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The controller's first-order model driven by the command ``u`` (n, 3) [m/s] from the
+    reference velocity ``w`` (n, 3) over ``ticks`` ticks of ``h`` [s].
+
+    Returns:
+        ``(offset, vel, acc)``: at the start of tick k = 0..ticks (the last entry is the
+        end of the step), the distance covered since the start [m] and the velocity w_k
+        [m/s], each ``(ticks + 1, n, 3)``; and (u - w_k) / tau [m/s^2] for k < ticks,
+        ``(ticks, n, 3)``. Exact: w_{k+1} = u + (w_k - u) b, offset_{k+1} = offset_k
+        + h u + (w_k - u) tau (1 - b), b = exp(-h / tau).
+    """
+    b = float(np.exp(-h / tau))
+    offset = np.zeros((ticks + 1, *u.shape))
+    vel = np.empty_like(offset)
+    vel[0] = w
+    for k in range(ticks):  # one tick per control step at dt = 0.01 s
+        offset[k + 1] = offset[k] + h * u + (vel[k] - u) * (tau * (1.0 - b))
+        vel[k + 1] = u + (vel[k] - u) * b
+    return offset, vel, (u[None] - vel[:-1]) / tau
 
 
 def check_installed() -> None:
@@ -192,10 +216,14 @@ class CrazyflowPlant(Plant):
         self.min_altitude = np.inf
         self.max_tilt = 0.0
         self.attitudes = np.tile([0.0, 0.0, 0.0, 1.0], (scenario.n_units, 1))
-        self._setpoint = self.positions.copy()
+        self._height = self.positions[:, 2].copy()  # the height setpoint [m]
+        self._ref = np.zeros_like(self.positions)  # the reference velocity w [m/s]
         self._worker: _Worker | None = _Worker()
         try:
-            self._worker.ask("start", scenario.n_units, DRONE, FREQ, STATE_FREQ)
+            _, vehicle = self._worker.ask("start", scenario.n_units, DRONE, FREQ, STATE_FREQ)
+            self._mass_ratio = vehicle["mass"] / vehicle["controller_mass"]
+            self._drag = np.asarray(vehicle["drag"]) / vehicle["controller_mass"]  # [1/s]
+            self._gravity = np.asarray(vehicle["gravity"])
         except BaseException:
             self.close()
             raise
@@ -242,8 +270,11 @@ class CrazyflowPlant(Plant):
         if np.any(target[:, 2] <= 0.0):
             raise OptionError("plant 'crazyflow': a start below the simulator's floor")
         self.min_altitude, self.max_tilt = np.inf, 0.0  # counted from t = 0
-        self._record(self._worker_or_fail().ask("hover", target, HOVER_SECONDS))
-        self._setpoint = target
+        hold = self.feedforward(np.zeros_like(target), np.zeros_like(target))
+        self._record(self._worker_or_fail().ask("hover", target, hold, HOVER_SECONDS))
+        self._height = target[:, 2].copy()
+        self._ref = np.zeros_like(target)
+        self._last_u = np.zeros_like(target)
         self._placed = True
 
     def step(self, command: NDArray[np.float64]) -> None:
@@ -251,9 +282,28 @@ class CrazyflowPlant(Plant):
             self.reset(self.positions)
         u = np.asarray(command, dtype=float)
         measured = self.positions + np.array([0.0, 0.0, self.shift])
-        self._setpoint = leashed(self._setpoint + self.dt * u, measured)
-        steps = int(round(self.dt * FREQ))
-        self._record(self._worker_or_fail().ask("step", self._setpoint, u, steps))
+        offset, vel, acc = reference(u, self._ref, int(round(self.dt * STATE_FREQ)))
+        pos = measured[None] + offset  # horizontally: no position error at any tick
+        pos[:, :, 2] = (measured[:, 2] + np.clip(self._height - measured[:, 2], -LEASH, LEASH)
+                        )[None] + offset[:, :, 2]
+        self._height, self._ref = pos[-1, :, 2], vel[-1]
+        # the reference's jerk under the command's slope: d/dt (u - w) / tau
+        jerk = ((u - self._last_u)[None] / self.dt - acc) / REFERENCE_TAU
+        self._last_u = u
+        self._record(self._worker_or_fail().ask("step", pos[:-1], vel[:-1],
+                                                self.feedforward(acc + LEAD * jerk,
+                                                                 vel[:-1]),
+                                                FREQ // STATE_FREQ))
+
+    def feedforward(self, acc: NDArray[np.float64], vel: NDArray[np.float64]
+                    ) -> NDArray[np.float64]:
+        """The acceleration setpoint [m/s^2] (shape of ``acc``) that makes the firmware, which
+        computes its thrust as m_c (a_sp - g) with its own mass m_c, give the force the
+        vehicle needs to follow the reference: m (acc - g) against gravity, plus the
+        vehicle's linear drag at the reference velocity ``vel`` [m/s], D vel (m and the
+        diagonal D [N s/m] are the simulator's identified cf2x_L250 values):
+        a_sp = (m / m_c) (acc - g) + g + (D / m_c) vel."""
+        return self._mass_ratio * (acc - self._gravity) + self._gravity + self._drag * vel
 
     def info(self) -> dict[str, float]:
         """Figures of the flight since t = 0: lowest height above the floor [m], largest
