@@ -289,7 +289,7 @@ class CrazyflowPlant(Plant):
         self._height, self._ref = pos[-1, :, 2], vel[-1]
         # the reference's jerk under the command's slope: d/dt (u - w) / tau
         jerk = ((u - self._last_u)[None] / self.dt - acc) / REFERENCE_TAU
-        self._last_u = u
+        self._last_u = u.copy()  # the caller may reuse its array
         self._record(self._worker_or_fail().ask("step", pos[:-1], vel[:-1],
                                                 self.feedforward(acc + LEAD * jerk,
                                                                  vel[:-1]),
