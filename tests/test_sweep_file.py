@@ -105,15 +105,19 @@ seed = 3
                               base.initial_positions)
 
 
-def test_qp_options_on_pinv_runs_are_kept_once(tmp_path: Path) -> None:
-    plan = expand(load_sweep(write(tmp_path, """
+#: Two axes whose product holds pinv runs with a qp-only option (kept once).
+BACKEND_SOLVER = """
 [[axes]]
 key = "backend"
 values = ["pinv", "qp"]
 [[axes]]
 key = "solver"
 values = ["clarabel", "dual-newton"]
-""")))
+"""
+
+
+def test_qp_options_on_pinv_runs_are_kept_once(tmp_path: Path) -> None:
+    plan = expand(load_sweep(write(tmp_path, BACKEND_SOLVER)))
     assert [(s.backend, s.params["solver"]) for s in plan.runs] == [
         ("pinv", None), ("qp", "clarabel"), ("qp", "dual-newton")]
     assert plan.duplicates == 1
@@ -320,14 +324,7 @@ def test_run_count_is_the_expansion_before_merging_and_the_bound_is_inclusive(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from capswarm_qp.study import axes, sweepfile
 
-    text = """replicates = 2
-[[axes]]
-key = "backend"
-values = ["pinv", "qp"]
-[[axes]]
-key = "solver"
-values = ["clarabel", "dual-newton"]
-[[axes]]
+    text = "replicates = 2" + BACKEND_SOLVER + """[[axes]]
 key = "controller.K"
 values = [0.2, 0.4, 0.6]
 group = "z"
