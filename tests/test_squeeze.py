@@ -129,17 +129,19 @@ def test_rows_the_rate_balls_imply_are_left_out_with_the_same_answer(
     assert left_out >= 60 and compared >= 40
 
 
-def test_the_smallest_unit_gap_against_all_pairs_with_unequal_bodies() -> None:
-    """``Result.min_unit_gap`` (KD-tree pairs within the closest centres plus the radii's
-    spread) against every pair, bodies of unequal radii, some overlapping."""
+@pytest.mark.parametrize("n", [7, 60])
+def test_the_smallest_unit_gap_against_all_pairs_with_unequal_bodies(n: int) -> None:
+    """``Result.min_unit_gap`` against every pair, bodies of unequal radii, some
+    overlapping: all pairs at once for 7 units, KD-tree pairs within the closest centres
+    plus the radii's spread for 60 (above ``SMALL_N``)."""
     sc = squeeze("a")
     rng = np.random.default_rng(3)
-    radius = rng.uniform(0.05, 0.4, size=sc.n_units)
+    radius = rng.uniform(0.05, 0.4, size=n)
     res = cq.simulate(sc, "qp", duration=0.05)
-    P = rng.uniform(-1.0, 1.0, size=(6, sc.n_units, 3))
+    P = rng.uniform(-1.0, 1.0, size=(6, n, 3)) * (n / 7.0) ** (1.0 / 3.0)
     res.positions = P
     d = np.linalg.norm(P[:, :, None] - P[:, None], axis=3)
     gap = d - radius[None, :, None] - radius[None, None, :]
-    gap[:, np.arange(sc.n_units), np.arange(sc.n_units)] = np.inf
+    gap[:, np.arange(n), np.arange(n)] = np.inf
     np.testing.assert_allclose(res.min_unit_gap(radius), gap.min(axis=(1, 2)), atol=1e-12)
     assert (gap.min(axis=(1, 2)) < 0).any()  # the case with overlapping bodies is there

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from ..atomic import write_atomic
 from ..errors import ResultError, ScenarioError
-from ..geometry.neighbours import min_pair_distance, neighbour_pairs
+from ..geometry.neighbours import min_pair_distance, unit_gaps
 from ..geometry.obstacles import Obstacles
 from ..scenario.record import Scenario
 from .result_files import ARRAYS, FORMAT, META_MEMBER, load_result
@@ -165,13 +165,7 @@ class Result:
             centre = self.min_unit_distance()
         if r.size < 2 or float(r.max() - r.min()) == 0.0:
             return centre - 2.0 * float(r.max(initial=0.0))
-        spread = 2.0 * float(r.max() - r.min())
-        out = np.empty(centre.shape)
-        for k, p in enumerate(self.positions):  # samples; the pairs come from a KD-tree
-            pairs = neighbour_pairs(p, float(centre[k]) + spread + 1e-12)
-            d = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
-            out[k] = float((d - r[pairs[:, 0]] - r[pairs[:, 1]]).min())
-        return out
+        return unit_gaps(self.positions, r, None, centre)[1]
 
     def speed_ratio(self, max_speed: NDArray[np.float64]) -> NDArray[np.float64]:
         """Commanded speed over each unit's limit ``(T, n)`` [-]."""

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..enums import Stage
-from ..geometry.neighbours import SMALL_N, min_pair_distance, neighbour_pairs
+from ..geometry.neighbours import unit_gaps
 from ..scenario.record import Scenario
 from ..sim.outcome import outcome
 from ..sim.result import Result
@@ -26,7 +26,6 @@ from ..sim.result import Result
 #: Gaps below d_safe by less than this [m] are rounding, not violations.
 GAP_TOLERANCE = 1e-9
 #: Samples per block of the vectorised all-pairs gap evaluation (small swarms).
-_BLOCK = 4096
 
 #: Metric columns (name -> pyarrow type name) every row carries; NaN/null on an error row.
 METRICS: dict[str, str] = {
@@ -56,39 +55,6 @@ TIMING: frozenset[str] = frozenset({
 #: Columns ``capswarm sweep-report`` can draw (``--metric``, ``[report] metric``): every
 #: metric and the run's wall time [s].
 REPORT_METRICS: frozenset[str] = frozenset(METRICS) | {"wall_time"}
-
-
-def unit_gaps(positions: NDArray[np.float64], radius: NDArray[np.float64], reach: float
-              ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Smallest unit-unit centre distance and surface gap per sample, each ``(T,)`` [m],
-    from positions ``(T, n, 3)`` and radii ``(n,)`` (inf for fewer than two units).
-
-    Small swarms: all pairs at once over blocks of samples. Larger ones: a KD-tree per
-    sample (a loop over time, never over pairs); there, gaps of ``reach`` or more are
-    reported as inf.
-    """
-    T, n, _ = positions.shape
-    centre, gap = np.full(T, np.inf), np.full(T, np.inf)
-    if n < 2:
-        return centre, gap
-    if n <= SMALL_N:
-        i, j = np.triu_indices(n, 1)
-        rsum = radius[i] + radius[j]
-        for s in range(0, T, _BLOCK):
-            d = np.linalg.norm(positions[s:s + _BLOCK, i] - positions[s:s + _BLOCK, j],
-                               axis=2)
-            centre[s:s + _BLOCK] = d.min(axis=1)
-            gap[s:s + _BLOCK] = (d - rsum).min(axis=1)
-        return centre, gap
-    cutoff = reach + 2.0 * float(radius.max())
-    for s in range(T):
-        centre[s] = min_pair_distance(positions[s])
-        pairs = neighbour_pairs(positions[s], cutoff)
-        if pairs.size:
-            p, q = pairs[:, 0], pairs[:, 1]
-            d = np.linalg.norm(positions[s, p] - positions[s, q], axis=1) - radius[p] - radius[q]
-            gap[s] = d.min()
-    return centre, gap
 
 
 def obstacle_gaps(result: Result, sc: Scenario) -> NDArray[np.float64]:
