@@ -114,7 +114,9 @@ class QPBackend:
         # the rate balls); the programs leave out those the rate balls imply
         every_row = rows
         sol = StepSolution(qdot=np.zeros((n, 3)), rows=rows.count)
-        if problem.rate is not None and rows.count:
+        if problem.rate is not None and rows.count and rows.floor is not None:
+            # the floor is n . (c_i - c_j) of these balls' centres (DistanceLimit.compute);
+            # rows given without one prove nothing about the balls
             rows = implied_rows_left_out(rows, problem.rate[1])
         row_space = RowSpace(problem.J, self.settings.rcond)
         sol.rank, sol.inverse = row_space.rank, row_space.method
