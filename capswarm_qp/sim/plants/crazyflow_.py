@@ -51,6 +51,7 @@ from numpy.typing import NDArray
 from ...errors import CapswarmError, OptionError
 from ...step.plant_model import PlantModel
 from .base import Plant
+from .first_order import lag_step
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ...scenario.record import Scenario
@@ -87,8 +88,8 @@ _WORKER = Path(__file__).with_name("_crazyflow_worker.py")
 def reference(u: NDArray[np.float64], w: NDArray[np.float64], ticks: int,
               h: float = 1.0 / STATE_FREQ, tau: float = REFERENCE_TAU
               ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """The controller's first-order model driven by the command ``u`` (n, 3) [m/s] from the
-    reference velocity ``w`` (n, 3) over ``ticks`` ticks of ``h`` [s].
+    """The setpoints' reference, a first-order lag driven by the command ``u`` (n, 3)
+    [m/s], from the reference velocity ``w`` (n, 3) over ``ticks`` ticks of ``h`` [s].
 
     Returns:
         ``(offset, vel, acc)``: at the start of tick k = 0..ticks (the last entry is the
@@ -102,8 +103,7 @@ def reference(u: NDArray[np.float64], w: NDArray[np.float64], ticks: int,
     vel = np.empty_like(offset)
     vel[0] = w
     for k in range(ticks):  # one tick per control step at dt = 0.01 s
-        offset[k + 1] = offset[k] + h * u + (vel[k] - u) * (tau * (1.0 - b))
-        vel[k + 1] = u + (vel[k] - u) * b
+        offset[k + 1], vel[k + 1] = lag_step(offset[k], vel[k], u, h, tau, b)
     return offset, vel, (u[None] - vel[:-1]) / tau
 
 

@@ -13,6 +13,16 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from ...scenario.record import Scenario
 
 
+def lag_step(p: NDArray[np.float64], v: NDArray[np.float64], u: NDArray[np.float64],
+             dt: float, tau: float | NDArray[np.float64], beta: float | NDArray[np.float64]
+             ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """One exact step of v' = (u - v) / tau under ``u`` held over ``dt`` [s]: positions
+    ``p`` [m] and velocities ``v`` [m/s] (shape of ``u``) to p+, v+ (:class:`FirstOrder`);
+    ``tau`` and ``beta = exp(-dt / tau)`` broadcast against them."""
+    lag = v - u
+    return p + dt * u + lag * (tau * (1.0 - beta)), u + lag * beta
+
+
 @register_plant
 class FirstOrder(Plant):
     """Exact discretisation for a command held over the step (``formulations/plants.md``):
@@ -30,8 +40,6 @@ class FirstOrder(Plant):
         self.beta = np.exp(-self.dt / self.tau)
 
     def step(self, command: NDArray[np.float64]) -> None:
-        u = np.asarray(command, dtype=float)
-        lag = self.velocities - u
-        self.positions = (self.positions + self.dt * u
-                          + lag * (self.tau * (1.0 - self.beta))[:, None])
-        self.velocities = u + lag * self.beta[:, None]
+        self.positions, self.velocities = lag_step(
+            self.positions, self.velocities, np.asarray(command, dtype=float), self.dt,
+            self.tau[:, None], self.beta[:, None])
