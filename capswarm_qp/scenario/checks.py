@@ -107,10 +107,7 @@ def warn_barrier(sc: Scenario) -> None:
     plant = plant_model(None, sc, sc.dt)
     rate_limited = sc.controller.rate_limited
     safety = sc.safety
-    detection = (safety.detection if safety.detection is not None
-                 else plant.detection_range(safety.d_safe, rate_limited, safety.brake_share))
-    for key, message in plant.barrier_problems(safety.gamma, safety.d_safe, detection,
-                                               rate_limited, safety.brake_share):
+    for key, message in plant.barrier_setup(safety, rate_limited)[1]:
         warnings.warn(f"{sc.source}: {key}: {message} (the qp backend with distance "
                       f"constraints refuses to run)", CapswarmWarning, stacklevel=5)
 

@@ -29,9 +29,13 @@ first-order total by bisection. Without rate limits on the ideal plant the paper
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from ..settings import SafetySettings
 
 MODELS = ("single_integrator", "first_order", "double_integrator")
 
@@ -108,7 +112,7 @@ class PlantModel:
         """Whether the distance rows use the braking barrier (else the paper's row)."""
         return rate_limited or not self.ideal
 
-    def stopping_distance(self, rate_limited: bool, share: float = 1.0) -> float:
+    def stopping_distance(self, rate_limited: bool, share: float) -> float:
         """The braking distance [m] of the two fastest units closing head-on at full speed
         (what the detection range must exceed for the rows to come in time), each braking
         at ``share`` of a_max (``safety.brake_share``); for the ideal plant without rate
@@ -132,13 +136,23 @@ class PlantModel:
             return float(0.5 * self.dt * closing[0] + self.dt * S[0])
         return float(self.dt * S[0])
 
-    def detection_range(self, d_safe: float, rate_limited: bool, share: float = 1.0
-                        ) -> float:
+    def detection_range(self, d_safe: float, rate_limited: bool, share: float) -> float:
         """The default ``safety.detection`` [m]: max(1, d_safe + 1.2 x stopping distance)."""
         return max(1.0, d_safe + 1.2 * self.stopping_distance(rate_limited, share))
 
+    def barrier_setup(self, safety: SafetySettings, rate_limited: bool
+                      ) -> tuple[float, list[tuple[str, str]]]:
+        """The detection range [m] the rows use (``safety.detection``, or
+        :meth:`detection_range`) and :meth:`barrier_problems` with it, both at
+        ``safety.brake_share``."""
+        detection = (safety.detection if safety.detection is not None
+                     else self.detection_range(safety.d_safe, rate_limited,
+                                               safety.brake_share))
+        return detection, self.barrier_problems(safety.gamma, safety.d_safe, detection,
+                                                rate_limited, safety.brake_share)
+
     def barrier_problems(self, gamma: float, d_safe: float, detection: float,
-                         rate_limited: bool, share: float = 1.0) -> list[tuple[str, str]]:
+                         rate_limited: bool, share: float) -> list[tuple[str, str]]:
         """Settings with which the distance rows cannot hold: ``(key, message)`` pairs."""
         out: list[tuple[str, str]] = []
         dt = self.dt
@@ -147,7 +161,7 @@ class PlantModel:
                 out.append(("safety.gamma", f"gamma dt = {gamma * dt:g} > 1: the rows let a "
                             f"pair cross d_safe within one step of {dt:g} s (use gamma <= "
                             f"{1.0 / dt:g})"))
-            reach = self.stopping_distance(rate_limited)
+            reach = self.stopping_distance(rate_limited, share)
             if reach >= detection - d_safe:
                 out.append(("safety.detection", f"two units at full speed close "
                             f"{reach:.3g} m in one step of {dt:g} s, more than detection - "

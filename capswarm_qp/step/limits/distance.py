@@ -41,7 +41,7 @@ class Braking:
     velocity: NDArray[np.float64]
     rate_limited: bool
     gamma: float
-    share: float = 1.0
+    share: float
 
     def __call__(self, i: NDArray[np.intp], j: NDArray[np.intp],
                  normal: NDArray[np.float64], gap: NDArray[np.float64]
@@ -85,11 +85,7 @@ class DistanceLimit(Limit):
             return None
         safety = scenario.safety
         rate_limited = settings.rate_limited
-        detection = (safety.detection if safety.detection is not None
-                     else plant.detection_range(safety.d_safe, rate_limited,
-                                                safety.brake_share))
-        problems = plant.barrier_problems(safety.gamma, safety.d_safe, detection,
-                                          rate_limited, safety.brake_share)
+        detection, problems = plant.barrier_setup(safety, rate_limited)
         if problems:
             key, message = problems[0]
             raise ScenarioError(scenario.source, key, message)
