@@ -44,8 +44,6 @@ KNOWN: dict[tuple[str, str], str] = {
        "the units out and up while the escape pulls the blind ones back in: 10 units "
        "still moving at up to 0.4 m/s at 60 s, farthest 21.7 m > 8.9 + 2 m, 7 blind to "
        "what they hold, 1.8 % sign changes" for b in ("pinv", "qp")},
-    **{("example_4", b): "farthest 13.9 m > 7.8 + 2 m (a unit the task does not "
-       "need drifts off while the others shed surplus coverage)" for b in ("pinv", "qp")},
     **{("random2", b): "1 unit blind to what it holds" for b in ("pinv", "qp")},
     **{("random7", b): "no free cell sees all three objectives (widened shadows): 6 "
        "units that serve all three end blind to one" for b in ("pinv", "qp")},

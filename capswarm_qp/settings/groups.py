@@ -54,6 +54,11 @@ class ControllerSettings(SettingsGroup):
         None, "-", "gain of the sidestep to the right of the task's pull that an avoidance "
         "push opposing it adds (breaks a head-on standstill)", low=0.0,
         none_means="paper: 0 (off); smooth: 1")
+    leash: float | None = setting(
+        None, "m", "a unit farther than this from every objective is pulled back toward "
+        "the nearest one, at up to its speed limit 1 m beyond", low=0.0, low_open=True,
+        none_means="paper: off; smooth: the farthest start's distance to its nearest "
+        "objective plus 1 m")
     objective_rho: float = setting(None, "m", "range of objective repulsion",
                                           low=0.0, low_open=True, none_means="same as rho")
     max_iterations: int = setting(500, "-", "cap of the speed-correction loop (the paper's "
@@ -210,6 +215,25 @@ def sidestep_gain(controller: ControllerSettings) -> float:
     if controller.sidestep is not None:
         return float(controller.sidestep)
     return STABLE_SIDESTEP if controller.law == "smooth" else 0.0
+
+
+#: The smooth law's default leash beyond the farthest start [m].
+STABLE_LEASH_MARGIN = 1.0
+
+
+def leash_radius(controller: ControllerSettings, starts: NDArray[np.float64],
+                 objectives: NDArray[np.float64]) -> float | None:
+    """The leash radius in force [m] (``formulations/secondary_fields.md``, "The
+    leash"): ``leash``, else under the smooth law the largest distance of a start
+    ``(n, 3)`` to its nearest objective ``(m, 3)`` plus :data:`STABLE_LEASH_MARGIN`; None
+    (off) under the paper's law or without objectives."""
+    if controller.leash is not None:
+        return float(controller.leash)
+    if controller.law != "smooth" or len(objectives) == 0 or len(starts) == 0:
+        return None
+    d = np.linalg.norm(np.asarray(starts)[:, None, :] - np.asarray(objectives)[None],
+                       axis=2)
+    return float(d.min(axis=1).max()) + STABLE_LEASH_MARGIN
 
 
 def repulsion_gain(controller: ControllerSettings) -> float:

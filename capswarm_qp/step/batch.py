@@ -35,6 +35,7 @@ from ..geometry.sight import SightPool, scenario_pool
 from ..model.coverage import evaluate_coverage
 from ..settings import (
     ControllerSettings,
+    leash_radius,
     obstacle_range,
     repulsion_gain,
     resolved_shadows,
@@ -43,6 +44,7 @@ from ..settings import (
 from .area import keep_in_area
 from .context import ONE_STEP_ETA
 from .fields.repulsion import pair_repulsion, point_repulsion, slide_along, surface_repulsion
+from .leash import leash
 from .occlusion import occlude
 from .problem import StepProblem
 from .secondary import secondary_velocity
@@ -111,6 +113,12 @@ class BatchBuilder:
         self.K_N = per_swarm(lambda sc, st: st.K_N)[:, None, None]
         self.K_R = per_swarm(lambda sc, st: repulsion_gain(st))[:, None, None]
         self.sidestep = per_swarm(lambda sc, st: sidestep_gain(st))[:, None]
+        # the leash radius per swarm (B, 1) [m] (inf: off)
+        radii = [leash_radius(st, sc.initial_positions, sc.objective_positions)
+                 for sc, st in zip(scenarios, settings, strict=True)]
+        self.leash: NDArray[np.float64] | None = None
+        if any(r is not None for r in radii):
+            self.leash = np.array([np.inf if r is None else r for r in radii])[:, None]
         self.rho = per_swarm(lambda sc, st: st.rho)
         # the obstacle repulsion's range per unit (B, n, 1) (the smooth law shortens it)
         self.obstacle_rho = per_swarm(lambda sc, st: np.broadcast_to(obstacle_range(
@@ -274,6 +282,10 @@ class BatchBuilder:
                                         self.max_speed if self.clip_shadow else None)
         if np.any(self.sidestep > 0.0):
             u = u + sidestep(u_avoid, cov.J, task, cov.f, self.K, self.sidestep)
+        if self.leash is not None:
+            pull = leash(cov.diff, cov.dist, self.leash, self.max_speed)
+            if pull is not None:
+                u = u + pull
 
         clearance = _min_over_objectives(cov.dist)
         if geometry is not None:

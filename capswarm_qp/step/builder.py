@@ -25,11 +25,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import OptionError
-from ..settings import ControllerSettings, repulsion_gain, resolved_shadows, sidestep_gain
+from ..settings import (
+    ControllerSettings,
+    leash_radius,
+    repulsion_gain,
+    resolved_shadows,
+    sidestep_gain,
+)
 from ..values import real_array, real_number
 from .context import StepContext
 from .fields import FIELDS, SecondaryField
 from .fields.line_of_sight import LineOfSight
+from .leash import leash
 from .limits import LIMITS, Limit
 from .occlusion import occlude
 from .plant_model import PlantModel
@@ -66,6 +73,9 @@ class StepBuilder:
         self.clip_shadow = self.settings.law == "smooth"
         self.K_R = repulsion_gain(self.settings)
         self.sidestep = sidestep_gain(self.settings)
+        #: the leash radius [m] (None: off; :mod:`.leash`)
+        self.leash = leash_radius(self.settings, scenario.initial_positions,
+                                  scenario.objective_positions)
         made_fields = [f.create(scenario, self.settings) for f in FIELDS]
         self.fields: list[SecondaryField] = [f for f in made_fields if f is not None]
         made_limits = [lim.create(scenario, self.settings, distance_rows, self.plant)
@@ -147,6 +157,10 @@ class StepBuilder:
             self.scenario.max_speed if self.clip_shadow else None)
         if self.sidestep > 0.0:
             u = u + sidestep(u_avoid, cov.J, task, cov.f, settings.K, self.sidestep)
+        if self.leash is not None:
+            pull = leash(cov.diff, cov.dist, self.leash, sc.max_speed)
+            if pull is not None:
+                u = u + pull
 
         limits: dict[str, Any] = {lim.target: lim.compute(ctx) for lim in self.limits}
         return StepProblem(
