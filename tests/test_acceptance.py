@@ -40,10 +40,6 @@ SEEDS = tuple(range(1, 11))
 
 #: (scene, backend) -> the criteria the run misses today (see the module docstring)
 KNOWN: dict[tuple[str, str], str] = {
-    **{("urban", b): "the task sheds the start's surplus (V 5.0 against V_d 1.5) by flying "
-       "the units out and up while the escape pulls the blind ones back in: 10 units "
-       "still moving at up to 0.4 m/s at 60 s, farthest 21.7 m > 8.9 + 2 m, 7 blind to "
-       "what they hold, 1.8 % sign changes" for b in ("pinv", "qp")},
     **{("random2", b): "1 unit blind to what it holds" for b in ("pinv", "qp")},
     **{("random7", b): "no free cell sees all three objectives (widened shadows): 6 "
        "units that serve all three end blind to one" for b in ("pinv", "qp")},

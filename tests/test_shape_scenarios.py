@@ -17,14 +17,8 @@ from capswarm_qp.interfaces.report import summarize
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 
 
-URBAN_BLIND = pytest.mark.xfail(
-    strict=True, reason="urban.toml: 7 units end blind to objectives they hold >= 1 % of "
-    "(tests/test_acceptance.py KNOWN)")
-
-
 @pytest.mark.parametrize("backend", ["pinv", "qp"])
-@pytest.mark.parametrize("name", [pytest.param("urban", marks=URBAN_BLIND), "orchard",
-                                  "site_mesh"])
+@pytest.mark.parametrize("name", ["urban", "orchard", "site_mesh"])
 def test_shape_scenarios_meet_the_acceptance(name: str, backend: str) -> None:
     sc = cq.load_scenario(SCENARIOS / f"{name}.toml")
     res = cq.simulate(sc, backend)
