@@ -41,11 +41,11 @@ def leash(diff: NDArray[np.float64], dist: NDArray[np.float64],
     """
     if dist.shape[-2] == 0:
         return None
-    near = np.argmin(dist, axis=-2)  # (..., n)
-    D = np.take_along_axis(dist, near[..., None, :], axis=-2)[..., 0, :]
+    D = dist.min(axis=-2)  # (..., n)
     x = (D - np.asarray(radius)) / RAMP
     if not np.any(x > 0.0):
         return None
+    near = np.argmin(dist, axis=-2)
     x = np.clip(x, 0.0, 1.0)
     d = np.take_along_axis(diff, near[..., None, :, None], axis=-3)[..., 0, :, :]
     size = -max_speed * x * x * (3.0 - 2.0 * x) / np.maximum(D, 1e-12)
