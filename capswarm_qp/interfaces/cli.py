@@ -67,11 +67,15 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--sizes", default="4x2,20x4,100x10,500x20,1000x50",
                    help="comma-separated NxM (units x objectives)")
     b.add_argument("--backends", default="pinv,qp", help="comma-separated: pinv, qp")
-    b.add_argument("--solvers", default="dual-newton",
-                   help="comma-separated qp solvers (see 'capswarm solvers')")
-    b.add_argument("--formulations", default="strict", help="comma-separated: strict, weighted")
+    b.add_argument("--solvers", default=None,
+                   help="comma-separated qp solvers (see 'capswarm solvers'; default: "
+                        "dual-newton; not with --batch)")
+    b.add_argument("--formulations", default=None,
+                   help="comma-separated: strict, weighted (default: strict; not with "
+                        "--batch)")
     b.add_argument("--steps", type=int, default=50, help="measured steps per run")
-    b.add_argument("--warmup", type=int, default=5, help="warm-up steps, not measured")
+    b.add_argument("--warmup", type=int, default=None,
+                   help="warm-up steps, not measured (default: 5; not with --batch)")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--no-gap", action="store_true",
                    help="skip the pinv optimality gap (one exact solve per pinv step)")
@@ -192,11 +196,14 @@ def _bench(args: argparse.Namespace) -> int:
         if value is not None:
             raise OptionError(f"{flag}: only with --batch")
     backends = [b for b in args.backends.split(",") if b]
-    solvers = [s for s in args.solvers.split(",") if s]
-    forms = [f for f in args.formulations.split(",") if f]
+    solvers = [s for s in ("dual-newton" if args.solvers is None else args.solvers
+                           ).split(",") if s]
+    forms = [f for f in ("strict" if args.formulations is None else args.formulations
+                         ).split(",") if f]
+    warmup = 5 if args.warmup is None else args.warmup
     given = ([load_scenario(f) for f in args.scenarios.split(",") if f]
              if args.scenarios else None)  # bad files fail before anything runs
-    check_bench(sizes, backends, solvers, forms, args.steps, args.warmup, args.seed,
+    check_bench(sizes, backends, solvers, forms, args.steps, warmup, args.seed,
                 given or None)
     if given:
         sizes = [(sc.n_units, sc.n_objectives) for sc in given]
@@ -209,7 +216,7 @@ def _bench(args: argparse.Namespace) -> int:
         bar.update(1)
 
     try:
-        results = run_bench(sizes, backends, solvers, forms, args.steps, args.warmup,
+        results = run_bench(sizes, backends, solvers, forms, args.steps, warmup,
                             args.seed, gap=not args.no_gap, progress=progress,
                             scenarios=given or None)
     finally:
@@ -234,6 +241,12 @@ def _bench_batch(args: argparse.Namespace, sizes: list[tuple[int, int]]) -> int:
     if args.scenarios:
         raise OptionError("--scenarios: not with --batch (the batches are random "
                           "scenarios of --sizes)")
+    for flag, value in (("--solvers", args.solvers), ("--formulations", args.formulations),
+                        ("--warmup", args.warmup), ("--no-gap", args.no_gap or None)):
+        if value is not None:
+            raise OptionError(f"{flag}: not with --batch (the batched benchmark times "
+                              "whole runs of simulate_batch, best of its repeats, with "
+                              "each backend's default options)")
     options: dict[str, object] = {}
     if args.law is not None:
         options["law"] = args.law
