@@ -17,6 +17,7 @@ from capswarm_qp.errors import ScenarioError
 from capswarm_qp.geometry.shadows import ShadowField, line_of_sight, serving_weight
 from capswarm_qp.geometry.shapes.shadow_terms import combine_visibility
 from capswarm_qp.geometry.shapes.vertical_cylinder import VerticalCylinders
+from capswarm_qp.interfaces.report import format_summary, summarize
 from capswarm_qp.settings import WorkspaceSettings, resolved_shadows
 from capswarm_qp.sim.outcome import outcome
 from capswarm_qp.step.area import keep_in_area
@@ -312,6 +313,14 @@ def test_outcome_counts_every_unit(example: Callable[[str], cq.Scenario]) -> Non
     assert [3, 1] in o.blind.tolist()
     assert not line_of_sight(hidden.positions[-1], sc.objective_positions,
                              sc.obstacles)[3, 1]
+    # the summary names the blind pair and the share it counts from
+    line = [ln for ln in format_summary(summarize(hidden, paper)).splitlines()
+            if ln.startswith("line of sight at the end")][0]
+    assert f"serving pair(s) blind, holding >= {100 * o.serving_share:g} % of a row" in line
+    assert "unit 3 -> objective 1" in line
+    free = example("example_1")  # no obstacle: every unit sees every objective
+    summary = format_summary(summarize(cq.simulate(free, "pinv", duration=0.1), free))
+    assert "yes (every unit holding >= 1 % of a row sees its objective)" in summary
 
 
 # -- the geodesic sight escape ------------------------------------------------------

@@ -200,14 +200,15 @@ def _sight(s: Summary) -> str:
     if s.outcome is None:
         return "yes" if s.line_of_sight else "NO"
     blind = s.outcome.blind
+    holding = f"holding >= {100 * s.outcome.serving_share:g} % of a row"
     if blind.shape[0] == 0:
-        return "yes (every unit holding >= 1 % of a row sees its objective)"
+        return f"yes (every unit {holding} sees its objective)"
     def row(p: int) -> str:
         return f"objective {p}" if not s.labels else s.labels[p]
 
     pairs = ", ".join(f"unit {int(i)} -> {row(int(p))}" for i, p in blind[:6])
     more = f", ... {blind.shape[0] - 6} more" if blind.shape[0] > 6 else ""
-    return f"NO: {blind.shape[0]} serving pair(s) blind ({pairs}{more})"
+    return f"NO: {blind.shape[0]} serving pair(s) blind, {holding} ({pairs}{more})"
 
 
 def _outcome_lines(o: Outcome) -> list[str]:
