@@ -13,10 +13,9 @@ import pytest
 from cases import assert_same, varied
 
 import capswarm_qp as cq
-from capswarm_qp.settings import leash_radius
 from capswarm_qp.sim.outcome import outcome
 from capswarm_qp.step.fields import FIELDS, SecondaryField
-from capswarm_qp.step.leash import RAMP, leash
+from capswarm_qp.step.leash import RAMP, leash, leash_radius
 from capswarm_qp.testing import make_doc
 
 
@@ -130,17 +129,23 @@ class _Outward(SecondaryField):
         return v
 
 
+@pytest.fixture
+def outward(monkeypatch: pytest.MonkeyPatch) -> None:
+    """:class:`_Outward` registered for the single step (the batch path reads no
+    registered field yet: issue 25)."""
+    monkeypatch.setattr("capswarm_qp.step.builder.FIELDS",
+                        sorted([*FIELDS, _Outward], key=lambda f: f.order))
+
+
 @pytest.mark.parametrize("backend", ["pinv", "qp"])
 def test_a_unit_pushed_off_comes_to_rest_at_the_leash(
-        backend: str, monkeypatch: pytest.MonkeyPatch) -> None:
+        backend: str, outward: None) -> None:
     """A unit that the task does not need (12 m out: its J column ~1e-60) under a field
     that pushes it away: without the leash it leaves at the push's speed; with it, it
     comes to rest where the pull balances the push, S((D - R) / L) v_max = 0.3."""
     P = np.array([[0.8, 0.0, 1.0], [-0.8, 0.0, 1.0], [12.0, 0.0, 1.0]])
     O = np.array([[0.0, 0.0, 1.0]])
     sc = cq.scenario_from_dict(make_doc(P, O, 1.95, sim={"dt": 0.01, "duration": 30.0}))
-    monkeypatch.setattr("capswarm_qp.step.builder.FIELDS",
-                        sorted([*FIELDS, _Outward], key=lambda f: f.order))
     free = cq.simulate(sc, backend, leash=1e6)
     assert free.positions[-1, 2, 0] > 12.0 + 0.9 * 0.3 * 29.0  # it left at 0.3 m/s
     res = cq.simulate(sc, backend)
@@ -163,12 +168,10 @@ def test_a_unit_pushed_off_comes_to_rest_at_the_leash(
                    "speed limit, past the leash (pinv 15.8 m, qp 37.5 m at 30 s)")
 @pytest.mark.parametrize("backend", ["pinv", "qp"])
 def test_a_unit_the_task_cannot_use_is_not_sent_away(
-        backend: str, monkeypatch: pytest.MonkeyPatch) -> None:
+        backend: str, outward: None) -> None:
     P = np.array([[0.8, 0.0, 1.0], [-0.8, 0.0, 1.0], [12.0, 0.0, 1.0]])
     O = np.array([[0.0, 0.0, 1.0]])
     sc = cq.scenario_from_dict(make_doc(P, O, 0.5, sim={"dt": 0.01, "duration": 30.0}))
-    monkeypatch.setattr("capswarm_qp.step.builder.FIELDS",
-                        sorted([*FIELDS, _Outward], key=lambda f: f.order))
     res = cq.simulate(sc, backend)
     assert np.linalg.norm(res.positions[-1, 2] - O[0]) <= 12.0 + 1.0 + RAMP
 

@@ -88,3 +88,12 @@ def unit_gaps(positions: NDArray[np.float64], radius: NDArray[np.float64],
             d = np.linalg.norm(positions[s, p] - positions[s, q], axis=1) - radius[p] - radius[q]
             gap[s] = d.min()
     return out_centre, gap
+
+
+def nearest_distance(points: NDArray[np.float64], targets: NDArray[np.float64]
+                     ) -> NDArray[np.float64]:
+    """Distance of each point ``(n, 3)`` to its nearest target ``(m, 3)``, m >= 1:
+    ``(n,)`` [m] (one vectorised pass over the n x m differences)."""
+    diff = points[:, None, :] - targets[None, :, :]
+    out: NDArray[np.float64] = np.sqrt(np.einsum("nma,nma->nm", diff, diff)).min(axis=1)
+    return out

@@ -22,7 +22,6 @@ from .groups import (
                      SimSettings,
                      UnitDefaults,
                      WorkspaceSettings,
-                     leash_radius,
                      obstacle_range,
                      repulsion_gain,
                      resolved_shadows,
@@ -36,6 +35,6 @@ __all__ = ["FILE_GROUPS", "STABLE_BLEND", "CapabilitySettings", "ControllerSetti
            "DynamicsSettings",
            "QPOptions", "SafetySettings", "SettingError", "SettingsGroup", "ShadowSettings",
            "SimSettings", "Spec", "UnitDefaults", "WorkspaceSettings", "check_value",
-           "kind_name", "leash_radius", "markdown_table",
+           "kind_name", "markdown_table",
            "obstacle_range", "repulsion_gain", "resolved_shadows", "setting", "shadow_blend",
            "sidestep_gain"]

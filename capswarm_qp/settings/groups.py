@@ -217,25 +217,6 @@ def sidestep_gain(controller: ControllerSettings) -> float:
     return STABLE_SIDESTEP if controller.law == "smooth" else 0.0
 
 
-#: The smooth law's default leash beyond the farthest start [m].
-STABLE_LEASH_MARGIN = 1.0
-
-
-def leash_radius(controller: ControllerSettings, starts: NDArray[np.float64],
-                 objectives: NDArray[np.float64]) -> float | None:
-    """The leash radius in force [m] (``formulations/secondary_fields.md``, "The
-    leash"): ``leash``, else under the smooth law the largest distance of a start
-    ``(n, 3)`` to its nearest objective ``(m, 3)`` plus :data:`STABLE_LEASH_MARGIN`; None
-    (off) under the paper's law or without objectives."""
-    if controller.leash is not None:
-        return float(controller.leash)
-    if controller.law != "smooth" or len(objectives) == 0 or len(starts) == 0:
-        return None
-    d = np.linalg.norm(np.asarray(starts)[:, None, :] - np.asarray(objectives)[None],
-                       axis=2)
-    return float(d.min(axis=1).max()) + STABLE_LEASH_MARGIN
-
-
 def repulsion_gain(controller: ControllerSettings) -> float:
     """The gain K_R of the repulsion fields in force [m^3/s]: ``K_R``, else K_N (the
     smooth law keeps the paper's gain and caps each field so that it cannot overshoot in

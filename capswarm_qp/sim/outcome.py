@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ..geometry.neighbours import nearest_distance
 from ..geometry.shadows import line_of_sight
 from ..scenario.record import Scenario
 from ..settings import ControllerSettings
@@ -79,13 +80,6 @@ class Outcome:
                 and self.below_ground == 0.0 and self.outside_fence == 0.0)
 
 
-def _nearest_objective(positions: NDArray[np.float64], objectives: NDArray[np.float64]
-                       ) -> NDArray[np.float64]:
-    """Distance of each unit ``(n, 3)`` to its nearest objective ``(m, 3)``: ``(n,)`` [m]."""
-    diff = positions[:, None, :] - objectives[None, :, :]
-    return np.sqrt(np.einsum("nma,nma->nm", diff, diff)).min(axis=1)
-
-
 def run_settings(result: Result, scenario: Scenario) -> ControllerSettings:
     """The controller settings a run used: the scenario's, with the run's options that
     are controller settings (``result.meta["options"]``) applied."""
@@ -123,8 +117,8 @@ def outcome(result: Result, scenario: Scenario, rest_speed: float = REST_SPEED,
         final_speed=speed,
         moving=np.flatnonzero(speed > rest_speed).astype(np.intp),
         blind=blind, serving_share=float(share),
-        final_farthest=float(_nearest_objective(pos[-1], objectives).max()),
-        start_farthest=float(_nearest_objective(pos[0], objectives).max()),
+        final_farthest=float(nearest_distance(pos[-1], objectives).max()),
+        start_farthest=float(nearest_distance(pos[0], objectives).max()),
         below_ground=float(max(0.0, below.max())) if below.size else 0.0,
         outside_fence=float(max(0.0, outside.max())) if outside.size else 0.0,
         flown=np.sqrt(np.einsum("kna,kna->kn", step, step)).sum(axis=0),

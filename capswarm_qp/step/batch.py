@@ -35,7 +35,6 @@ from ..geometry.sight import SightPool, scenario_pool
 from ..model.coverage import evaluate_coverage
 from ..settings import (
     ControllerSettings,
-    leash_radius,
     obstacle_range,
     repulsion_gain,
     resolved_shadows,
@@ -44,7 +43,7 @@ from ..settings import (
 from .area import keep_in_area
 from .context import ONE_STEP_ETA
 from .fields.repulsion import pair_repulsion, point_repulsion, slide_along, surface_repulsion
-from .leash import leash
+from .leash import leash, leash_radius
 from .occlusion import occlude
 from .problem import StepProblem
 from .secondary import secondary_velocity

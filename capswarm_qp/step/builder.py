@@ -25,18 +25,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import OptionError
-from ..settings import (
-    ControllerSettings,
-    leash_radius,
-    repulsion_gain,
-    resolved_shadows,
-    sidestep_gain,
-)
+from ..settings import ControllerSettings, repulsion_gain, resolved_shadows, sidestep_gain
 from ..values import real_array, real_number
 from .context import StepContext
 from .fields import FIELDS, SecondaryField
 from .fields.line_of_sight import LineOfSight
-from .leash import leash
+from .leash import leash, leash_radius
 from .limits import LIMITS, Limit
 from .occlusion import occlude
 from .plant_model import PlantModel

@@ -23,8 +23,26 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from ..geometry.neighbours import nearest_distance
+from ..settings import ControllerSettings
+
 #: Length over which the pull ramps from zero to the speed limit [m].
 RAMP = 1.0
+#: The smooth law's default radius beyond the farthest start [m].
+STABLE_LEASH_MARGIN = 1.0
+
+
+def leash_radius(controller: ControllerSettings, starts: NDArray[np.float64],
+                 objectives: NDArray[np.float64]) -> float | None:
+    """The radius R in force [m]: ``leash``, else under the smooth law the largest
+    distance of a start ``(n, 3)`` to its nearest objective ``(m, 3)`` (the figure the
+    run's outcome calls ``start_farthest``) plus :data:`STABLE_LEASH_MARGIN`; None (off)
+    under the paper's law or without objectives."""
+    if controller.leash is not None:
+        return float(controller.leash)
+    if controller.law != "smooth" or len(objectives) == 0 or len(starts) == 0:
+        return None
+    return float(nearest_distance(starts, objectives).max()) + STABLE_LEASH_MARGIN
 
 
 def leash(diff: NDArray[np.float64], dist: NDArray[np.float64],
