@@ -40,10 +40,6 @@ SEEDS = tuple(range(1, 11))
 
 #: (scene, backend) -> the criteria the run misses today (see the module docstring)
 KNOWN: dict[tuple[str, str], str] = {
-    **{("random2", b): "unit 5, which holds 11-13 % of each objective, ends 0.85 m from "
-       "a free point that sees all three, blind to objective 0: its column of J is 6.6-13 "
-       "times the others' (they sit where f is flat), so the task's null space keeps "
-       "5e-4 of its 0.055 m/s sight escape" for b in ("pinv", "qp")},
     **{("random7", b): "no free cell sees all three objectives (widened shadows): 6 "
        "units that serve all three end blind to one" for b in ("pinv", "qp")},
 }

@@ -48,6 +48,7 @@ from .occlusion import occlude
 from .problem import StepProblem
 from .secondary import secondary_velocity
 from .sidestep import sidestep
+from .sight_priority import prioritised, sight_weights
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ..scenario.record import Scenario
@@ -70,7 +71,8 @@ def batch_key(scenario: Scenario, settings: ControllerSettings, dt: float, steps
     if any(not isinstance(g, VerticalCylinders) for g in groups):
         return None
     sh = resolved_shadows(scenario.shadows, settings)
-    shadows = ((sh.widening, sh.offset, sh.blend, sh.escape, sh.serving_share, sh.occlusion)
+    shadows = ((sh.widening, sh.offset, sh.blend, sh.escape, sh.serving_share, sh.occlusion,
+                sh.priority)
                if sh.enabled and scenario.obstacles.count else None)
     shared = tuple(getattr(settings, k) for k in SHARED_SETTINGS)
     gain = repulsion_gain(settings)
@@ -163,6 +165,7 @@ class BatchBuilder:
         self.occlusion = False
         self.slide = False
         self.sight: SightPool | None = None
+        self.priority = 0.0
         if self.c:
             self.cylinders = VerticalCylinders(
                 per_swarm(lambda sc, st: sc.obstacles.groups[0].centers),
@@ -173,6 +176,7 @@ class BatchBuilder:
                 self.serving_share = float(sh.serving_share or 0.0)
                 self.occlusion = bool(sh.occlusion)
                 self.slide = sh.escape in ("tangent", "geodesic")
+                self.priority = float(sh.priority or 0.0)
                 if sh.escape == "geodesic":
                     self.sight = scenario_pool(
                         scenarios, [ShadowField(sc.objective_positions, sc.obstacles, sh)
@@ -285,6 +289,8 @@ class BatchBuilder:
             pull = leash(cov.diff, cov.dist, self.leash, self.max_speed)
             if pull is not None:
                 u = u + pull
+        if self.priority > 0.0 and v_other is not None:
+            u = self.prioritised(cov.J, task, u, v_other)
 
         clearance = _min_over_objectives(cov.dist)
         if geometry is not None:
@@ -300,6 +306,26 @@ class BatchBuilder:
             time=float(time), positions=positions, J=cov.J.reshape(B, m, 3 * n), V=cov.V,
             desired=self.desired, task=task, u=u, u_avoid=u_avoid, max_speed=self.max_speed,
             clearance=clearance, f=cov.f, in_shadow=in_shadow, rate=rate)
+
+
+    def prioritised(self, J: NDArray[np.float64], task: NDArray[np.float64],
+                    u: NDArray[np.float64], v_sight: NDArray[np.float64]
+                    ) -> NDArray[np.float64]:
+        """u ``(B, n, 3)`` [m/s] with the sight priority (:mod:`.sight_priority`) in the
+        swarms where a unit escapes, and unchanged (bit for bit) in the others, as each
+        swarm's single step leaves it; ``J`` ``(B, m, n, 3)``, ``v_sight`` the shadow
+        field ``(B, n, 3)`` (the law multiplies it by K_N)."""
+        weights = sight_weights(self.K_N * v_sight, self.max_speed, self.priority)
+        if weights is None:
+            return u
+        swarms = np.flatnonzero((weights > 1.0).any(axis=1))
+        if swarms.size == 0:
+            return u
+        out = u.copy()
+        out[swarms] = prioritised(J[swarms].reshape(swarms.size, self.m, 3 * self.n),
+                                  task[swarms], u[swarms], weights[swarms],
+                                  self.settings.rcond)
+        return out
 
 
 def _min_over_objectives(dist: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -10,11 +10,12 @@ scenario.
 
     task = K (Vd - V) + dVd/dt                          [1/s]
     u    = K_N (v_r + v_c + v_o + v_LOS)                [m/s]   (law = "paper")
-    u    = K_R (v_r + v_c + v_o) + clip_i(K_N v_LOS) + s  [m/s] (law = "smooth")
+    u    = K_R (v_r + v_c + v_o) + clip_i(K_N v_LOS) + s + l  [m/s] (law = "smooth")
 
 with clip_i the radial clip of each unit's shadow push to its speed limit, K_R the
-repulsion gain (``formulations/smooth_commands.md``) and s the sidestep
-(:mod:`.sidestep`).
+repulsion gain (``formulations/smooth_commands.md``), s the sidestep (:mod:`.sidestep`)
+and l the leash (:mod:`.leash`); when a unit is blind to what it serves, u then becomes
+the task's nearest command in the sight-priority metric (:mod:`.sight_priority`).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from .plant_model import PlantModel
 from .problem import StepProblem
 from .secondary import secondary_velocity
 from .sidestep import sidestep
+from .sight_priority import prioritised, sight_weights
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ..scenario.record import Scenario
@@ -77,10 +79,14 @@ class StepBuilder:
         self.limits: list[Limit] = [lim for lim in made_limits if lim is not None]
         #: the shadow geometry that occludes the coverage (None: occlusion off)
         self.occlusion = None
-        if resolved_shadows(scenario.shadows, self.settings).occlusion:
+        shadows = resolved_shadows(scenario.shadows, self.settings)
+        if shadows.occlusion:
             for f in self.fields:
                 if isinstance(f, LineOfSight):
                     self.occlusion = f
+        #: the sight priority gamma (:mod:`.sight_priority`; 0: off)
+        self.priority = float(shadows.priority or 0.0) if any(
+            isinstance(f, LineOfSight) for f in self.fields) else 0.0
         #: centre distance below which obstacle distances must be exact [m] (repulsion
         #: range, detection range of the rows plus the largest body)
         self.obstacle_within = max([float(self.settings.obstacle_rho)]
@@ -138,8 +144,11 @@ class StepBuilder:
 
         v_avoid: NDArray[np.float64] | None = None
         v_other: NDArray[np.float64] | None = None
+        v_sight: NDArray[np.float64] | None = None
         for f in self.fields:
             v = f.value(ctx)
+            if isinstance(f, LineOfSight):
+                v_sight = v
             if f.avoidance:
                 v_avoid = v if v_avoid is None else v_avoid + v
             else:
@@ -155,6 +164,11 @@ class StepBuilder:
             pull = leash(cov.diff, cov.dist, self.leash, sc.max_speed)
             if pull is not None:
                 u = u + pull
+        if self.priority > 0.0 and v_sight is not None:
+            weights = sight_weights(settings.K_N * v_sight, sc.max_speed, self.priority)
+            if weights is not None:
+                u = prioritised(cov.J.reshape(cov.J.shape[0], 3 * n), task, u, weights,
+                                settings.rcond)
 
         limits: dict[str, Any] = {lim.target: lim.compute(ctx) for lim in self.limits}
         return StepProblem(
