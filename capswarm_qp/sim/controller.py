@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any
 
@@ -16,7 +17,7 @@ from ..step.area import keep_in_area
 from ..step.builder import StepBuilder
 from ..step.plant_model import PlantModel
 from ..step.problem import StepProblem
-from ..values import describe, real_array
+from ..values import describe, real_array, real_number
 
 
 def split_options(backend: str, options: dict[str, Any], base: ControllerSettings
@@ -152,10 +153,33 @@ class Controller:
         """Solve a step problem with this controller's backend."""
         return self.solver.solve(problem)
 
+    def retime(self, dt: float) -> None:
+        """Build the next steps for a period of ``dt`` [s] (a live loop whose period
+        varies): the rate limit (``max_acceleration * dt`` around the previous command),
+        the repulsion's one-step cap, the distance rows' braking barrier and detection
+        range, and the work area's last guard. The previous command stays the reference.
+
+        Raises:
+            OptionError: ``dt`` is not a positive finite number.
+            ScenarioError: the distance rows cannot hold at this period (the key named).
+        """
+        dt = real_number(dt, "dt")
+        if dt <= 0.0:
+            raise OptionError(f"dt must be > 0 s, got {dt!r}")
+        if dt == self.dt:
+            return
+        plant = dataclasses.replace(self.plant, dt=dt)
+        self.builder.retime(dt, plant)
+        self.dt, self.plant = dt, plant
+
     def run_step(self, positions: NDArray[np.float64], time: float,
-                 velocity: NDArray[np.float64] | None = None
+                 velocity: NDArray[np.float64] | None = None, dt: float | None = None
                  ) -> tuple[StepProblem, StepSolution]:
-        """Build and solve one step, timing both parts (``velocity``: the plant's)."""
+        """Build and solve one step, timing both parts (``velocity``: the plant's
+        measured velocities ``(n, 3)`` [m/s]; ``dt``: this step's period [s], see
+        :meth:`retime`; default: the period in force)."""
+        if dt is not None:
+            self.retime(dt)
         t0 = _clock()
         problem = self.build(positions, time, velocity)
         t1 = _clock()

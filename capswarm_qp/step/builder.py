@@ -74,9 +74,8 @@ class StepBuilder:
                                   scenario.objective_positions)
         made_fields = [f.create(scenario, self.settings) for f in FIELDS]
         self.fields: list[SecondaryField] = [f for f in made_fields if f is not None]
-        made_limits = [lim.create(scenario, self.settings, distance_rows, self.plant)
-                       for lim in LIMITS.values()]
-        self.limits: list[Limit] = [lim for lim in made_limits if lim is not None]
+        self.distance_rows = distance_rows
+        self.limits: list[Limit] = self._limits()
         #: the shadow geometry that occludes the coverage (None: occlusion off)
         self.occlusion = None
         shadows = resolved_shadows(scenario.shadows, self.settings)
@@ -87,15 +86,41 @@ class StepBuilder:
         #: the sight priority gamma (:mod:`.sight_priority`; 0: off)
         self.priority = float(shadows.priority or 0.0) if any(
             isinstance(f, LineOfSight) for f in self.fields) else 0.0
-        #: centre distance below which obstacle distances must be exact [m] (repulsion
-        #: range, detection range of the rows plus the largest body)
-        self.obstacle_within = max([float(self.settings.obstacle_rho)]
-                                   + [float(getattr(lim, "obstacle_range", 0.0))
-                                      for lim in self.limits])
         constant = all(p.constant for p in scenario.desired_profiles)
         self._desired = scenario.desired(0.0) if constant else None
         self._no_shadow = np.zeros((scenario.n_units, scenario.n_objectives,
                                     scenario.obstacles.count), dtype=bool)
+
+    def _limits(self) -> list[Limit]:
+        """The registered limits for the plant in force (the distance rows' detection
+        range depends on its dt) and the centre distance below which obstacle distances
+        must be exact (:attr:`obstacle_within`)."""
+        made = [lim.create(self.scenario, self.settings, self.distance_rows, self.plant)
+                for lim in LIMITS.values()]
+        limits = [lim for lim in made if lim is not None]
+        #: centre distance below which obstacle distances must be exact [m] (repulsion
+        #: range, detection range of the rows plus the largest body)
+        self.obstacle_within = max([float(self.settings.obstacle_rho)]
+                                   + [float(getattr(lim, "obstacle_range", 0.0))
+                                      for lim in limits])
+        return limits
+
+    def retime(self, dt: float, plant: PlantModel) -> None:
+        """Build the next steps for the time step ``dt`` [s] and ``plant`` (the same
+        model at that step): the rate balls, the repulsion's one-step cap and the
+        distance rows' braking barrier and detection range.
+
+        Raises:
+            ScenarioError: the distance rows cannot hold at this step (``safety.gamma``
+                or ``safety.detection`` named, as at construction).
+        """
+        previous = (self.dt, self.plant, self.limits, self.obstacle_within)
+        self.dt, self.plant = float(dt), plant
+        try:
+            self.limits = self._limits()
+        except Exception:
+            self.dt, self.plant, self.limits, self.obstacle_within = previous
+            raise
 
     def limit(self, name: str) -> Any:
         """The limit called ``name`` (e.g. ``"distance"``)."""
