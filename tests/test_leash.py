@@ -140,7 +140,7 @@ def outward(monkeypatch: pytest.MonkeyPatch) -> None:
 @pytest.mark.parametrize("backend", ["pinv", "qp"])
 def test_a_unit_pushed_off_comes_to_rest_at_the_leash(
         backend: str, outward: None) -> None:
-    """A unit that the task does not need (12 m out: its J column ~1e-60) under a field
+    """A unit that the task hardly needs (12 m out: |J column| 0.013) under a field
     that pushes it away: without the leash it leaves at the push's speed; with it, it
     comes to rest where the pull balances the push, S((D - R) / L) v_max = 0.3."""
     P = np.array([[0.8, 0.0, 1.0], [-0.8, 0.0, 1.0], [12.0, 0.0, 1.0]])
@@ -162,10 +162,12 @@ def test_a_unit_pushed_off_comes_to_rest_at_the_leash(
 
 @pytest.mark.xfail(strict=True, reason="when the units that matter cannot meet the task "
                    "(here the sidestep keeps the two near units circling the objective at "
-                   "0.97 m/s, V 0.97 against V_d 0.5), the pinv speed correction hands the "
-                   "rest of the task to the unit whose column is ~1e-60 and the qp's stage "
-                   "1 uses that column before the secondary: the unit is flown out at its "
-                   "speed limit, past the leash (pinv 15.8 m, qp 37.5 m at 30 s)")
+                   "0.97 m/s, V 0.97 against V_d 0.5), the pinv speed correction and the "
+                   "qp's stage 1 use the far unit's column (|J| 0.013 at 12 m, 7.5e-4 at "
+                   "15 m) before the leash, a secondary term: it is flown out at its speed "
+                   "limit (pinv 15.8 m, qp 37.5 m at 30 s). A hard guard at R + L holds it "
+                   "but stops units that cross between objectives (the head-on swap of "
+                   "test_liveness: |V - V_d| 0.50 at 30 s)")
 @pytest.mark.parametrize("backend", ["pinv", "qp"])
 def test_a_unit_the_task_cannot_use_is_not_sent_away(
         backend: str, outward: None) -> None:
