@@ -13,6 +13,7 @@ import pytest
 from cases import assert_same, varied
 
 import capswarm_qp as cq
+from capswarm_qp.interfaces.report import format_summary, summarize
 from capswarm_qp.sim.outcome import outcome
 from capswarm_qp.step.fields import FIELDS, SecondaryField
 from capswarm_qp.step.leash import RAMP, leash, leash_radius
@@ -176,6 +177,21 @@ def test_a_unit_the_task_cannot_use_is_not_sent_away(
     sc = cq.scenario_from_dict(make_doc(P, O, 0.5, sim={"dt": 0.01, "duration": 30.0}))
     res = cq.simulate(sc, backend)
     assert np.linalg.norm(res.positions[-1, 2] - O[0]) <= 12.0 + 1.0 + RAMP
+
+
+def test_the_summary_reports_the_livelock(outward: None) -> None:
+    """The case above, as the run summary tells it: the near units circle without end
+    (and the far unit is pushed to and fro), the task unmet and not improving."""
+    P = np.array([[0.8, 0.0, 1.0], [-0.8, 0.0, 1.0], [12.0, 0.0, 1.0]])
+    O = np.array([[0.0, 0.0, 1.0]])
+    sc = cq.scenario_from_dict(make_doc(P, O, 0.5, sim={"dt": 0.01, "duration": 30.0}))
+    res = cq.simulate(sc, "pinv")
+    found = outcome(res, sc).deadlocks
+    assert [(d.kind, d.units) for d in found] == [("livelock", (0, 1, 2))]
+    assert found[0].start < 6.0 and found[0].end == 30.0
+    line = [ln for ln in format_summary(summarize(res, sc)).splitlines()
+            if ln.startswith("deadlocks, livelocks")]
+    assert line and "NO: 1 (units 0, 1, 2 moving with the task unmet" in line[0]
 
 
 def test_the_paper_law_has_no_leash() -> None:

@@ -185,3 +185,46 @@ def test_a_pair_held_at_d_safe_is_a_deadlock() -> None:
     pos[k2:, 1, 0] += PAIR_MARGIN
     assert deadlocks(dataclasses.replace(res, positions=pos), sc.radius,
                      sc.safety.d_safe, REST_SPEED) == []
+
+
+def _circling_run(err: np.ndarray, duration: float = 8.0) -> tuple[cq.Scenario, cq.Result]:
+    """A record of Example 1's units, 0 and 1 circling their starts at 1 m/s on 0.5 m
+    circles (back where they began every 3.1 s: their net displacement over a period is
+    nil) and the others at their starts, with the coverage error ``err`` (T+1,)."""
+    sc = cq.load_scenario("scenarios/example_1.toml")
+    res = cq.simulate(sc, "pinv", duration=duration)
+    T1 = res.t.size
+    pos = np.broadcast_to(sc.initial_positions, (T1,) + sc.initial_positions.shape).copy()
+    angle = res.t / 0.5  # 1 m/s on a 0.5 m radius
+    for i in (0, 1):
+        pos[:, i, 0] += 0.5 * (np.cos(angle) - 1.0)
+        pos[:, i, 1] += 0.5 * np.sin(angle)
+    cov = res.desired.copy()
+    cov[:, 0] = res.desired[:, 0] - err
+    return sc, dataclasses.replace(res, positions=pos, coverage=cov)
+
+
+def test_motion_without_progress_is_a_livelock() -> None:
+    t = np.arange(801) * 0.01
+    sc, res = _circling_run(np.full(801, 0.2))
+    found = deadlocks(res, sc.radius, sc.safety.d_safe, REST_SPEED)
+    assert [(d.kind, d.units) for d in found] == [("livelock", (0, 1))]
+    assert found[0].start == 0.0 and found[0].end == 8.0
+    assert "units 0, 1 moving with the task unmet" in found[0].describe()
+    # the same motion while the task converges (18 % per second), or once it is met, or
+    # for less than LIVELOCK_TIME, is not
+    for e, T in ((0.5 * np.exp(-0.2 * t), 8.0), (np.full(801, 5e-4), 8.0),
+                 (np.full(401, 0.2), 4.0)):
+        sc, res = _circling_run(e, T)
+        assert deadlocks(res, sc.radius, sc.safety.d_safe, REST_SPEED) == []
+
+
+def test_a_standstill_inside_a_livelock_window_is_the_standstill() -> None:
+    """Units circling for 3 s, then the whole swarm still to 8 s, the task unmet and not
+    improving: one swarm deadlock, no livelock (no 5 s window without the standstill)."""
+    sc, res = _circling_run(np.full(801, 0.2))
+    pos = res.positions.copy()
+    pos[300:] = pos[300]
+    found = deadlocks(dataclasses.replace(res, positions=pos), sc.radius,
+                      sc.safety.d_safe, REST_SPEED)
+    assert [d.kind for d in found] == ["swarm"]

@@ -226,7 +226,7 @@ def _outcome_lines(o: Outcome) -> list[str]:
     lines.append(f"distance flown             total {float(o.flown.sum()):.1f} m, "
                  f"most {float(o.flown.max(initial=0.0)):.1f} m")
     stuck = o.deadlocks
-    lines.append("deadlocks                  " + ("none" if not stuck else
+    lines.append("deadlocks, livelocks       " + ("none" if not stuck else
                  f"NO: {len(stuck)} ({'; '.join(d.describe() for d in stuck[:4])}"
                  f"{f'; ... {len(stuck) - 4} more' if len(stuck) > 4 else ''})"))
     return lines

@@ -10,7 +10,14 @@ slowly is converging, not stuck),
   ``rest_speed * window`` (a unit that chatters in place counts as still); or
 - **pair**: two units that are both still in that sense hold a surface gap within
   :data:`PAIR_MARGIN` of ``d_safe`` (a pair pressed together by the task, each waiting
-  for the other), while the swarm as a whole is not stalled.
+  for the other), while the swarm as a whole is not stalled;
+
+and a livelock, for at least :data:`LIVELOCK_TIME`, with the task unmet and making no
+progress in the same sense outside a swarm standstill:
+
+- **livelock**: the units that fly more than ``rest_speed`` times the window over it
+  (path length: units circling an objective without end, a swarm that oscillates) while
+  the task does not improve.
 
 The figures come from the recorded positions and coverage alone, so they hold for any
 backend, law or plant. Each episode is reported once, from the start of its first window
@@ -30,6 +37,8 @@ from .result import Result
 
 #: Length of a standstill that counts as a deadlock [s].
 STALL_TIME = 1.0
+#: Length of motion without progress of the task that counts as a livelock [s].
+LIVELOCK_TIME = 5.0
 #: A task row within this of its desired value is met [-] (issue 23's acceptance).
 TASK_MET = 1e-3
 #: Relative decrease of the largest task error over a window that counts as progress [-].
@@ -47,10 +56,12 @@ class Deadlock:
     """One standstill with the task unmet (module docstring).
 
     Attributes:
-        kind: ``"swarm"`` (every unit still) or ``"pair"`` (two still units at d_safe).
+        kind: ``"swarm"`` (every unit still), ``"pair"`` (two still units at d_safe) or
+            ``"livelock"`` (units that move while the task makes no progress).
         start: Start of the episode [s].
         end: End of the episode [s] (the run's end when it lasts to the end).
-        units: The units involved (every unit for ``"swarm"``).
+        units: The units involved (every unit for ``"swarm"``, the moving ones for
+            ``"livelock"``).
     """
 
     kind: str
@@ -63,6 +74,9 @@ class Deadlock:
         span = f"{self.start:.2f}-{self.end:.2f} s"
         if self.kind == "swarm":
             return f"swarm still with the task unmet {span}"
+        if self.kind == "livelock":
+            return (f"units {', '.join(map(str, self.units))} moving with the task unmet "
+                    f"and not improving {span}")
         return f"units {', '.join(map(str, self.units))} held at d_safe {span}"
 
 
@@ -137,4 +151,40 @@ def deadlocks(result: Result, radius: NDArray[np.float64], d_safe: float,
         found += [Deadlock("pair", float(t[h[a, 0]]), float(t[h[b, 0] + W]),
                            (int(h[a, 1]), int(h[a, 2]))) for a, b in zip(starts, ends,
                                                                           strict=True)]
+    found += _livelocks(result, err, unmet, swarm, W, rest_speed)
     return sorted(found, key=lambda d: (d.start, d.kind, d.units))
+
+
+def _livelocks(result: Result, err: NDArray[np.float64], unmet: NDArray[np.bool_],
+               swarm: NDArray[np.bool_], W: int, rest_speed: float) -> list[Deadlock]:
+    """The livelocks (module docstring): windows of :data:`LIVELOCK_TIME` with the task
+    unmet at both ends and no progress, none of whose samples begins a swarm
+    standstill's window, and the units that fly over ``rest_speed`` times the window."""
+    t, pos = result.t, result.positions
+    dt = float(t[1] - t[0])
+    L = max(1, int(round(LIVELOCK_TIME / dt)))
+    if t.size <= L:
+        return []
+    stalled = unmet[L:] & unmet[:-L] & (err[L:] >= (1.0 - PROGRESS) * err[:-L])
+    if swarm.any():  # a window that holds a swarm standstill's window is that deadlock
+        before = np.concatenate([[0], np.cumsum(swarm)])  # swarm windows starting before k
+        k = np.arange(stalled.size)
+        stalled &= before[k + L - W + 1] == before[k]
+    if not stalled.any():
+        return []
+    # path length of every unit up to each sample (T+1, n), in blocks of samples
+    n = pos.shape[1]
+    path = np.zeros((t.size, n))
+    for a in range(0, t.size - 1, BLOCK):
+        b = min(t.size - 1, a + BLOCK)
+        d = np.diff(pos[a:b + 1], axis=0)
+        step = np.sqrt(np.einsum("kna,kna->kn", d, d))
+        path[a + 1:b + 1] = path[a] + np.cumsum(step, axis=0)
+    out = []
+    for a, b in _runs(stalled, L):
+        flown = (path[L + a:L + b + 1] - path[a:b + 1]).max(axis=0)  # (n,)
+        movers = np.flatnonzero(flown > rest_speed * L * dt)
+        if movers.size:
+            out.append(Deadlock("livelock", float(t[a]), float(t[b + L]),
+                                tuple(int(i) for i in movers)))
+    return out

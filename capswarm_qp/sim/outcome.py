@@ -18,7 +18,8 @@ produced the run.
   over every sample [m] (0 when none).
 - **flown**: the path length of each unit [m].
 - **deadlocks**: standstills with the task unmet, of the whole swarm or of a pair held at
-  d_safe (:mod:`capswarm_qp.sim.liveness`).
+  d_safe, and livelocks, units moving for 5 s or more while the task makes no progress
+  (:mod:`capswarm_qp.sim.liveness`).
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ class Outcome:
         below_ground: Deepest body excursion below the ground over the run [m] (>= 0).
         outside_fence: Farthest centre excursion beyond the fence or ceiling [m] (>= 0).
         flown: Path length of each unit ``(n,)`` [m].
-        deadlocks: Every standstill with the task unmet, in order
+        deadlocks: Every standstill with the task unmet, and every livelock, in order
             (:func:`~capswarm_qp.sim.liveness.deadlocks`).
     """
 
