@@ -90,6 +90,27 @@ def test_a_new_field_is_one_class_and_one_registration(
     np.testing.assert_allclose(after.u_avoid - before.u_avoid, after.u - before.u)
 
 
+@pytest.mark.parametrize("backend", ["pinv", "qp"])
+def test_a_new_field_acts_in_batched_runs_too(monkeypatch: pytest.MonkeyPatch,
+                                              backend: str) -> None:
+    """The batched step implements the built-in fields only: with another registered,
+    simulate_batch runs each scenario alone (no ``"batch"`` in its meta), so the field
+    acts there exactly as in simulate; unregistered, the same scenarios batch."""
+    starts = [np.array([[0.0, 0.0, 0.25 + 0.01 * s], [3.0, 0.0, 2.0]]) for s in range(3)]
+    scenarios = [cq.scenario_from_dict(make_doc(P, np.array([[1.5, 2.0, 1.0]]), 0.5,
+                                                sim={"duration": 0.5})) for P in starts]
+    plain = cq.simulate_batch(scenarios, backend)
+    assert [r.meta.get("batch") for r in plain] == [3, 3, 3]
+    monkeypatch.setattr("capswarm_qp.step.builder.FIELDS",
+                        sorted([*FIELDS, GroundRepulsion], key=lambda f: f.order))
+    results = cq.simulate_batch(scenarios, backend)
+    assert [r.meta.get("batch") for r in results] == [None, None, None]
+    for sc, res, ref in zip(scenarios, results, plain, strict=True):
+        alone = cq.simulate(sc, backend)
+        np.testing.assert_array_equal(res.positions, alone.positions)
+        assert float(np.abs(res.positions - ref.positions).max()) > 1e-3  # it acts
+
+
 # -- an obstacle shape: the ground as a half-space --------------------------------------
 class _NoShadow:
     def __init__(self, n_objectives: int, count: int) -> None:

@@ -132,8 +132,8 @@ class _Outward(SecondaryField):
 
 @pytest.fixture
 def outward(monkeypatch: pytest.MonkeyPatch) -> None:
-    """:class:`_Outward` registered for the single step (the batch path reads no
-    registered field yet: issue 25)."""
+    """:class:`_Outward` registered (a batch with it registered runs each swarm alone:
+    the batched step implements the built-in fields only)."""
     monkeypatch.setattr("capswarm_qp.step.builder.FIELDS",
                         sorted([*FIELDS, _Outward], key=lambda f: f.order))
 

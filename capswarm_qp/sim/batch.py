@@ -13,8 +13,9 @@ integrator p+ = p + dt qdot for every swarm. Each returned
 :class:`Result` equals what :func:`~capswarm_qp.simulate` gives for that scenario alone
 (trajectories, coverage, per-step diagnostics; ``build_time`` and ``solve_time`` are the
 batch's wall times divided by B). Scenarios that cannot be batched (another backend,
-plant or obstacle shape, modalities, time-varying desired values, other qp options) run one
-by one through :func:`~capswarm_qp.simulate`.
+plant or obstacle shape, modalities, time-varying desired values, other qp options, or a
+registered secondary field or limit that the batched step does not implement) run one by
+one through :func:`~capswarm_qp.simulate` (their ``meta`` has no ``"batch"``).
 
 A step whose batched solve raises is solved swarm by swarm; a swarm whose own solve
 raises holds position for that step (zero command, ``converged`` False) and the fault is

@@ -7,8 +7,10 @@ and the structural settings (law, rate limits, promotion, shadows, ...; see
 :func:`batch_key`), while every value may differ per swarm (positions, limits, gains,
 capability parameters, desired values, obstacle centres and radii). Each step calls the
 same kernels as :class:`~capswarm_qp.step.builder.StepBuilder` with a leading batch axis
-(coverage eq. 3-5, repulsion eq. 7, shadows eq. 8), so that swarm b of the batch gets the
-step problem it gets alone:
+(coverage eq. 3-5, repulsion eq. 7, shadows eq. 8; :data:`BATCHED_FIELDS` and
+:data:`BATCHED_LIMITS`: with any other field or limit registered, :func:`batch_key` keeps
+every scenario out of a batch), so that swarm b of the batch gets the step problem it
+gets alone:
 
     task = K (Vd - V)                                   [1/s]   (constant Vd)
     u    = K_N (v_r + v_c + v_o + v_LOS)                [m/s]   (law = "paper")
@@ -53,6 +55,12 @@ from .sight_priority import prioritised, sight_weights
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ..scenario.record import Scenario
 
+#: The secondary fields and limits the batched step implements (with a leading batch
+#: axis); a scenario stepped while any other is registered runs alone.
+BATCHED_FIELDS = frozenset({"unit_repulsion", "obstacle_repulsion", "objective_repulsion",
+                            "line_of_sight"})
+BATCHED_LIMITS = frozenset({"speed", "rate", "distance"})
+
 #: Controller settings that must be equal across a batch (the others are per swarm).
 SHARED_SETTINGS = ("law", "rate_limit", "promote", "promote_distance", "promote_ratio",
                    "max_iterations", "speed_tolerance", "rcond", "feed_forward")
@@ -62,8 +70,11 @@ def batch_key(scenario: Scenario, settings: ControllerSettings, dt: float, steps
               plant: str) -> tuple[Any, ...] | None:
     """What swarms stepped together must share (None: the scenario cannot be batched:
     modalities, time-varying desired values, obstacles other than vertical cylinders, a
-    plant other than the ideal single integrator)."""
+    plant other than the ideal single integrator, a registered secondary field or limit
+    that the batched step does not implement)."""
     if scenario.modalities is not None or plant != "single_integrator":
+        return None
+    if not registered_terms_batched():
         return None
     if not all(p.constant for p in scenario.desired_profiles):
         return None
@@ -79,6 +90,16 @@ def batch_key(scenario: Scenario, settings: ControllerSettings, dt: float, steps
     return (scenario.n_units, scenario.n_objectives, scenario.obstacles.count, shadows,
             shared, settings.K_R is None, gain > 0.0, float(dt), int(steps),
             scenario.work_area.names)
+
+
+def registered_terms_batched() -> bool:
+    """Whether every secondary field and limit the single step builds
+    (:data:`~capswarm_qp.step.builder.FIELDS`, :data:`~capswarm_qp.step.builder.LIMITS`,
+    read now: a field registered later counts) is one the batched step implements."""
+    from . import builder
+
+    return ({f.name for f in builder.FIELDS} <= BATCHED_FIELDS
+            and set(builder.LIMITS) <= BATCHED_LIMITS)
 
 
 def _triu(n: int) -> NDArray[np.intp]:
