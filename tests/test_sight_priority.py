@@ -12,7 +12,9 @@ from cases import assert_same, varied
 
 import capswarm_qp as cq
 from capswarm_qp.geometry.shadows import line_of_sight
+from capswarm_qp.interfaces.report import format_summary, summarize
 from capswarm_qp.settings import resolved_shadows
+from capswarm_qp.step import StepBuilder
 from capswarm_qp.step.sight_priority import prioritised, sight_weights
 
 
@@ -98,6 +100,29 @@ def test_sight_priority_batches_alike() -> None:
     moved = [float(np.abs(a.positions - b.positions).max())
              for a, b in zip(results, off, strict=True)]
     assert sorted(moved)[-3] > 1e-3, moved  # acts in several swarms, far above round-off
+
+
+def test_the_diagnostics_count_the_weighed_units() -> None:
+    """``prioritised`` per step: the units whose weight exceeds 1, as the step problem
+    has them (recomputed here from the builder's own problems), alike in a batch, and 0
+    throughout with the priority off; the summary counts the steps."""
+    sc = cq.random_scenario(8, 3, 6, seed=2, sim={"duration": 2.0})
+    res = cq.simulate(sc, "pinv")
+    counts = res.diagnostics["prioritised"]
+    assert counts.max() >= 1 and (counts > 0).sum() >= 50  # it acts in this run
+    builder = StepBuilder(sc)
+    for s in (0, 50, 100, 150):
+        ref = builder.build(res.positions[s], res.t[s], None if s == 0 else
+                            res.velocities[s - 1])
+        expect = 0 if ref.prioritised is None else int(ref.prioritised.sum())
+        assert counts[s] == expect
+    batched = cq.simulate_batch([sc, sc])
+    np.testing.assert_array_equal(batched[1].diagnostics["prioritised"], counts)
+    off = cq.simulate(_priority(sc, 0.0), "pinv")
+    assert not off.diagnostics["prioritised"].any()
+    line = [ln for ln in format_summary(summarize(res, sc)).splitlines()
+            if ln.startswith("steps with sight priority")]
+    assert line == [f"steps with sight priority  {int((counts > 0).sum())}"]
 
 
 def _blind_to_what_they_hold(sc: cq.Scenario, positions: np.ndarray) -> np.ndarray:

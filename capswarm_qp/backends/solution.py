@@ -16,6 +16,7 @@ DIAGNOSTIC_FIELDS: dict[str, type] = {
     "task_residual": np.float64,
     "null_ratio": np.float64,
     "promoted": np.int32,
+    "prioritised": np.int32,
     "rank": np.int32,
     "clipped": np.bool_,
     "build_time": np.float64,
@@ -39,6 +40,9 @@ class StepSolution:
         task_residual: ``||J qdot - task||`` [1/s].
         null_ratio: ``||N u|| / ||u||`` of the secondary vector (1 when u = 0).
         promoted: Indices of units whose avoidance was promoted to the primary task.
+        prioritised: Units that the sight priority weighed (blind to what they serve;
+            ``formulations/secondary_fields.md``, "Sight priority"), set by the
+            controller from the step problem.
         rank: Numerical rank of J used by the pseudoinverse.
         inverse: ``"cholesky"`` or ``"truncated"``.
         clipped: Whether the final radial clip changed any unit's velocity.
@@ -61,6 +65,7 @@ class StepSolution:
     task_residual: float = 0.0
     null_ratio: float = 1.0
     promoted: NDArray[np.intp] = field(default_factory=lambda: np.zeros(0, dtype=np.intp))
+    prioritised: int = 0
     rank: int = 0
     inverse: str = "cholesky"
     clipped: bool = False
@@ -80,7 +85,8 @@ class StepSolution:
         return {
             "iterations": self.iterations, "converged": self.converged,
             "task_residual": self.task_residual, "null_ratio": self.null_ratio,
-            "promoted": int(self.promoted.size), "rank": self.rank, "clipped": self.clipped,
+            "promoted": int(self.promoted.size), "prioritised": self.prioritised,
+            "rank": self.rank, "clipped": self.clipped,
             "build_time": self.build_time, "solve_time": self.solve_time,
             "stage": Stage(self.stage).code, "rows": self.rows, "relaxed": self.relaxed,
             "max_relaxation": self.max_relaxation, "fallbacks": self.fallbacks,

@@ -38,6 +38,7 @@ class Summary:
         unconverged_steps: Steps whose correction did not keep the task within the
             limits (the loop hit its cap and clipped; the nearest command was penalised).
         promoted_steps: Steps with avoidance promoted to the primary task.
+        prioritised_steps: Steps in which the sight priority weighed a blind unit.
         labels: Per task row, ``"objective modality"`` (empty: one implicit modality,
             rows are the objectives).
         commands: Smoothness of the commanded velocities (sign changes, acceleration,
@@ -69,6 +70,7 @@ class Summary:
     iterations_max: int
     unconverged_steps: int
     promoted_steps: int
+    prioritised_steps: int = 0
     labels: tuple[str, ...] = ()
     commands: Smoothness | None = None
     plant: Smoothness | None = None
@@ -110,6 +112,7 @@ def summarize(result: Result, scenario: Scenario) -> Summary:
         iterations_max=int(it.max()) if it.size else 0,
         unconverged_steps=int((~d["converged"]).sum()) if "converged" in d else 0,
         promoted_steps=int((d["promoted"] > 0).sum()) if "promoted" in d else 0,
+        prioritised_steps=int((d["prioritised"] > 0).sum()) if "prioritised" in d else 0,
         labels=tuple(labels) if result.modalities else (),
         **_smoothness(result, scenario),
     )
@@ -166,6 +169,7 @@ def format_summary(s: Summary) -> str:
         f"speed-correction iters     mean {s.iterations_mean:.2f}, max {s.iterations_max}, "
         f"unconverged steps {s.unconverged_steps}",
         f"steps with promoted avoid. {s.promoted_steps}",
+        f"steps with sight priority  {s.prioritised_steps}",
     ]
     if s.relaxed_steps is not None:
         lines.append("distance rows relaxed      " + (

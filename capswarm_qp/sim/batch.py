@@ -249,6 +249,8 @@ def _run_batch(scenarios: list[Scenario], settings: list[ControllerSettings], dt
         cov[:, s] = problem.V
         for name, value in fields.items():
             diag[name][:, s] = value
+        if problem.prioritised is not None:
+            diag["prioritised"][:, s] = problem.prioritised.sum(axis=1)
         diag["build_time"][:, s] = (t1 - t0) / B
         diag["solve_time"][:, s] = (t2 - t1) / B
         if shared.rate_limited:

@@ -184,6 +184,8 @@ class Controller:
         problem = self.build(positions, time, velocity)
         t1 = _clock()
         sol = self.solve(problem)
+        if problem.prioritised is not None:
+            sol.prioritised = int(problem.prioritised.sum())
         if self._area is not None:
             sol.qdot = self.keep_in_area(problem.positions, sol.qdot)
         t2 = _clock()

@@ -310,8 +310,9 @@ class BatchBuilder:
             pull = leash(cov.diff, cov.dist, self.leash, self.max_speed)
             if pull is not None:
                 u = u + pull
+        weighed = None
         if self.priority > 0.0 and v_other is not None:
-            u = self.prioritised(cov.J, task, u, v_other)
+            u, weighed = self.prioritised(cov.J, task, u, v_other)
 
         clearance = _min_over_objectives(cov.dist)
         if geometry is not None:
@@ -326,27 +327,30 @@ class BatchBuilder:
         return StepProblem(
             time=float(time), positions=positions, J=cov.J.reshape(B, m, 3 * n), V=cov.V,
             desired=self.desired, task=task, u=u, u_avoid=u_avoid, max_speed=self.max_speed,
-            clearance=clearance, f=cov.f, in_shadow=in_shadow, rate=rate)
+            clearance=clearance, f=cov.f, in_shadow=in_shadow, rate=rate,
+            prioritised=weighed)
 
 
     def prioritised(self, J: NDArray[np.float64], task: NDArray[np.float64],
                     u: NDArray[np.float64], v_sight: NDArray[np.float64]
-                    ) -> NDArray[np.float64]:
+                    ) -> tuple[NDArray[np.float64], NDArray[np.bool_] | None]:
         """u ``(B, n, 3)`` [m/s] with the sight priority (:mod:`.sight_priority`) in the
         swarms where a unit escapes, and unchanged (bit for bit) in the others, as each
-        swarm's single step leaves it; ``J`` ``(B, m, n, 3)``, ``v_sight`` the shadow
-        field ``(B, n, 3)`` (the law multiplies it by K_N)."""
+        swarm's single step leaves it, and the mask ``(B, n)`` of the weighed units
+        (None: none); ``J`` ``(B, m, n, 3)``, ``v_sight`` the shadow field ``(B, n, 3)``
+        (the law multiplies it by K_N)."""
         weights = sight_weights(self.K_N * v_sight, self.max_speed, self.priority)
         if weights is None:
-            return u
-        swarms = np.flatnonzero((weights > 1.0).any(axis=1))
+            return u, None
+        weighed = weights > 1.0
+        swarms = np.flatnonzero(weighed.any(axis=1))
         if swarms.size == 0:
-            return u
+            return u, None
         out = u.copy()
         out[swarms] = prioritised(J[swarms].reshape(swarms.size, self.m, 3 * self.n),
                                   task[swarms], u[swarms], weights[swarms],
                                   self.settings.rcond)
-        return out
+        return out, weighed
 
 
 def _min_over_objectives(dist: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -369,4 +373,5 @@ def take(problem: StepProblem, index: NDArray[np.intp]) -> StepProblem:
         V=problem.V[index], desired=problem.desired[index], task=problem.task[index],
         u=problem.u[index], u_avoid=problem.u_avoid[index],
         max_speed=problem.max_speed[index], clearance=problem.clearance[index],
-        f=problem.f[index], in_shadow=problem.in_shadow[index], rate=rate)
+        f=problem.f[index], in_shadow=problem.in_shadow[index], rate=rate,
+        prioritised=None if problem.prioritised is None else problem.prioritised[index])

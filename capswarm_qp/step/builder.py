@@ -189,18 +189,21 @@ class StepBuilder:
             pull = leash(cov.diff, cov.dist, self.leash, sc.max_speed)
             if pull is not None:
                 u = u + pull
+        weighed = None
         if self.priority > 0.0 and v_sight is not None:
             weights = sight_weights(settings.K_N * v_sight, sc.max_speed, self.priority)
             if weights is not None:
                 u = prioritised(cov.J.reshape(cov.J.shape[0], 3 * n), task, u, weights,
                                 settings.rcond)
+                weighed = weights > 1.0
 
         limits: dict[str, Any] = {lim.target: lim.compute(ctx) for lim in self.limits}
         return StepProblem(
             time=float(time), positions=positions, J=cov.J.reshape(cov.J.shape[0], 3 * n),
             V=cov.V, desired=desired, task=task, u=u, u_avoid=u_avoid,
             clearance=self.clearance(ctx), f=cov.f,
-            in_shadow=ctx.outputs.get("in_shadow", self._no_shadow), **limits,
+            in_shadow=ctx.outputs.get("in_shadow", self._no_shadow), prioritised=weighed,
+            **limits,
         )
 
     def clearance(self, ctx: StepContext) -> NDArray[np.float64]:

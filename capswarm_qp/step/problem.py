@@ -46,6 +46,8 @@ class StepProblem:
         rows: Distance rows (qp backend with distance constraints), else None.
         rate: The rate balls ``(center (n, 3) [m/s], radius (n,) [m/s])``: each command
             within ``max_acceleration * dt`` of the previous one; None without rate limits.
+        prioritised: ``(n,)`` mask of the units the sight priority weighed this step (u
+            is then the nearest command in its metric); None: none.
     """
 
     time: float
@@ -62,6 +64,7 @@ class StepProblem:
     in_shadow: NDArray[np.bool_] = field(repr=False)
     rows: DistanceRows | None = None
     rate: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+    prioritised: NDArray[np.bool_] | None = None
 
     @property
     def sets(self) -> VelocitySets:
