@@ -73,6 +73,12 @@ def test_the_weights() -> None:
     np.testing.assert_allclose(sight_weights(escape, vmax, 100.0), [1.0, 26.0, 17.0, 101.0])
     assert sight_weights(np.zeros((3, 3)), vmax, 100.0) is None  # nobody escapes
     assert sight_weights(escape, vmax, 0.0) is None  # off
+    # a unit that the others push weighs as if it escaped, the larger of the two: c = 1/2
+    # at 10 % of its limit (full from 20 %)
+    pairs = np.array([[0.1, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.6, 0.0], [0.0, 0.0, 0.0]])
+    np.testing.assert_allclose(sight_weights(escape, vmax, 100.0, pairs),
+                               [26.0, 26.0, 101.0, 101.0])
+    assert sight_weights(np.zeros((4, 3)), vmax, 100.0, pairs) is None  # nobody escapes
 
 
 def test_the_laws_choice() -> None:

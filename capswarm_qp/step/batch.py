@@ -287,6 +287,7 @@ class BatchBuilder:
                                      ).reshape(B, n, 3)
         else:  # no pair in range (v_avoid is added to, never written in place)
             v_avoid = self._no_push
+        v_pairs = v_avoid
         geometry = self.surface_geometry(positions)
         if geometry is not None:
             v_avoid = v_avoid + surface_repulsion(geometry[0], geometry[1],
@@ -312,7 +313,7 @@ class BatchBuilder:
                 u = u + pull
         weighed = None
         if self.priority > 0.0 and v_other is not None:
-            u, weighed = self.prioritised(cov.J, task, u, v_other)
+            u, weighed = self.prioritised(cov.J, task, u, v_other, self.K_R * v_pairs)
 
         clearance = _min_over_objectives(cov.dist)
         if geometry is not None:
@@ -332,14 +333,17 @@ class BatchBuilder:
 
 
     def prioritised(self, J: NDArray[np.float64], task: NDArray[np.float64],
-                    u: NDArray[np.float64], v_sight: NDArray[np.float64]
+                    u: NDArray[np.float64], v_sight: NDArray[np.float64],
+                    u_pairs: NDArray[np.float64]
                     ) -> tuple[NDArray[np.float64], NDArray[np.bool_] | None]:
         """u ``(B, n, 3)`` [m/s] with the sight priority (:mod:`.sight_priority`) in the
         swarms where a unit escapes, and unchanged (bit for bit) in the others, as each
         swarm's single step leaves it, and the mask ``(B, n)`` of the weighed units
         (None: none); ``J`` ``(B, m, n, 3)``, ``v_sight`` the shadow field ``(B, n, 3)``
-        (the law multiplies it by K_N)."""
-        weights = sight_weights(self.K_N * v_sight, self.max_speed, self.priority)
+        (the law multiplies it by K_N), ``u_pairs`` the units' repulsion of one another
+        ``(B, n, 3)`` [m/s]."""
+        weights = sight_weights(self.K_N * v_sight, self.max_speed, self.priority,
+                                u_pairs)
         if weights is None:
             return u, None
         weighed = weights > 1.0

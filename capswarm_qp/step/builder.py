@@ -31,6 +31,7 @@ from ..values import real_array, real_number
 from .context import StepContext
 from .fields import FIELDS, SecondaryField
 from .fields.line_of_sight import LineOfSight
+from .fields.unit_repulsion import UnitRepulsion
 from .leash import leash, leash_radius
 from .limits import LIMITS, Limit
 from .occlusion import occlude
@@ -170,10 +171,13 @@ class StepBuilder:
         v_avoid: NDArray[np.float64] | None = None
         v_other: NDArray[np.float64] | None = None
         v_sight: NDArray[np.float64] | None = None
+        v_pairs: NDArray[np.float64] | None = None
         for f in self.fields:
             v = f.value(ctx)
             if isinstance(f, LineOfSight):
                 v_sight = v
+            elif isinstance(f, UnitRepulsion):
+                v_pairs = v
             if f.avoidance:
                 v_avoid = v if v_avoid is None else v_avoid + v
             else:
@@ -191,7 +195,8 @@ class StepBuilder:
                 u = u + pull
         weighed = None
         if self.priority > 0.0 and v_sight is not None:
-            weights = sight_weights(settings.K_N * v_sight, sc.max_speed, self.priority)
+            weights = sight_weights(settings.K_N * v_sight, sc.max_speed, self.priority,
+                                    None if v_pairs is None else self.K_R * v_pairs)
             if weights is not None:
                 u = prioritised(cov.J.reshape(cov.J.shape[0], 3 * n), task, u, weights,
                                 settings.rcond)
