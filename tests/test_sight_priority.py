@@ -85,9 +85,10 @@ def test_the_laws_choice() -> None:
     sc = cq.load_scenario("scenarios/example_3a.toml")
     smooth = resolved_shadows(sc.shadows, sc.controller)
     paper = resolved_shadows(sc.shadows, sc.controller.updated(law="paper"))
-    assert (smooth.priority, paper.priority) == (100.0, 0.0)
+    assert (smooth.priority, paper.priority) == (0.0, 0.0)  # off unless asked
     mine = dataclasses.replace(sc.shadows, priority=7.0)
     assert resolved_shadows(mine, sc.controller.updated(law="paper")).priority == 7.0
+    assert resolved_shadows(mine, sc.controller).priority == 7.0
 
 
 def _priority(sc: cq.Scenario, gamma: float) -> cq.Scenario:
@@ -97,7 +98,8 @@ def _priority(sc: cq.Scenario, gamma: float) -> cq.Scenario:
 def test_sight_priority_batches_alike() -> None:
     """A batch of shadowed swarms gives each swarm's run alone, and the priority acts in
     them: with it off, the trajectories differ."""
-    scenarios = [varied("cylinder", seed, duration=1.0) for seed in range(8)]
+    scenarios = [_priority(varied("cylinder", seed, duration=1.0), 100.0)
+                 for seed in range(8)]
     results = cq.simulate_batch(scenarios)
     assert [r.meta["batch"] for r in results] == [8] * 8
     for sc, res in zip(scenarios, results, strict=True):
@@ -112,7 +114,7 @@ def test_the_diagnostics_count_the_weighed_units() -> None:
     """``prioritised`` per step: the units whose weight exceeds 1, as the step problem
     has them (recomputed here from the builder's own problems), alike in a batch, and 0
     throughout with the priority off; the summary counts the steps."""
-    sc = cq.random_scenario(8, 3, 6, seed=2, sim={"duration": 2.0})
+    sc = _priority(cq.random_scenario(8, 3, 6, seed=2, sim={"duration": 2.0}), 100.0)
     res = cq.simulate(sc, "pinv")
     counts = res.diagnostics["prioritised"]
     assert counts.max() >= 1 and (counts > 0).sum() >= 50  # it acts in this run
@@ -156,7 +158,7 @@ def test_the_unit_the_null_space_held_blind_ends_in_sight(
     holds, the task met."""
     sc, blind_end = held_blind
     assert _blind_to_what_they_hold(sc, blind_end).tolist() == [5]
-    res = cq.simulate(sc, backend, duration=60.0)
+    res = cq.simulate(_priority(sc, 100.0), backend, duration=60.0)
     assert _blind_to_what_they_hold(sc, res.positions[-1]).size == 0
     assert np.linalg.norm(res.velocities[-1], axis=1).max() <= 0.02
     V, Vd, _ = res.task_series()
@@ -171,5 +173,6 @@ def test_the_unit_the_null_space_held_blind_ends_in_sight(
 def test_a_unit_already_held_blind_is_freed(
         held_blind: tuple[cq.Scenario, np.ndarray]) -> None:
     sc, start = held_blind
-    res = cq.simulate(sc.replace(initial_positions=start), "pinv", duration=30.0)
+    res = cq.simulate(_priority(sc.replace(initial_positions=start), 100.0), "pinv",
+                      duration=30.0)
     assert _blind_to_what_they_hold(sc, res.positions[-1]).size == 0
