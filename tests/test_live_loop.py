@@ -51,7 +51,9 @@ def test_a_retimed_controller_commands_what_one_built_for_the_period_does(
         t = 0.3 + 0.025 * (k - 30)
         _, a = live.run_step(q, t)
         _, b = fresh.run_step(q, t)
-        np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-12)
+        # 1e-9: the nearest command's Newton iterations start from different warm starts
+        # (the live controller's previous step; none for the fresh one)
+        np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-9)
         q = q + 0.025 * a.qdot
     assert float(np.abs(a.qdot).max()) > 0.0
 
