@@ -20,8 +20,9 @@ from capswarm_qp.geometry.shapes.vertical_cylinder import VerticalCylinders
 from capswarm_qp.interfaces.report import format_summary, summarize
 from capswarm_qp.settings import WorkspaceSettings, resolved_shadows
 from capswarm_qp.sim.outcome import outcome
-from capswarm_qp.step.area import keep_in_area
+from capswarm_qp.step.area import AreaBraking, keep_in_area
 from capswarm_qp.step.occlusion import coverage_in_force
+from capswarm_qp.step.plant_model import PlantModel
 
 SHAPE_SCENES = ("example_3a", "urban", "orchard", "site_mesh")
 
@@ -264,6 +265,71 @@ def test_last_guard_never_crosses_a_plane(rng: np.random.Generator) -> None:
             & (P[:, 2] - radius > dt * 2.0) & (3.0 - P[:, 2] > dt * 2.0))
     np.testing.assert_array_equal(out[safe], V[safe])
     assert (~safe).sum() > 10
+
+
+@pytest.mark.parametrize("tau", [None, 0.05])
+def test_the_braking_guard_stops_a_dive_at_the_rate_limit(tau: float | None) -> None:
+    """One unit dives at its speed limit from 2 m, its command rate limited (a_max dt per
+    step) toward straight down, through the guard's braking floor; the plant is ideal or a
+    first-order lag (integrated here, exact discretisation). No body goes below the
+    ground, no command moves more than a_max dt from the last, and the unit comes to rest
+    on the ground. On the ideal plant the floor's closed form holds: riding it, the
+    command slows by exactly q = brake_share a_max dt per step (S(U) - U = S(U - q))."""
+    dt, a, vmax, r, share, gamma = 0.01, 2.0, 1.0, 0.1, 0.5, 5.0
+    kind = "single_integrator" if tau is None else "first_order"
+    plant = PlantModel(kind, dt, np.array([a]), np.array([vmax]),
+                       None if tau is None else np.array([tau]))
+    braking = AreaBraking(plant, True, share, gamma)
+    normals, offsets, body = np.array([[0.0, 0.0, 1.0]]), np.array([0.0]), np.array([True])
+    p, v, prev = np.array([[0.0, 0.0, 2.0]]), np.zeros((1, 3)), np.zeros((1, 3))
+    want = np.array([[0.0, 0.0, -vmax]])
+    beta = 0.0 if tau is None else float(np.exp(-dt / tau))
+    eps = 0.0 if tau is None else tau * (1.0 - beta)
+    commands, lowest = [], np.inf
+    for _ in range(800):
+        step = want - prev
+        norm = float(np.linalg.norm(step))
+        raw = prev + step * min(1.0, a * dt / max(norm, 1e-300))
+        u = keep_in_area(p, raw, normals, offsets, body, np.array([r]), np.array([vmax]),
+                         dt, braking, v)
+        p = p + eps * v + (dt - eps) * u
+        v = beta * v + (1.0 - beta) * u
+        lowest = min(lowest, float(p[0, 2] - r))
+        commands.append(u[0, 2])
+        prev = u
+    w = np.array(commands)
+    assert lowest >= -1e-12
+    assert np.abs(np.diff(w)).max() <= a * dt * (1 + 1e-9)
+    assert w.min() <= -0.999 * vmax  # it dived at full speed
+    assert abs(w[-1]) < 1e-3 and float(p[0, 2] - r) < 0.01  # at rest on the ground
+    if tau is None:
+        braking_steps = np.flatnonzero((np.diff(w) > 1e-12) & (w[1:] < -1e-9))
+        assert braking_steps.size > 50
+        np.testing.assert_allclose(np.diff(w)[braking_steps[:-1]], share * a * dt,
+                                   rtol=1e-9)
+
+
+def test_the_braking_guard_batches_alike(rng: np.random.Generator) -> None:
+    """The floor on a batch ``(B, n, 3)`` with per-swarm a_max, brake share and gamma
+    equals each swarm's floor alone."""
+    B, n, dt = 3, 5, 0.01
+    normals = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    P = rng.uniform([-0.2, -1, -0.05], [1, 1, 1.0], size=(B, n, 3))
+    V = rng.uniform(-1.0, 1.0, (B, n, 3))
+    acc, vmax = rng.uniform(1.0, 3.0, (B, n)), rng.uniform(0.5, 2.0, (B, n))
+    share, gamma = np.array([0.3, 0.5, 1.0]), np.array([2.0, 5.0, 9.0])
+    offsets = np.zeros((B, 1, 2))
+    batch = AreaBraking(PlantModel("single_integrator", dt, acc, vmax), True,
+                        share[:, None], gamma[:, None, None])
+    out = keep_in_area(P, V, normals, offsets, np.array([True, False]), np.full((B, n), 0.1),
+                       vmax, dt, batch, V)
+    for b in range(B):
+        one = AreaBraking(PlantModel("single_integrator", dt, acc[b], vmax[b]), True,
+                          float(share[b]), float(gamma[b]))
+        alone = keep_in_area(P[b], V[b], normals, np.zeros(2), np.array([True, False]),
+                             np.full(n, 0.1), vmax[b], dt, one, V[b])
+        np.testing.assert_array_equal(out[b], alone)
+    assert not np.array_equal(out, V)  # the guard acted
 
 
 # -- a fresh controller starts from rest ------------------------------------------------

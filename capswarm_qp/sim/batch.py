@@ -241,7 +241,7 @@ def _run_batch(scenarios: list[Scenario], settings: list[ControllerSettings], dt
             sol = _solve(problem, shared, s, faults, warm)
             warm = sol.warm
             qdot, fields = sol.qdot, _pinv_fields(sol)
-        qdot = builder.keep_in_area(q, qdot)
+        qdot = builder.keep_in_area(q, qdot, reference)
         t2 = _clock()
         pos[:, s] = q
         vel[:, s] = qdot

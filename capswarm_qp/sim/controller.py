@@ -13,7 +13,7 @@ from ..backends import BACKENDS, StepBackend, StepSolution
 from ..errors import OptionError
 from ..scenario.record import Scenario
 from ..settings import ControllerSettings, SettingError, SettingsGroup
-from ..step.area import keep_in_area
+from ..step.area import AreaBraking, keep_in_area
 from ..step.builder import StepBuilder
 from ..step.plant_model import PlantModel
 from ..step.problem import StepProblem
@@ -187,20 +187,25 @@ class Controller:
         if problem.prioritised is not None:
             sol.prioritised = int(problem.prioritised.sum())
         if self._area is not None:
-            sol.qdot = self.keep_in_area(problem.positions, sol.qdot)
+            sol.qdot = self.keep_in_area(problem.positions, sol.qdot,
+                                         velocity if velocity is not None else self.reference)
         t2 = _clock()
         sol.build_time, sol.solve_time = t1 - t0, t2 - t1
         self.accept(sol)
         return problem, sol
 
-    def keep_in_area(self, positions: NDArray[np.float64], qdot: NDArray[np.float64]
-                     ) -> NDArray[np.float64]:
-        """The work area's last guard on a command ``(n, 3)`` [m/s] at ``positions``
+    def keep_in_area(self, positions: NDArray[np.float64], qdot: NDArray[np.float64],
+                     velocity: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """The work area's last guard on a command ``(n, 3)`` [m/s] at ``positions``, for
+        the plant's velocities ``velocity`` ``(n, 3)`` [m/s] (None: at rest)
         (:func:`~capswarm_qp.step.area.keep_in_area`)."""
         assert self._area is not None
+        safety = self.scenario.safety
+        braking = AreaBraking(self.plant, self.settings.rate_limited, safety.brake_share,
+                              safety.gamma)
         return keep_in_area(positions, qdot, self._area[0], self._area[1],
                             self._area_body, self.scenario.radius, self.scenario.max_speed,
-                            self.dt)
+                            self.dt, braking, velocity)
 
     def accept(self, sol: StepSolution) -> None:
         """Record that ``sol``'s command was sent (the next step's rate-limit reference);

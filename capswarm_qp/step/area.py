@@ -10,24 +10,88 @@ to at least
     n . qdot_i >= -AREA_ETA g_i / dt                                    [m/s]
 
 with g_i the gap (body gap for the ground, centre gap for the ceiling and fence): one step
-closes at most that share of the gap, so no body crosses a plane on the ideal plant. When
-that takes a command past its speed limit, the tangential rest is shortened. Leading
-batch axes broadcast.
+closes at most that share of the gap, so no body crosses a plane on the ideal plant.
+
+With rate limits or a plant that is not the ideal single integrator (:class:`AreaBraking`)
+the floor is the braking barrier of the distance rows instead (``formulations/plants.md``),
+for a unit and a fixed plane:
+
+    n . qdot_i >= -U*(g_i)                                               [m/s]
+
+U* the largest approach speed from which the unit still stops before the plane when its
+command changes by at most q = brake_share a_max dt per step from the next step on (a
+first-order plant's lag counted from its measured velocity), and -gamma g_i (a push out
+at gamma |g_i|) when it is already past the plane. U*(g) dt <= g, so no step closes the
+gap on the ideal plant either; and U* shrinks along a braking approach by about q per
+step, so the guard slows a unit down at the rate it can follow instead of lifting a
+command by metres per second once the gap is gone (on crazyflow, ``random_scenario(8, 3,
+3, seed=2)`` with sight priority: 29.7 m/s^2 under the one-step floor).
+
+When the floor takes a command past its speed limit, the tangential rest is shortened.
+Leading batch axes broadcast.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
+
+from .plant_model import PlantModel
 
 #: Share of the gap to a work-area plane that one step may close [-].
 AREA_ETA = 0.5
 
 
+@dataclass(frozen=True)
+class AreaBraking:
+    """What the braking floor of the guard needs (module docstring).
+
+    Attributes:
+        plant: The controller's model of the dynamics (its dt is the step's; a batch's
+            ``max_acceleration`` ``(B, n)``).
+        rate_limited: Whether the commands are rate limited.
+        share: The share of a_max dt one step counts on (``safety.brake_share``) [-]; a
+            batch's ``(B, 1)``.
+        gamma: The push out of a unit already past a plane (``safety.gamma``) [1/s]; a
+            batch's ``(B, 1, 1)``.
+    """
+
+    plant: PlantModel
+    rate_limited: bool
+    share: float | NDArray[np.float64]
+    gamma: float | NDArray[np.float64]
+
+    @property
+    def active(self) -> bool:
+        """Whether the floor is the braking barrier (else the one-step floor)."""
+        return self.plant.braking(self.rate_limited)
+
+    def floor(self, gap: NDArray[np.float64], velocity: NDArray[np.float64],
+              normals: NDArray[np.float64]) -> NDArray[np.float64]:
+        """-U* ``(..., n, w)`` [m/s] for the gaps ``(..., n, w)`` [m], the plant's
+        velocities ``(..., n, 3)`` [m/s] and the inward normals ``(w, 3)``."""
+        plant = self.plant
+        v_app = -(velocity @ normals.T)
+        limited = self.rate_limited or plant.kind == "double_integrator"
+        q_unit = (self.share * plant.max_acceleration * plant.dt if limited
+                  else np.full(plant.max_acceleration.shape, np.inf))
+        q = np.broadcast_to(q_unit[..., None], gap.shape)
+        beta = None
+        if plant.kind == "first_order":
+            assert plant.tau is not None
+            beta = np.broadcast_to(np.exp(-plant.dt / plant.tau)[..., None], gap.shape)
+        out: NDArray[np.float64] = -plant.approach_limit(gap, v_app, q, beta, self.gamma)
+        return out
+
+
 def keep_in_area(positions: NDArray[np.float64], qdot: NDArray[np.float64],
                  normals: NDArray[np.float64], offsets: NDArray[np.float64],
                  body: NDArray[np.bool_], radius: NDArray[np.float64],
-                 max_speed: NDArray[np.float64], dt: float) -> NDArray[np.float64]:
+                 max_speed: NDArray[np.float64], dt: float,
+                 braking: AreaBraking | None = None,
+                 velocity: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
     """The guarded command (module docstring).
 
     Args:
@@ -38,13 +102,21 @@ def keep_in_area(positions: NDArray[np.float64], qdot: NDArray[np.float64],
         body: Which planes bound the body (the ground) ``(w,)``.
         radius: Body radii ``(..., n)`` [m]; ``max_speed`` the speed limits ``(..., n)``.
         dt: Time step [s].
+        braking: The braking floor's model (None, or not :attr:`AreaBraking.active`:
+            the one-step floor).
+        velocity: The plant's velocities ``(..., n, 3)`` [m/s] for the braking floor
+            (None: zero, the units at rest).
 
     Returns:
         The commands ``(..., n, 3)`` [m/s]; ``qdot`` itself when no plane is near.
     """
     gap = positions @ normals.T - offsets  # (..., n, w)
     gap = gap - np.where(body, radius[..., None], 0.0)
-    floor = -AREA_ETA * gap / dt
+    if braking is not None and braking.active:
+        floor = braking.floor(gap, np.zeros_like(qdot) if velocity is None else velocity,
+                              normals)
+    else:
+        floor = -AREA_ETA * gap / dt
     along = qdot @ normals.T
     lift = np.maximum(floor - along, 0.0)
     raised = lift > 0.0

@@ -42,11 +42,12 @@ from ..settings import (
     resolved_shadows,
     sidestep_gain,
 )
-from .area import keep_in_area
+from .area import AreaBraking, keep_in_area
 from .context import ONE_STEP_ETA
 from .fields.repulsion import pair_repulsion, point_repulsion, slide_along, surface_repulsion
 from .leash import leash, leash_radius
 from .occlusion import occlude
+from .plant_model import PlantModel
 from .problem import StepProblem
 from .secondary import secondary_velocity
 from .sidestep import sidestep
@@ -167,6 +168,12 @@ class BatchBuilder:
         self.area_body = np.array([name == "ground" for name in area.names], dtype=bool)
         self.area_normals: NDArray[np.float64] | None = None
         self.area_offsets = np.zeros((self.B, 1, 0))
+        # the guard's braking floor (the batch flies the ideal plant)
+        self.area_braking = AreaBraking(
+            PlantModel("single_integrator", self.dt,
+                       per_swarm(lambda sc, st: sc.max_acceleration), self.max_speed),
+            self.rate_limited, per_swarm(lambda sc, st: sc.safety.brake_share)[:, None],
+            per_swarm(lambda sc, st: sc.safety.gamma)[:, None, None])
         if area.count:
             self.area_normals = area.planes()[0]
             self.area_offsets = per_swarm(lambda sc, st: sc.work_area.planes()[1])[:, None, :]
@@ -233,14 +240,16 @@ class BatchBuilder:
         return (np.concatenate([p[0] for p in parts], axis=-1),
                 np.concatenate([p[1] for p in parts], axis=-2))
 
-    def keep_in_area(self, positions: NDArray[np.float64], qdot: NDArray[np.float64]
-                     ) -> NDArray[np.float64]:
-        """The work area's last guard on the commands ``(B, n, 3)`` [m/s]
-        (:func:`~capswarm_qp.step.area.keep_in_area`)."""
+    def keep_in_area(self, positions: NDArray[np.float64], qdot: NDArray[np.float64],
+                     velocity: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """The work area's last guard on the commands ``(B, n, 3)`` [m/s], for the
+        previous commands ``velocity`` ``(B, n, 3)`` [m/s] (the ideal plant's velocities;
+        None: at rest) (:func:`~capswarm_qp.step.area.keep_in_area`)."""
         if self.area_normals is None:
             return qdot
         return keep_in_area(positions, qdot, self.area_normals, self.area_offsets,
-                            self.area_body, self.radius, self.max_speed, self.dt)
+                            self.area_body, self.radius, self.max_speed, self.dt,
+                            self.area_braking, velocity)
 
     def coverage_of(self, positions: NDArray[np.float64]) -> NDArray[np.float64]:
         """Coverage V ``(B, m)`` at positions ``(B, n, 3)`` [m]."""

@@ -178,7 +178,7 @@ class PlantModel:
 
     def approach_limit(self, gap: NDArray[np.float64], v_app: NDArray[np.float64],
                        q: NDArray[np.float64], beta_rows: NDArray[np.float64] | None = None,
-                       gamma: float = 5.0) -> NDArray[np.float64]:
+                       gamma: float | NDArray[np.float64] = 5.0) -> NDArray[np.float64]:
         """U*: the largest approach speed of the command along each row's normal [m/s].
 
         Args:
