@@ -40,12 +40,6 @@ SEEDS = tuple(range(1, 11))
 
 #: (scene, backend) -> the criteria the run misses today (see the module docstring)
 KNOWN: dict[tuple[str, str], str] = {
-    **{("random2", b): "unit 5, which holds 11-13 % of each objective, ends blind to "
-       "objective 0: its column of J is 6.6-13 times the others', so the task's null "
-       "space keeps 5e-4 of its 0.055 m/s sight escape; shadows.priority = 100 settles "
-       "it (tests/test_sight_priority.py) but is off by default: flown on crazyflow it "
-       "took random_scenario(8, 3, 3, seed=2) to 1.30 times the speed limit"
-       for b in ("pinv", "qp")},
     **{("random7", b): "no free cell sees all three objectives (widened shadows): 6 "
        "units that serve all three end blind to one" for b in ("pinv", "qp")},
 }

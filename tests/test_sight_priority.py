@@ -85,7 +85,7 @@ def test_the_laws_choice() -> None:
     sc = cq.load_scenario("scenarios/example_3a.toml")
     smooth = resolved_shadows(sc.shadows, sc.controller)
     paper = resolved_shadows(sc.shadows, sc.controller.updated(law="paper"))
-    assert (smooth.priority, paper.priority) == (0.0, 0.0)  # off unless asked
+    assert (smooth.priority, paper.priority) == (100.0, 0.0)  # the paper's law: off
     mine = dataclasses.replace(sc.shadows, priority=7.0)
     assert resolved_shadows(mine, sc.controller.updated(law="paper")).priority == 7.0
     assert resolved_shadows(mine, sc.controller).priority == 7.0

@@ -152,12 +152,12 @@ class ShadowSettings(SettingsGroup):
         "objective's full shadow push; below it the push fades to 0 with the share "
         "(smoothstep), so a unit that serves nothing is pushed nowhere", low=0.0,
         high=1.0, none_means="paper: 0 (every unit, full push); smooth: 0.05")
-    priority: float = setting(
-        0.0, "-", "sight priority gamma (0: off; 100 settles random_scenario(8, 3, 6, "
-        "seed=2) in sight): a unit's motion weighs 1 + gamma b^2 in the task's metric, b "
-        "its sight escape (or the other units' push) over a share of its speed limit, so "
-        "a blind unit that serves escapes first and the others take over its share of the "
-        "task", low=0.0)
+    priority: float | None = setting(
+        None, "-", "sight priority gamma (0: off): a unit's motion weighs 1 + gamma b^2 in "
+        "the task's metric, b its sight escape (or the other units' push) over a share of "
+        "its speed limit, so a blind unit that serves escapes first and the others take "
+        "over its share of the task", low=0.0,
+        none_means="paper: 0 (off); smooth: 100")
 
 
 #: The smooth law's blend of the two shadow pushes around alpha_o [rad].
@@ -173,6 +173,8 @@ def shadow_blend(shadows: ShadowSettings, controller: ControllerSettings) -> flo
 
 #: The smooth law's share of an objective's coverage from which the shadow push is full.
 STABLE_SERVING_SHARE = 0.05
+#: The smooth law's sight priority gamma [-].
+STABLE_SIGHT_PRIORITY = 100.0
 
 
 def resolved_shadows(shadows: ShadowSettings, controller: ControllerSettings
@@ -185,9 +187,11 @@ def resolved_shadows(shadows: ShadowSettings, controller: ControllerSettings
     share = shadows.serving_share if shadows.serving_share is not None else (
         STABLE_SERVING_SHARE if smooth else 0.0)
     occlusion = bool(shadows.occlusion)
+    priority = shadows.priority if shadows.priority is not None else (
+        STABLE_SIGHT_PRIORITY if smooth else 0.0)
     return dataclasses.replace(shadows, blend=shadow_blend(shadows, controller),
                                escape=escape, serving_share=float(share),
-                               occlusion=bool(occlusion), priority=float(shadows.priority))
+                               occlusion=bool(occlusion), priority=float(priority))
 
 
 #: The smooth law's reach of the obstacle repulsion beyond a unit's body and margin [m].
