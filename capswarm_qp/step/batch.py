@@ -45,13 +45,12 @@ from ..settings import (
 from .area import AreaBraking, keep_in_area
 from .context import ONE_STEP_ETA
 from .fields.repulsion import pair_repulsion, point_repulsion, slide_along, surface_repulsion
-from .leash import leash, leash_radius
+from .leash import leash_radius
 from .occlusion import occlude
 from .plant_model import PlantModel
 from .problem import StepProblem
 from .secondary import secondary_velocity
-from .sidestep import sidestep
-from .sight_priority import prioritised, sight_weights
+from .shaping import Shaping
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ..scenario.record import Scenario
@@ -135,13 +134,6 @@ class BatchBuilder:
         self.K = per_swarm(lambda sc, st: st.K)[:, None]
         self.K_N = per_swarm(lambda sc, st: st.K_N)[:, None, None]
         self.K_R = per_swarm(lambda sc, st: repulsion_gain(st))[:, None, None]
-        self.sidestep = per_swarm(lambda sc, st: sidestep_gain(st))[:, None]
-        # the leash radius per swarm (B, 1) [m] (inf: off)
-        radii = [leash_radius(st, sc.initial_positions, sc.objective_positions)
-                 for sc, st in zip(scenarios, settings, strict=True)]
-        self.leash: NDArray[np.float64] | None = None
-        if any(r is not None for r in radii):
-            self.leash = np.array([np.inf if r is None else r for r in radii])[:, None]
         self.rho = per_swarm(lambda sc, st: st.rho)
         # the obstacle repulsion's range per unit (B, n, 1) (the smooth law shortens it)
         self.obstacle_rho = per_swarm(lambda sc, st: np.broadcast_to(obstacle_range(
@@ -193,7 +185,7 @@ class BatchBuilder:
         self.occlusion = False
         self.slide = False
         self.sight: SightPool | None = None
-        self.priority = 0.0
+        priority = 0.0
         if self.c:
             self.cylinders = VerticalCylinders(
                 per_swarm(lambda sc, st: sc.obstacles.groups[0].centers),
@@ -204,12 +196,22 @@ class BatchBuilder:
                 self.serving_share = float(sh.serving_share or 0.0)
                 self.occlusion = bool(sh.occlusion)
                 self.slide = sh.escape in ("tangent", "geodesic")
-                self.priority = float(sh.priority or 0.0)
+                priority = float(sh.priority or 0.0)
                 if sh.escape == "geodesic":
                     self.sight = scenario_pool(
                         scenarios, [ShadowField(sc.objective_positions, sc.obstacles, sh)
                                     for sc in scenarios],
                         [float(self.obstacle_rho[b].max()) for b in range(self.B)])
+        # the leash radius per swarm (B, 1) [m] (inf: off)
+        radii = [leash_radius(st, sc.initial_positions, sc.objective_positions)
+                 for sc, st in zip(scenarios, settings, strict=True)]
+        #: the sidestep, the leash and the sight priority (:mod:`.shaping`), per swarm
+        self.shaping = Shaping(
+            K=self.K, K_N=self.K_N, K_R=self.K_R, max_speed=self.max_speed,
+            sidestep=per_swarm(lambda sc, st: sidestep_gain(st))[:, None],
+            leash=(np.array([np.inf if r is None else r for r in radii])[:, None]
+                   if any(r is not None for r in radii) else None),
+            priority=priority, rcond=s0.rcond)
         self._no_shadow = np.zeros((self.B, self.n, self.m, self.c), dtype=bool)
         self._slope1, self._slope2 = self.slope(1.0), self.slope(2.0)  # static per batch
         self._rho2 = (self.rho * self.rho)[:, None]
@@ -314,15 +316,8 @@ class BatchBuilder:
                 v_other = slide_along(v_other, geometry[0], geometry[1], self.obstacle_rho)
         u_avoid, u = secondary_velocity(v_avoid, v_other, self.paper_sum, self.K_N, self.K_R,
                                         self.max_speed if self.clip_shadow else None)
-        if np.any(self.sidestep > 0.0):
-            u = u + sidestep(u_avoid, cov.J, task, cov.f, self.K, self.sidestep)
-        if self.leash is not None:
-            pull = leash(cov.diff, cov.dist, self.leash, self.max_speed)
-            if pull is not None:
-                u = u + pull
-        weighed = None
-        if self.priority > 0.0 and v_other is not None:
-            u, weighed = self.prioritised(cov.J, task, u, v_other, self.K_R * v_pairs)
+        u, weighed = self.shaping.apply(u_avoid, u, cov.J, task, cov.f, cov.diff, cov.dist,
+                                        v_other, v_pairs)
 
         clearance = _min_over_objectives(cov.dist)
         if geometry is not None:
@@ -340,30 +335,6 @@ class BatchBuilder:
             clearance=clearance, f=cov.f, in_shadow=in_shadow, rate=rate,
             prioritised=weighed)
 
-
-    def prioritised(self, J: NDArray[np.float64], task: NDArray[np.float64],
-                    u: NDArray[np.float64], v_sight: NDArray[np.float64],
-                    u_pairs: NDArray[np.float64]
-                    ) -> tuple[NDArray[np.float64], NDArray[np.bool_] | None]:
-        """u ``(B, n, 3)`` [m/s] with the sight priority (:mod:`.sight_priority`) in the
-        swarms where a unit escapes, and unchanged (bit for bit) in the others, as each
-        swarm's single step leaves it, and the mask ``(B, n)`` of the weighed units
-        (None: none); ``J`` ``(B, m, n, 3)``, ``v_sight`` the shadow field ``(B, n, 3)``
-        (the law multiplies it by K_N), ``u_pairs`` the units' repulsion of one another
-        ``(B, n, 3)`` [m/s]."""
-        weights = sight_weights(self.K_N * v_sight, self.max_speed, self.priority,
-                                u_pairs)
-        if weights is None:
-            return u, None
-        weighed = weights > 1.0
-        swarms = np.flatnonzero(weighed.any(axis=1))
-        if swarms.size == 0:
-            return u, None
-        out = u.copy()
-        out[swarms] = prioritised(J[swarms].reshape(swarms.size, self.m, 3 * self.n),
-                                  task[swarms], u[swarms], weights[swarms],
-                                  self.settings.rcond)
-        return out, weighed
 
 
 def _min_over_objectives(dist: NDArray[np.float64]) -> NDArray[np.float64]:

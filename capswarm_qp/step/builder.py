@@ -15,7 +15,8 @@ scenario.
 with clip_i the radial clip of each unit's shadow push to its speed limit, K_R the
 repulsion gain (``formulations/smooth_commands.md``), s the sidestep (:mod:`.sidestep`)
 and l the leash (:mod:`.leash`); when a unit is blind to what it serves, u then becomes
-the task's nearest command in the sight-priority metric (:mod:`.sight_priority`).
+the task's nearest command in the sight-priority metric (:mod:`.sight_priority`). The three
+terms are :class:`~.shaping.Shaping`'s, which the batched step shares.
 """
 
 from __future__ import annotations
@@ -32,14 +33,13 @@ from .context import StepContext
 from .fields import FIELDS, SecondaryField
 from .fields.line_of_sight import LineOfSight
 from .fields.unit_repulsion import UnitRepulsion
-from .leash import leash, leash_radius
+from .leash import leash_radius
 from .limits import LIMITS, Limit
 from .occlusion import occlude
 from .plant_model import PlantModel
 from .problem import StepProblem
 from .secondary import secondary_velocity
-from .sidestep import sidestep
-from .sight_priority import prioritised, sight_weights
+from .shaping import Shaping
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ..scenario.record import Scenario
@@ -69,10 +69,6 @@ class StepBuilder:
         self.paper_sum = self.settings.law == "paper" and self.settings.K_R is None
         self.clip_shadow = self.settings.law == "smooth"
         self.K_R = repulsion_gain(self.settings)
-        self.sidestep = sidestep_gain(self.settings)
-        #: the leash radius [m] (None: off; :mod:`.leash`)
-        self.leash = leash_radius(self.settings, scenario.initial_positions,
-                                  scenario.objective_positions)
         made_fields = [f.create(scenario, self.settings) for f in FIELDS]
         self.fields: list[SecondaryField] = [f for f in made_fields if f is not None]
         self.distance_rows = distance_rows
@@ -84,9 +80,15 @@ class StepBuilder:
             for f in self.fields:
                 if isinstance(f, LineOfSight):
                     self.occlusion = f
-        #: the sight priority gamma (:mod:`.sight_priority`; 0: off)
-        self.priority = float(shadows.priority or 0.0) if any(
-            isinstance(f, LineOfSight) for f in self.fields) else 0.0
+        #: the sidestep, the leash and the sight priority (:mod:`.shaping`)
+        self.shaping = Shaping(
+            K=self.settings.K, K_N=self.settings.K_N, K_R=self.K_R,
+            max_speed=scenario.max_speed, sidestep=sidestep_gain(self.settings),
+            leash=leash_radius(self.settings, scenario.initial_positions,
+                               scenario.objective_positions),
+            priority=float(shadows.priority or 0.0) if any(
+                isinstance(f, LineOfSight) for f in self.fields) else 0.0,
+            rcond=self.settings.rcond)
         constant = all(p.constant for p in scenario.desired_profiles)
         self._desired = scenario.desired(0.0) if constant else None
         self._no_shadow = np.zeros((scenario.n_units, scenario.n_objectives,
@@ -187,20 +189,8 @@ class StepBuilder:
         u_avoid, u = secondary_velocity(
             v_avoid, v_other, self.paper_sum, settings.K_N, self.K_R,
             self.scenario.max_speed if self.clip_shadow else None)
-        if self.sidestep > 0.0:
-            u = u + sidestep(u_avoid, cov.J, task, cov.f, settings.K, self.sidestep)
-        if self.leash is not None:
-            pull = leash(cov.diff, cov.dist, self.leash, sc.max_speed)
-            if pull is not None:
-                u = u + pull
-        weighed = None
-        if self.priority > 0.0 and v_sight is not None:
-            weights = sight_weights(settings.K_N * v_sight, sc.max_speed, self.priority,
-                                    None if v_pairs is None else self.K_R * v_pairs)
-            if weights is not None:
-                u = prioritised(cov.J.reshape(cov.J.shape[0], 3 * n), task, u, weights,
-                                settings.rcond)
-                weighed = weights > 1.0
+        u, weighed = self.shaping.apply(u_avoid, u, cov.J, task, cov.f, cov.diff, cov.dist,
+                                        v_sight, v_pairs)
 
         limits: dict[str, Any] = {lim.target: lim.compute(ctx) for lim in self.limits}
         return StepProblem(
