@@ -29,9 +29,10 @@ def test_committed_without_outputs(path: Path) -> None:
                 f"{path.name} has committed outputs: clear them before committing")
 
 
+@pytest.mark.acceptance  # every notebook run end to end: about a minute
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_runs_within_60_s(path: Path) -> None:
-    nbformat = pytest.importorskip("nbformat")
+    import nbformat  # the test extra installs it: never skipped
     from nbclient import NotebookClient
 
     nb = nbformat.read(path, as_version=4)

@@ -340,6 +340,7 @@ def test_simulator_that_died_is_reported(example_3a: cq.Scenario) -> None:
         plant.step(np.zeros((4, 3)))
 
 
+@pytest.mark.acceptance  # four 60 s runs on crazyflow: about 3.5 minutes
 @pytest.mark.parametrize("backend", ["pinv", "qp"])
 @pytest.mark.parametrize("name", ["example_3a", "random_20"])
 def test_acceptance_60_s(name: str, backend: str, request: pytest.FixtureRequest) -> None:
