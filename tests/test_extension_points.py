@@ -1,9 +1,11 @@
 """Extension points: a toy solver, secondary field, obstacle shape and formulation, each
 written here as the one file it would be in the package and registered with one line
-(a monkeypatched registry entry), then used through the public API unchanged."""
+(``with REGISTRY.registered(cls)``, for the test's duration), then used through the public
+API unchanged."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Any, ClassVar
 
 import fcl
@@ -41,9 +43,15 @@ class DykstraAdapter(SolverAdapter):
         return QPSolution(dykstra(prog.J, prog.task, prog.u, prog.vmax), self.name)
 
 
+@pytest.fixture
+def toy_dykstra() -> Iterator[None]:
+    with SOLVERS.registered(DykstraAdapter):
+        yield
+    assert "toy-dykstra" not in SOLVERS  # unregistered after the block
+
+
 def test_a_new_solver_is_one_class_and_one_registry_line(
-        monkeypatch: pytest.MonkeyPatch, binding_family: Family) -> None:
-    monkeypatch.setitem(SOLVERS, "toy-dykstra", DykstraAdapter)
+        toy_dykstra: None, binding_family: Family) -> None:
     assert "toy-dykstra" in cq.available_solvers()
     for sc, prob in binding_family[:10]:
         toy = cq.Controller(sc, "qp", solver="toy-dykstra", closed_form_shortcut=False,
@@ -73,17 +81,17 @@ class GroundRepulsion(SecondaryField):
         return v
 
 
-def test_a_new_field_is_one_class_and_one_registration(
-        monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_new_field_is_one_class_and_one_registration() -> None:
     P = np.array([[0.0, 0.0, 0.25], [3.0, 0.0, 2.0]])
     sc = cq.scenario_from_dict(make_doc(P, np.array([[1.5, 2.0, 1.0]]), 0.5))
     # the field alone: the smooth law's sidestep also answers an avoidance push that
     # opposes the task (it does here: tests/test_liveness.py checks it term by term)
     alone = sc.controller.updated(sidestep=0.0)
     before = cq.build_step(sc, P, 0.0, settings=alone)
-    monkeypatch.setattr("capswarm_qp.step.builder.FIELDS",
-                        sorted([*FIELDS, GroundRepulsion], key=lambda f: f.order))
-    after = cq.build_step(sc, P, 0.0, settings=alone)
+    with FIELDS.registered(GroundRepulsion):
+        # summed by its order (35): after the objective repulsion, before line of sight
+        assert list(FIELDS)[2:5] == ["objective_repulsion", "toy_ground", "line_of_sight"]
+        after = cq.build_step(sc, P, 0.0, settings=alone)
     gain = StepBuilder(sc).K_R  # an avoidance field: the repulsion gain
     push = gain * (1 / 0.25 - 2.0) ** 2
     np.testing.assert_allclose(after.u - before.u, [[0, 0, push], [0, 0, 0]], rtol=1e-12)
@@ -91,8 +99,7 @@ def test_a_new_field_is_one_class_and_one_registration(
 
 
 @pytest.mark.parametrize("backend", ["pinv", "qp"])
-def test_a_new_field_acts_in_batched_runs_too(monkeypatch: pytest.MonkeyPatch,
-                                              backend: str) -> None:
+def test_a_new_field_acts_in_batched_runs_too(backend: str) -> None:
     """The batched step implements the built-in fields only: with another registered,
     simulate_batch runs each scenario alone (no ``"batch"`` in its meta), so the field
     acts there exactly as in simulate; unregistered, the same scenarios batch."""
@@ -101,12 +108,12 @@ def test_a_new_field_acts_in_batched_runs_too(monkeypatch: pytest.MonkeyPatch,
                                                 sim={"duration": 0.5})) for P in starts]
     plain = cq.simulate_batch(scenarios, backend)
     assert [r.meta.get("batch") for r in plain] == [3, 3, 3]
-    monkeypatch.setattr("capswarm_qp.step.builder.FIELDS",
-                        sorted([*FIELDS, GroundRepulsion], key=lambda f: f.order))
-    results = cq.simulate_batch(scenarios, backend)
+    with FIELDS.registered(GroundRepulsion):
+        results = cq.simulate_batch(scenarios, backend)
+        alones = [cq.simulate(sc, backend) for sc in scenarios]
     assert [r.meta.get("batch") for r in results] == [None, None, None]
-    for sc, res, ref in zip(scenarios, results, plain, strict=True):
-        alone = cq.simulate(sc, backend)
+    assert [r.meta.get("batch") for r in cq.simulate_batch(scenarios, backend)] == [3, 3, 3]
+    for res, ref, alone in zip(results, plain, alones, strict=True):
         np.testing.assert_array_equal(res.positions, alone.positions)
         assert float(np.abs(res.positions - ref.positions).max()) > 1e-3  # it acts
 
@@ -179,9 +186,13 @@ class Floor(ObstacleShape):
         return np.zeros((0, 2))
 
 
-def test_a_new_shape_is_one_class_and_one_registration(
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(SHAPES, "toy_floor", Floor)
+@pytest.fixture
+def toy_floor() -> Iterator[None]:
+    with SHAPES.registered(Floor):
+        yield
+
+
+def test_a_new_shape_is_one_class_and_one_registration(toy_floor: None) -> None:
     # a unit descends to an objective 0.15 m above a floor at z = 0: the floor repels it
     P = np.array([[0.0, 0.0, 2.0], [2.0, 2.0, 2.0]])
     doc = make_doc(P, np.array([[0.0, 0.0, 0.15]]), 1.0, sim={"duration": 6.0},
@@ -219,9 +230,14 @@ class Damped(QPFormulation):
         return chain(lambda adapter: prog, sol, x0)
 
 
+@pytest.fixture
+def toy_damped() -> Iterator[None]:
+    with FORMULATIONS.registered(Damped):
+        yield
+
+
 def test_a_new_formulation_is_one_class_and_one_registration(
-        monkeypatch: pytest.MonkeyPatch, free_family: Family) -> None:
-    monkeypatch.setitem(FORMULATIONS, "toy-damped", Damped)
+        toy_damped: None, free_family: Family) -> None:
     for sc, prob in free_family[:10]:
         opts = {"formulation": "toy-damped", "weight": 1e3, "distance_constraints": False}
         cf = cq.Controller(sc, "qp", **opts).solve(prob)

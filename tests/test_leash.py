@@ -5,6 +5,7 @@ and off under the paper's law."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -131,11 +132,11 @@ class _Outward(SecondaryField):
 
 
 @pytest.fixture
-def outward(monkeypatch: pytest.MonkeyPatch) -> None:
+def outward() -> Iterator[None]:
     """:class:`_Outward` registered (a batch with it registered runs each swarm alone:
     the batched step implements the built-in fields only)."""
-    monkeypatch.setattr("capswarm_qp.step.builder.FIELDS",
-                        sorted([*FIELDS, _Outward], key=lambda f: f.order))
+    with FIELDS.registered(_Outward):
+        yield
 
 
 @pytest.mark.parametrize("backend", ["pinv", "qp"])

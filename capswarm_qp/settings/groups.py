@@ -11,6 +11,7 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from ..registry import PLANTS
 from .spec import SettingError, SettingsGroup, setting
 
 HALF_PI = 0.5 * math.pi
@@ -284,8 +285,7 @@ class DynamicsSettings(SettingsGroup):
     model: str = setting("single_integrator", "", "plant: the paper's ideal single "
                          "integrator, a first-order velocity lag, an acceleration-limited "
                          "double integrator, or the crazyflow quadrotor simulator",
-                         choices=("single_integrator", "first_order", "double_integrator",
-                                  "crazyflow"))
+                         choices=PLANTS.names)
     tau: float = setting(0.2, "s", "velocity time constant of the first-order plant "
                          "([[units]] may override; above 100 s the unit hardly responds "
                          "and the controller's braking model loses its precision)",

@@ -5,13 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..enums import Formulation
+from ..registry import FORMULATIONS
 from .spec import SettingsGroup, setting
-
-
-def _formulation_names() -> tuple[str, ...]:
-    from ..backends.qp.formulations import FORMULATIONS
-
-    return tuple(FORMULATIONS)
 
 
 @dataclass(frozen=True)
@@ -19,7 +14,7 @@ class QPOptions(SettingsGroup):
     """Run options of the qp backend (``formulations/qp.md``); not in scenario files."""
 
     formulation: str = setting(Formulation.STRICT.value, "", "strict (lexicographic) or "
-                               "weighted", choices=_formulation_names, in_file=False)
+                               "weighted", choices=FORMULATIONS.names, in_file=False)
     solver: str = setting("dual-newton", "", "first solver of the chain (see 'capswarm "
                           "solvers')", in_file=False)
     distance_constraints: bool = setting(True, "", "add the distance rows", in_file=False)

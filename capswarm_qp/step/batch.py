@@ -98,7 +98,7 @@ def registered_terms_batched() -> bool:
     read now: a field registered later counts) is one the batched step implements."""
     from . import builder
 
-    return ({f.name for f in builder.FIELDS} <= BATCHED_FIELDS
+    return (set(builder.FIELDS) <= BATCHED_FIELDS
             and set(builder.LIMITS) <= BATCHED_LIMITS)
 
 

@@ -69,7 +69,7 @@ class StepBuilder:
         self.paper_sum = self.settings.law == "paper" and self.settings.K_R is None
         self.clip_shadow = self.settings.law == "smooth"
         self.K_R = repulsion_gain(self.settings)
-        made_fields = [f.create(scenario, self.settings) for f in FIELDS]
+        made_fields = [f.create(scenario, self.settings) for f in FIELDS.values()]
         self.fields: list[SecondaryField] = [f for f in made_fields if f is not None]
         self.distance_rows = distance_rows
         self.limits: list[Limit] = self._limits()

@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from ...errors import CapswarmError
+from ...registry import Registry
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     import fcl
@@ -159,13 +159,12 @@ class ObstacleShape(ABC):
         """Points ``(k, 2)`` [m] whose bounding box covers the footprints (plot limits)."""
 
 
-#: Shape types by their schema ``type`` key.
-SHAPES: dict[str, type[ObstacleShape]] = {}
+#: Shape types by their schema ``type`` key (entry points: ``capswarm_qp.shapes``).
+SHAPES: Registry[type[ObstacleShape]] = Registry("obstacle type", "capswarm_qp.shapes",
+                                                 key="type_name")
 
 
 def register(cls: type[ObstacleShape]) -> type[ObstacleShape]:
     """Class decorator: make a shape type available to the scenario loader."""
-    if cls.type_name in SHAPES and SHAPES[cls.type_name] is not cls:
-        raise CapswarmError(f"obstacle type {cls.type_name!r} registered twice")
-    SHAPES[cls.type_name] = cls
-    return cls
+    out: type[ObstacleShape] = SHAPES.register(cls)
+    return out

@@ -16,8 +16,8 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
 
 
 def plant_names() -> list[str]:
-    """Every plant name: the registered ones and the optional ``crazyflow``."""
-    return [*PLANTS, "crazyflow"]
+    """Every registered plant name (the optional ``crazyflow`` among them)."""
+    return list(PLANTS.names())
 
 
 def plant_class(name: str | None, scenario: Scenario) -> type[Plant]:
@@ -27,10 +27,6 @@ def plant_class(name: str | None, scenario: Scenario) -> type[Plant]:
         OptionError: an unknown name.
     """
     name = scenario.dynamics.model if name is None else name
-    if name == "crazyflow":
-        from .crazyflow_ import CrazyflowPlant
-
-        return CrazyflowPlant
     if name not in PLANTS:
         raise OptionError(f"unknown plant {name!r} (expected one of: "
                           f"{', '.join(plant_names())})")

@@ -5,18 +5,21 @@ Formulation document: ``formulations/plants.md``. A plant holds the units' state
 setpoint per unit), and tells the controller its :class:`~capswarm_qp.step.plant_model.
 PlantModel` (so that rate balls and distance rows hold on the plant, not only on the
 command). Adding a plant is one module with a subclass and a :func:`register_plant`
-call.
+call, or in another package an entry point of the ``capswarm_qp.plants`` group
+(:mod:`capswarm_qp.registry`); either way ``[dynamics] model`` and ``--plant`` accept its
+name.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, ClassVar, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ...errors import CapswarmError
+from ...registry import PLANTS as _PLANTS
+from ...registry import Registry
 from ...step.plant_model import PlantModel
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
@@ -84,13 +87,12 @@ class Plant(ABC):
         self.close()
 
 
-#: Plant types by name.
-PLANTS: dict[str, type[Plant]] = {}
+#: Plant types by name (entry points: ``capswarm_qp.plants``;
+#: :data:`capswarm_qp.registry.PLANTS`).
+PLANTS = cast("Registry[type[Plant]]", _PLANTS)
 
 
 def register_plant(cls: type[Plant]) -> type[Plant]:
     """Class decorator: make a plant selectable by its name."""
-    if cls.name in PLANTS and PLANTS[cls.name] is not cls:
-        raise CapswarmError(f"plant {cls.name!r} registered twice")
-    PLANTS[cls.name] = cls
-    return cls
+    out: type[Plant] = PLANTS.register(cls)
+    return out

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from ...errors import CapswarmError
+from ...registry import Registry
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ...scenario.record import Scenario
@@ -49,14 +49,13 @@ class SecondaryField(ABC):
         fields in [1/m^2], the shadow field in [rad^3])."""
 
 
-#: Field types in the order their vectors are summed (ascending ``order``).
-FIELDS: list[type[SecondaryField]] = []
+#: Field types by name, iterated in the order their vectors are summed (ascending
+#: ``order``; entry points: ``capswarm_qp.fields``).
+FIELDS: Registry[type[SecondaryField]] = Registry("secondary field", "capswarm_qp.fields",
+                                                  order="order")
 
 
 def register_field(cls: type[SecondaryField]) -> type[SecondaryField]:
-    """Class decorator: insert a field type into :data:`FIELDS` by its ``order``."""
-    if any(f.name == cls.name for f in FIELDS):
-        raise CapswarmError(f"secondary field {cls.name!r} registered twice")
-    FIELDS.append(cls)
-    FIELDS.sort(key=lambda f: f.order)
-    return cls
+    """Class decorator: make a field type part of every step, summed by its ``order``."""
+    out: type[SecondaryField] = FIELDS.register(cls)
+    return out

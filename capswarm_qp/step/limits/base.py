@@ -18,7 +18,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from typing import TYPE_CHECKING, Any, ClassVar
 
-from ...errors import CapswarmError
+from ...registry import Registry
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from ...scenario.record import Scenario
@@ -48,13 +48,11 @@ class Limit(ABC):
         """The limit's data at the step's positions (the value of ``target``)."""
 
 
-#: Limit types, by name.
-LIMITS: dict[str, type[Limit]] = {}
+#: Limit types, by name (entry points: ``capswarm_qp.limits``).
+LIMITS: Registry[type[Limit]] = Registry("limit", "capswarm_qp.limits")
 
 
 def register_limit(cls: type[Limit]) -> type[Limit]:
     """Class decorator: make a limit type part of every step."""
-    if cls.name in LIMITS:
-        raise CapswarmError(f"limit {cls.name!r} registered twice")
-    LIMITS[cls.name] = cls
-    return cls
+    out: type[Limit] = LIMITS.register(cls)
+    return out

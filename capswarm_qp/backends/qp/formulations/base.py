@@ -11,14 +11,15 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from typing import ClassVar
+from typing import ClassVar, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ....enums import Stage
-from ....errors import CapswarmError
 from ....geometry.distance import DistanceRows
+from ....registry import FORMULATIONS as _FORMULATIONS
+from ....registry import Registry
 from ....settings import QPOptions
 from ....step.problem import StepProblem
 from ...row_space import RowSpace
@@ -59,13 +60,12 @@ class QPFormulation(ABC):
         """
 
 
-#: Formulations by name.
-FORMULATIONS: dict[str, type[QPFormulation]] = {}
+#: Formulations by name (entry points: ``capswarm_qp.formulations``;
+#: :data:`capswarm_qp.registry.FORMULATIONS`).
+FORMULATIONS = cast("Registry[type[QPFormulation]]", _FORMULATIONS)
 
 
 def register_formulation(cls: type[QPFormulation]) -> type[QPFormulation]:
     """Class decorator: make a formulation selectable by its name."""
-    if cls.name in FORMULATIONS and FORMULATIONS[cls.name] is not cls:
-        raise CapswarmError(f"formulation {cls.name!r} registered twice")
-    FORMULATIONS[cls.name] = cls
-    return cls
+    out: type[QPFormulation] = FORMULATIONS.register(cls)
+    return out

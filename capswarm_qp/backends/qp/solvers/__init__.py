@@ -1,14 +1,16 @@
 """The solver registry: one adapter per solver, by name.
 
 Adding a solver: write ``solvers/NAME_.py`` with a
-:class:`~capswarm_qp.backends.qp.solvers.base.SolverAdapter` subclass and add one line
-to :data:`SOLVERS`. Every qpsolvers solver is registered as ``qpsolvers:NAME``; bare
+:class:`~capswarm_qp.backends.qp.solvers.base.SolverAdapter` subclass and register it
+here (:data:`SOLVERS`, a :class:`~capswarm_qp.registry.Registry`), or in another package
+through the ``capswarm_qp.solvers`` entry points. Every qpsolvers solver is registered as ``qpsolvers:NAME``; bare
 qpsolvers names (``daqp``) are accepted as aliases.
 """
 
 from __future__ import annotations
 
 from ....errors import OptionError
+from ....registry import Registry
 from ....settings import QPOptions
 from .base import Declined, SolverAdapter
 from .clarabel_ import ClarabelAdapter
@@ -25,14 +27,11 @@ QPSOLVERS_NAMES = ("clarabel", "copt", "cvxopt", "daqp", "ecos", "gurobi", "high
                    "pyqpmad", "qpalm", "qpax", "qpoases", "qpswift", "qtqp", "quadprog", "scs",
                    "sip")
 
-#: Every adapter, by registry name.
-SOLVERS: dict[str, type[SolverAdapter]] = {
-    "dual-newton": DualNewtonAdapter,
-    "clarabel": ClarabelAdapter,
-    "cvxpy": CvxpyAdapter,
-    "osqp": OsqpAdapter,
-    **{f"qpsolvers:{sub}": qpsolvers_adapter(sub) for sub in QPSOLVERS_NAMES},
-}
+#: Every adapter, by registry name (entry points: ``capswarm_qp.solvers``).
+SOLVERS: Registry[type[SolverAdapter]] = Registry("solver", "capswarm_qp.solvers")
+for _adapter in (DualNewtonAdapter, ClarabelAdapter, CvxpyAdapter, OsqpAdapter,
+                 *(qpsolvers_adapter(sub) for sub in QPSOLVERS_NAMES)):
+    SOLVERS.register(_adapter)
 
 
 def canonical_name(name: str) -> str:
