@@ -201,7 +201,7 @@ def dual_problems(B: int, seed: int) -> dict[str, Any]:
     them penalised and caps of 3 or 60 Newton steps (keyword arguments of
     :func:`~capswarm_qp.backends.qp.dual_newton.batch.solve_dual_newton_batch`, plus
     ``penalised`` and ``max_iter``)."""
-    from .backends.balls import VelocitySets
+    from .step.velocity_sets import VelocitySets
 
     rng = np.random.default_rng(seed)
     n, m = 5, 3

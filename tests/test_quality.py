@@ -1,8 +1,11 @@
-"""Rules of the code base that neither linter nor type checker states: module length and
-independent test modules. (ruff and mypy run as steps of their own in `.ci/run`.)"""
+"""Rules of the code base that neither linter nor type checker states: module length,
+independent test modules and layers that only point down. (ruff and mypy run as steps of
+their own in `.ci/run`.)"""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -36,3 +39,13 @@ def test_the_version_is_written_once() -> None:
     cff = [line for line in (ROOT / "CITATION.cff").read_text().splitlines()
            if line.startswith("version:")]
     assert cff == [f'version: "{capswarm_qp.__version__}"']
+
+
+def test_layers_only_point_down() -> None:
+    """import-linter's layers contract (``[tool.importlinter]`` in pyproject.toml), lazy
+    imports included."""
+    exe = Path(sys.executable).parent / "lint-imports"
+    out = subprocess.run([str(exe), "--no-cache"], cwd=ROOT, capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "1 kept, 0 broken" in out.stdout, out.stdout

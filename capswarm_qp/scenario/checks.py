@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 from ..document import DocumentReader
 from ..errors import CapswarmWarning
 from ..geometry.neighbours import neighbour_pairs
+from ..registry import PLANTS
 from .record import Scenario
 
 
@@ -102,9 +103,8 @@ def check_work_area(r: DocumentReader, sc: Scenario) -> None:
 def warn_barrier(sc: Scenario) -> None:
     """Warn when the distance rows of the qp backend could not hold with the file's own
     dt, plant and law (the qp backend refuses such a run; ``formulations/plants.md``)."""
-    from ..sim.plants import plant_model
-
-    plant = plant_model(None, sc, sc.dt)
+    # the plant of [dynamics] model, through the registry (the simulator is a layer up)
+    plant = PLANTS[sc.dynamics.model].controller_model(sc, sc.dt)
     rate_limited = sc.controller.rate_limited
     safety = sc.safety
     for key, message in plant.barrier_setup(safety, rate_limited)[1]:

@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 
 from ..registry import PLANTS
 from .spec import SettingError, SettingsGroup, setting
+from .timegrid import step_count
 
 HALF_PI = 0.5 * math.pi
 
@@ -27,9 +28,7 @@ class SimSettings(SettingsGroup):
     duration: float = setting(60.0, "s", "length of a run", low=0.0, low_open=True)
 
     def cross_check(self, prefix: str = "") -> None:
-        """A run is a whole number of steps (:func:`~capswarm_qp.timegrid.step_count`)."""
-        from ..timegrid import step_count
-
+        """A run is a whole number of steps (:func:`.timegrid.step_count`)."""
         step_count(self.duration, self.dt, prefix)
 
 

@@ -20,7 +20,7 @@ from ..errors import CapswarmError, OptionError
 from ..interrupts import deferred_signals, signal_name, stop_requests
 from ..scenario.record import Scenario
 from ..settings import SettingError
-from ..timegrid import step_count
+from ..settings.timegrid import step_count
 from ..values import real_number
 from .controller import Controller, check_scenario, split_options
 from .plants import Plant, make_plant, plant_class

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from ..backends.balls import VelocitySets
 from ..geometry.distance import DistanceRows
+from .velocity_sets import VelocitySets
 
 
 @dataclass

@@ -3,8 +3,8 @@
 Adding a solver: write ``solvers/NAME_.py`` with a
 :class:`~capswarm_qp.backends.qp.solvers.base.SolverAdapter` subclass and register it
 here (:data:`SOLVERS`, a :class:`~capswarm_qp.registry.Registry`), or in another package
-through the ``capswarm_qp.solvers`` entry points. Every qpsolvers solver is registered as ``qpsolvers:NAME``; bare
-qpsolvers names (``daqp``) are accepted as aliases.
+through the ``capswarm_qp.solvers`` entry points. Every qpsolvers solver is registered
+as ``qpsolvers:NAME``; bare qpsolvers names (``daqp``) are accepted as aliases.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from .settings import SettingError
+from .spec import SettingError
 
 
 def step_count(duration: float, dt: float, prefix: str = "") -> int:
