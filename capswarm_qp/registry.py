@@ -19,18 +19,22 @@ A registry maps names to classes. Its entries come from
   must carry it (its ``name``, or ``type_name`` for a shape).
 
 A test adds one for a block with ``with REGISTRY.registered(cls): ...``. A name taken by
-another class is an error, never a silent replacement.
+another class is an error, never a silent replacement; an entry point whose name the
+package already has is left out with a :class:`~capswarm_qp.errors.CapswarmWarning`.
+Entries added at run time (``add``, ``registered``) live in their process only: Dask
+workers and other processes see the package's own entries and the entry points.
 """
 
 from __future__ import annotations
 
 import importlib
+import warnings
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from importlib import metadata
 from typing import Any, Generic, TypeVar
 
-from .errors import CapswarmError
+from .errors import CapswarmError, CapswarmWarning
 
 T = TypeVar("T")
 
@@ -91,11 +95,15 @@ class Registry(Mapping[str, T], Generic[T]):
         """Register ``cls`` (as ``name``, default its own) for the ``with`` block."""
         key = str(getattr(cls, self.key)) if name is None else name
         self._read_plugins()
+        before = self._entries.get(key)
         self.add(key, cls)
         try:
             yield cls
         finally:
-            self._entries.pop(key, None)
+            if before is None:
+                self._entries.pop(key, None)
+            else:  # it was registered already (the same class): it stays
+                self._entries[key] = before
 
     # -- look-up -----------------------------------------------------------------------
     def names(self) -> tuple[str, ...]:
@@ -157,11 +165,20 @@ class Registry(Mapping[str, T], Generic[T]):
         """Add the group's entry points (once; an installed package's own names only)."""
         if self._plugins_read:
             return
-        self._plugins_read = True
         for ep in metadata.entry_points(group=self.group):
-            if ep.name not in self._plugins:  # a distribution seen twice on the path
-                self.add(ep.name, ep.value)
-                self._plugins.add(ep.name)
+            if ep.name in self._plugins:  # a distribution seen twice on the path
+                continue
+            current = self._entries.get(ep.name)
+            if current is not None and current != ep.value:
+                dist = getattr(ep.dist, "name", "?")
+                warnings.warn(f"entry point {ep.name!r} = {ep.value!r} of {dist} "
+                              f"({self.group}) is left out: capswarm_qp has a {self.kind} "
+                              f"of that name ({self._describe(current)})", CapswarmWarning,
+                              stacklevel=3)
+                continue
+            self._entries[ep.name] = ep.value
+            self._plugins.add(ep.name)
+        self._plugins_read = True
 
     @staticmethod
     def _describe(entry: object) -> str:

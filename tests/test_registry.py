@@ -147,3 +147,34 @@ def test_an_unknown_plant_in_a_file_names_the_key(tmp_path: Path) -> None:
     doc["dynamics"] = {"model": "toy_wind"}
     with pytest.raises(cq.ScenarioError, match=r"dynamics.model.*'toy_wind'.*crazyflow"):
         cq.scenario_from_dict(doc)
+
+
+def test_a_block_registration_of_a_registered_class_keeps_it() -> None:
+    from capswarm_qp.step.fields import FIELDS
+
+    first = FIELDS[next(iter(FIELDS))]
+    names = list(FIELDS)
+    with FIELDS.registered(first):
+        assert list(FIELDS) == names
+    assert list(FIELDS) == names  # still registered after the block
+
+
+def test_an_entry_point_that_takes_a_package_name_is_left_out(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    info = tmp_path / "rogue-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: rogue\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(
+        "[capswarm_qp.plants]\nsingle_integrator = rogue:Fake\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    PLANTS.refresh()
+    try:
+        with pytest.warns(cq.CapswarmWarning, match=r"'single_integrator' = 'rogue:Fake' "
+                          r"of rogue .* is left out"):
+            names = plant_names()
+        assert PLANTS["single_integrator"].__module__ == (
+            "capswarm_qp.sim.plants.single_integrator")
+        assert names.count("single_integrator") == 1
+    finally:
+        monkeypatch.undo()
+        PLANTS.refresh()

@@ -309,6 +309,53 @@ def test_the_braking_guard_stops_a_dive_at_the_rate_limit(tau: float | None) -> 
                                    rtol=1e-9)
 
 
+def test_the_braking_guard_keeps_a_sliding_unit_in_its_rate_ball() -> None:
+    """A unit dives onto the ground while its command swings sideways at the full rate
+    (+-0.8 m/s in x, flipping every 0.3 s): where the floor lifts it, the offset from
+    the previous command across the normal is shortened, so every command stays within
+    a_max dt of the last (without the rate ball: sqrt(1 + share^2) a_max dt), and no body
+    goes below the ground."""
+    dt, a, vmax, r, share = 0.01, 2.0, 1.5, 0.1, 0.5
+    plant = PlantModel("single_integrator", dt, np.array([a]), np.array([vmax]))
+    braking = AreaBraking(plant, True, share, 5.0)
+    normals, offsets, body = np.array([[0.0, 0.0, 1.0]]), np.array([0.0]), np.array([True])
+
+    def fly(with_ball: bool) -> tuple[float, float]:
+        p, prev, worst, lowest = np.array([[0.0, 0.0, 1.0]]), np.zeros((1, 3)), 0.0, np.inf
+        for k in range(600):
+            want = np.array([[0.8 if (k // 30) % 2 == 0 else -0.8, 0.0, -1.2]])
+            step = want - prev
+            raw = prev + step * min(1.0, a * dt / float(np.linalg.norm(step)))
+            ball = (prev, np.array([a * dt])) if with_ball else None
+            u = keep_in_area(p, raw, normals, offsets, body, np.array([r]),
+                             np.array([vmax]), dt, braking, prev, ball)
+            worst = max(worst, float(np.linalg.norm(u - prev)) / (a * dt))
+            p = p + dt * u
+            lowest = min(lowest, float(p[0, 2] - r))
+            prev = u
+        return worst, lowest
+
+    worst, lowest = fly(True)
+    assert worst <= 1.0 + 1e-9 and lowest >= -1e-12
+    unbounded, _ = fly(False)
+    assert unbounded > 1.05  # the case is one the ball acts in
+
+
+def test_the_braking_floor_is_continuous_across_the_plane() -> None:
+    """On a first-order plant the floor at a fixed approach speed does not fall as the
+    gap goes from just above the plane to just below (before, a gap of -0.1 mm asked
+    0.0005 m/s where +1 mm asked 3.8 m/s: the guard let go as the lag carried the body
+    through); it is non-increasing in the gap over +-1 cm."""
+    plant = PlantModel("first_order", 0.01, np.array([2.0]), np.array([1.0]),
+                       np.array([0.05]))
+    braking = AreaBraking(plant, True, 0.5, 5.0)
+    gaps = np.linspace(-0.01, 0.01, 401)[:, None, None]  # (k, n = 1, w = 1)
+    falling = np.broadcast_to(np.array([0.0, 0.0, -0.5]), (401, 1, 3))
+    floor = braking.floor(gaps, falling, np.array([[0.0, 0.0, 1.0]]))[:, 0, 0]
+    assert (np.diff(floor) <= 1e-12).all()
+    assert floor[gaps[:, 0, 0] < 0].min() >= floor[200]  # below: at least the floor at 0
+
+
 def test_the_braking_guard_batches_alike(rng: np.random.Generator) -> None:
     """The floor on a batch ``(B, n, 3)`` with per-swarm a_max, brake share and gamma
     equals each swarm's floor alone."""

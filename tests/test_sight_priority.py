@@ -176,3 +176,38 @@ def test_a_unit_already_held_blind_is_freed(
     res = cq.simulate(_priority(sc.replace(initial_positions=start), 100.0), "pinv",
                       duration=30.0)
     assert _blind_to_what_they_hold(sc, res.positions[-1]).size == 0
+
+
+def test_a_pair_push_alone_weighs_nobody_in_a_batch(rng: np.random.Generator) -> None:
+    """Shaping on a batch of two swarms, one with a unit that escapes and one with only
+    a pair push: each swarm gets what its single step gives, bit for bit (the push alone
+    weighs nobody: its single step leaves u unchanged and reports no weighed unit)."""
+    from capswarm_qp.step.shaping import Shaping
+
+    n, m = 4, 2
+    J = rng.normal(size=(2, m, n, 3))
+    task, u = rng.normal(size=(2, m)), rng.normal(size=(2, n, 3))
+    vmax = np.full((2, n), 1.0)
+    v_sight = np.zeros((2, n, 3))
+    v_sight[0, 1] = [1e-4, 0.0, 0.0]  # swarm 0: unit 1 escapes (K_N 1000: 0.1 m/s)
+    v_pairs = np.zeros((2, n, 3))
+    v_pairs[1, 2] = [0.5, 0.0, 0.0]  # swarm 1: a pair push only
+    f, diff, dist = np.ones((2, m, n)), np.ones((2, m, n, 3)), np.ones((2, m, n))
+
+    def shaping(batch: bool) -> Shaping:
+        gain = np.full((2, 1), 0.2) if batch else 0.2
+        K_N = np.full((2, 1, 1), 1000.0) if batch else 1000.0
+        K_R = np.full((2, 1, 1), 1.0) if batch else 1.0
+        return Shaping(K=gain, K_N=K_N, K_R=K_R, max_speed=vmax if batch else vmax[0],
+                       sidestep=0.0, leash=None, priority=100.0, rcond=1e-10)
+
+    out, weighed = shaping(True).apply(np.zeros_like(u), u, J, task, f, diff, dist,
+                                       v_sight, v_pairs)
+    assert weighed is not None
+    for b in range(2):
+        one, mask = shaping(False).apply(np.zeros_like(u[b]), u[b], J[b], task[b], f[b],
+                                         diff[b], dist[b], v_sight[b], v_pairs[b])
+        np.testing.assert_array_equal(out[b], one)
+        np.testing.assert_array_equal(weighed[b], np.zeros(n, bool) if mask is None else mask)
+    assert not np.array_equal(out[0], u[0]) and weighed[0, 1]  # swarm 0 was weighed
+    np.testing.assert_array_equal(out[1], u[1])

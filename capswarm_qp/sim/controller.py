@@ -187,8 +187,7 @@ class Controller:
         if problem.prioritised is not None:
             sol.prioritised = int(problem.prioritised.sum())
         if self._area is not None:
-            sol.qdot = self.keep_in_area(problem.positions, sol.qdot,
-                                         velocity if velocity is not None else self.reference)
+            sol.qdot = self.keep_in_area(problem.positions, sol.qdot, velocity)
         t2 = _clock()
         sol.build_time, sol.solve_time = t1 - t0, t2 - t1
         self.accept(sol)
@@ -197,15 +196,19 @@ class Controller:
     def keep_in_area(self, positions: NDArray[np.float64], qdot: NDArray[np.float64],
                      velocity: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
         """The work area's last guard on a command ``(n, 3)`` [m/s] at ``positions``, for
-        the plant's velocities ``velocity`` ``(n, 3)`` [m/s] (None: at rest)
+        the plant's velocities ``velocity`` ``(n, 3)`` [m/s] (None: the previous command,
+        as :meth:`build` takes it), within the rate ball around the previous command
         (:func:`~capswarm_qp.step.area.keep_in_area`)."""
         assert self._area is not None
-        safety = self.scenario.safety
+        sc, safety = self.scenario, self.scenario.safety
         braking = AreaBraking(self.plant, self.settings.rate_limited, safety.brake_share,
                               safety.gamma)
-        return keep_in_area(positions, qdot, self._area[0], self._area[1],
-                            self._area_body, self.scenario.radius, self.scenario.max_speed,
-                            self.dt, braking, velocity)
+        rate = None
+        if self.settings.rate_limited and self.reference is not None:
+            rate = (self.reference, sc.max_acceleration * self.dt)
+        return keep_in_area(positions, qdot, self._area[0], self._area[1], self._area_body,
+                            sc.radius, sc.max_speed, self.dt, braking,
+                            self.reference if velocity is None else velocity, rate)
 
     def accept(self, sol: StepSolution) -> None:
         """Record that ``sol``'s command was sent (the next step's rate-limit reference);

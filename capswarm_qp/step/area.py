@@ -21,13 +21,19 @@ for a unit and a fixed plane:
 U* the largest approach speed from which the unit still stops before the plane when its
 command changes by at most q = brake_share a_max dt per step from the next step on (a
 first-order plant's lag counted from its measured velocity), and -gamma g_i (a push out
-at gamma |g_i|) when it is already past the plane. U*(g) dt <= g, so no step closes the
-gap on the ideal plant either; and U* shrinks along a braking approach by about q per
-step, so the guard slows a unit down at the rate it can follow instead of lifting a
-command by metres per second once the gap is gone (on crazyflow, ``random_scenario(8, 3,
-3, seed=2)`` with sight priority: 29.7 m/s^2 under the one-step floor).
+at gamma |g_i|, or harder where a lagging plant still carries it on) when it is already
+past the plane. U*(g) dt <= g, so no step crosses the plane on the ideal plant either;
+and U* shrinks along a braking approach by q per step, so the guard slows a unit down at
+the rate it can follow instead of lifting a command by metres per second once the gap is
+gone (on crazyflow, ``random_scenario(8, 3, 3, seed=2)`` with sight priority: 29.7 m/s^2
+under the one-step floor).
 
-When the floor takes a command past its speed limit, the tangential rest is shortened.
+When the floor takes a command past its speed limit, the tangential rest is shortened;
+with rate limits, its offset from the previous command across the raised normals is
+shortened into the rate ball too (a unit that slides along the ground while the floor
+lifts it). A floor more than a_max dt from the previous command along n (a plant far off
+the controller's model, or a period much shorter than the last) is still raised to: the
+plane comes first.
 Leading batch axes broadcast.
 """
 
@@ -82,7 +88,11 @@ class AreaBraking:
         if plant.kind == "first_order":
             assert plant.tau is not None
             beta = np.broadcast_to(np.exp(-plant.dt / plant.tau)[..., None], gap.shape)
-        out: NDArray[np.float64] = -plant.approach_limit(gap, v_app, q, beta, self.gamma)
+        # past a plane (g < 0) push out at gamma |g|, or harder where the plant's lag
+        # still carries the unit on (U* at g = 0 for its approach speed)
+        limit = plant.approach_limit(np.maximum(gap, 0.0), v_app, q, beta, self.gamma)
+        limit = np.where(gap < 0.0, np.minimum(self.gamma * gap, limit), limit)
+        out: NDArray[np.float64] = -limit
         return out
 
 
@@ -91,7 +101,9 @@ def keep_in_area(positions: NDArray[np.float64], qdot: NDArray[np.float64],
                  body: NDArray[np.bool_], radius: NDArray[np.float64],
                  max_speed: NDArray[np.float64], dt: float,
                  braking: AreaBraking | None = None,
-                 velocity: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+                 velocity: NDArray[np.float64] | None = None,
+                 rate: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+                 ) -> NDArray[np.float64]:
     """The guarded command (module docstring).
 
     Args:
@@ -106,6 +118,9 @@ def keep_in_area(positions: NDArray[np.float64], qdot: NDArray[np.float64],
             the one-step floor).
         velocity: The plant's velocities ``(..., n, 3)`` [m/s] for the braking floor
             (None: zero, the units at rest).
+        rate: The rate balls ``(reference (..., n, 3), radius (..., n))`` [m/s] (None: no
+            rate limit): a raised command keeps its raised normal components and its
+            offset from the reference across them is shortened into the ball.
 
     Returns:
         The commands ``(..., n, 3)`` [m/s]; ``qdot`` itself when no plane is near.
@@ -133,5 +148,30 @@ def keep_in_area(positions: NDArray[np.float64], qdot: NDArray[np.float64],
         norm = np.sqrt(np.einsum("...na,...na->...n", rest, rest))
         scale = np.where(norm > room, room / np.maximum(norm, 1e-300), 1.0)
         out = np.where(over[..., None], held + rest * scale[..., None], out)
+    if rate is not None:
+        out = _into_rate_ball(out, raised, floor, normals, rate[0], rate[1])
     result: NDArray[np.float64] = out
     return result
+
+
+def _into_rate_ball(out: NDArray[np.float64], raised: NDArray[np.bool_],
+                    floor: NDArray[np.float64], normals: NDArray[np.float64],
+                    reference: NDArray[np.float64], radius: NDArray[np.float64]
+                    ) -> NDArray[np.float64]:
+    """``out`` with the offset d = out - c from the rate ball's centre c shortened across
+    the raised normals (where |d| > s): the normal part d_n = (floor - n . c) n stays, the
+    rest is scaled to sqrt(s^2 - |d_n|^2). Only a floor more than s from the reference
+    along n (the plant far off its model) leaves the ball."""
+    d = out - reference
+    excess = np.einsum("...na,...na->...n", d, d) > radius**2 * (1.0 + 1e-12)
+    moved = raised.any(axis=-1) & excess
+    if not moved.any():
+        return out
+    d_n = np.where(raised, floor - reference @ normals.T, 0.0) @ normals
+    d_t = d - d_n
+    room = np.sqrt(np.maximum(radius**2 - np.einsum("...na,...na->...n", d_n, d_n), 0.0))
+    norm = np.sqrt(np.einsum("...na,...na->...n", d_t, d_t))
+    scale = np.where(norm > room, room / np.maximum(norm, 1e-300), 1.0)
+    inside: NDArray[np.float64] = np.where(moved[..., None],
+                                           reference + d_n + d_t * scale[..., None], out)
+    return inside

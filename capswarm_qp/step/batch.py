@@ -245,13 +245,17 @@ class BatchBuilder:
     def keep_in_area(self, positions: NDArray[np.float64], qdot: NDArray[np.float64],
                      velocity: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
         """The work area's last guard on the commands ``(B, n, 3)`` [m/s], for the
-        previous commands ``velocity`` ``(B, n, 3)`` [m/s] (the ideal plant's velocities;
-        None: at rest) (:func:`~capswarm_qp.step.area.keep_in_area`)."""
+        previous commands ``velocity`` ``(B, n, 3)`` [m/s] (the ideal plant's velocities
+        and the rate balls' centres; None: at rest)
+        (:func:`~capswarm_qp.step.area.keep_in_area`)."""
         if self.area_normals is None:
             return qdot
+        rate = None
+        if self.rate_limited and velocity is not None:  # the previous commands
+            rate = (velocity, self.rate_radius)
         return keep_in_area(positions, qdot, self.area_normals, self.area_offsets,
                             self.area_body, self.radius, self.max_speed, self.dt,
-                            self.area_braking, velocity)
+                            self.area_braking, velocity, rate)
 
     def coverage_of(self, positions: NDArray[np.float64]) -> NDArray[np.float64]:
         """Coverage V ``(B, m)`` at positions ``(B, n, 3)`` [m]."""

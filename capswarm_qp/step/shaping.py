@@ -94,7 +94,12 @@ class Shaping:
         m, n = J.shape[-3], J.shape[-2]
         if u.ndim == 2:
             return prioritised(J.reshape(m, 3 * n), task, u, weights, self.rcond), weighed
-        swarms = np.flatnonzero(weighed.reshape(-1, n).any(axis=1))
+        # as each swarm's single step: only a swarm in which a unit escapes is weighed
+        # (sight_weights asked it of the whole batch; a pair push alone weighs nobody)
+        escapes: NDArray[np.bool_] = np.asarray(
+            np.asarray(self.K_N * v_sight).reshape(-1, 3 * n).any(axis=1))
+        weighed = (weighed.reshape(-1, n) & escapes[:, None]).reshape(weighed.shape)
+        swarms = np.flatnonzero(escapes)
         if swarms.size == 0:
             return u, None
         lead = u.shape[:-2]

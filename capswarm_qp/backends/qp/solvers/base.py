@@ -9,7 +9,8 @@ time limit, takes a tolerance, warm-starts, updates its data in place, and which
 programs it accepts at all. An adapter that is handed a program outside its scope raises
 :class:`Declined` (the chain goes on without counting a failure); one that fails raises
 :class:`~capswarm_qp.errors.SolveFailure` (the chain goes on and counts it). Adding a
-solver is one module with a subclass and one line in ``solvers/__init__.py``.
+solver is one module with a subclass and its registration (``SOLVERS.register`` in
+``solvers/__init__.py``, or a ``capswarm_qp.solvers`` entry point of another package).
 """
 
 from __future__ import annotations
