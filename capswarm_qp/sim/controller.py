@@ -126,6 +126,8 @@ class Controller:
         #: bound the body rather than the centre (the ground)
         self._area = area.planes() if area.count else None
         self._area_body = np.array([name == "ground" for name in area.names], dtype=bool)
+        #: the guard's braking floor for the plant in force (:meth:`retime` renews it)
+        self._area_braking = self._braking()
 
     @property
     def qp_options(self) -> Any:
@@ -171,6 +173,12 @@ class Controller:
         plant = dataclasses.replace(self.plant, dt=dt)
         self.builder.retime(dt, plant)
         self.dt, self.plant = dt, plant
+        self._area_braking = self._braking()
+
+    def _braking(self) -> AreaBraking:
+        safety = self.scenario.safety
+        return AreaBraking(self.plant, self.settings.rate_limited, safety.brake_share,
+                           safety.gamma)
 
     def run_step(self, positions: NDArray[np.float64], time: float,
                  velocity: NDArray[np.float64] | None = None, dt: float | None = None
@@ -200,14 +208,12 @@ class Controller:
         as :meth:`build` takes it), within the rate ball around the previous command
         (:func:`~capswarm_qp.step.area.keep_in_area`)."""
         assert self._area is not None
-        sc, safety = self.scenario, self.scenario.safety
-        braking = AreaBraking(self.plant, self.settings.rate_limited, safety.brake_share,
-                              safety.gamma)
+        sc = self.scenario
         rate = None
         if self.settings.rate_limited and self.reference is not None:
             rate = (self.reference, sc.max_acceleration * self.dt)
         return keep_in_area(positions, qdot, self._area[0], self._area[1], self._area_body,
-                            sc.radius, sc.max_speed, self.dt, braking,
+                            sc.radius, sc.max_speed, self.dt, self._area_braking,
                             self.reference if velocity is None else velocity, rate)
 
     def accept(self, sol: StepSolution) -> None:

@@ -142,12 +142,7 @@ def keep_in_area(positions: NDArray[np.float64], qdot: NDArray[np.float64],
     over = raised.any(axis=-1) & (speed > max_speed)
     if over.any():
         held = np.where(raised, floor, 0.0) @ normals  # the raised normal components
-        rest = out - held
-        room = np.sqrt(np.maximum(max_speed**2 - np.einsum("...na,...na->...n", held, held),
-                                  0.0))
-        norm = np.sqrt(np.einsum("...na,...na->...n", rest, rest))
-        scale = np.where(norm > room, room / np.maximum(norm, 1e-300), 1.0)
-        out = np.where(over[..., None], held + rest * scale[..., None], out)
+        out = np.where(over[..., None], _shortened(held, out - held, max_speed), out)
     if rate is not None:
         out = _into_rate_ball(out, raised, floor, normals, rate[0], rate[1])
     result: NDArray[np.float64] = out
@@ -168,10 +163,18 @@ def _into_rate_ball(out: NDArray[np.float64], raised: NDArray[np.bool_],
     if not moved.any():
         return out
     d_n = np.where(raised, floor - reference @ normals.T, 0.0) @ normals
-    d_t = d - d_n
-    room = np.sqrt(np.maximum(radius**2 - np.einsum("...na,...na->...n", d_n, d_n), 0.0))
-    norm = np.sqrt(np.einsum("...na,...na->...n", d_t, d_t))
-    scale = np.where(norm > room, room / np.maximum(norm, 1e-300), 1.0)
-    inside: NDArray[np.float64] = np.where(moved[..., None],
-                                           reference + d_n + d_t * scale[..., None], out)
+    inside: NDArray[np.float64] = np.where(
+        moved[..., None], reference + _shortened(d_n, d - d_n, radius), out)
     return inside
+
+
+def _shortened(held: NDArray[np.float64], rest: NDArray[np.float64],
+               radius: NDArray[np.float64]) -> NDArray[np.float64]:
+    """held + s rest ``(..., n, 3)``, s <= 1 the largest with |held + s rest| <= radius
+    for ``rest`` orthogonal to ``held`` (s = 0 where |held| >= radius): the raised normal
+    part kept, the rest shortened into the ball."""
+    room = np.sqrt(np.maximum(radius**2 - np.einsum("...na,...na->...n", held, held), 0.0))
+    norm = np.sqrt(np.einsum("...na,...na->...n", rest, rest))
+    scale = np.where(norm > room, room / np.maximum(norm, 1e-300), 1.0)
+    out: NDArray[np.float64] = held + rest * scale[..., None]
+    return out

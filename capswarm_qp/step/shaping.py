@@ -92,10 +92,9 @@ class Shaping:
             return u, None
         weighed = weights > 1.0
         m, n = J.shape[-3], J.shape[-2]
-        if u.ndim == 2:
-            return prioritised(J.reshape(m, 3 * n), task, u, weights, self.rcond), weighed
-        # as each swarm's single step: only a swarm in which a unit escapes is weighed
-        # (sight_weights asked it of the whole batch; a pair push alone weighs nobody)
+        # swarm by swarm (a single step is a batch of one): only a swarm in which a unit
+        # escapes is weighed (sight_weights asked it of the whole batch; a pair push
+        # alone weighs nobody)
         escapes: NDArray[np.bool_] = np.asarray(
             np.asarray(self.K_N * v_sight).reshape(-1, 3 * n).any(axis=1))
         weighed = (weighed.reshape(-1, n) & escapes[:, None]).reshape(weighed.shape)
