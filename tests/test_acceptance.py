@@ -40,8 +40,11 @@ SEEDS = tuple(range(1, 11))
 
 #: (scene, backend) -> the criteria the run misses today (see the module docstring)
 KNOWN: dict[tuple[str, str], str] = {
-    **{("random7", b): "no free cell sees all three objectives (widened shadows): 6 "
-       "units that serve all three end blind to one" for b in ("pinv", "qp")},
+    **{("random7", b): "2 units blind at 60 s: no free cell is outside the shadows "
+       "widened by 0.1 rad, the cells outside those widened by 0.05 rad lie 2.6 m of "
+       "path from unit 4's start, 45 s at its 0.058 m/s before the escape's ramp; "
+       "every criterion holds at 180 s (test_random7_settles_where_it_can_see_in_180_s)"
+       for b in ("pinv", "qp")},
 }
 
 
@@ -113,3 +116,12 @@ def test_every_unit_settles_where_it_can_see(name: str, backend: str) -> None:
     res = cq.simulate(sc, backend, duration=60.0)
     missed = misses(sc, res, backend)
     assert not missed, f"{name} / {backend}: " + "; ".join(missed)
+
+
+@pytest.mark.parametrize("backend", ["pinv", "qp"])
+def test_random7_settles_where_it_can_see_in_180_s(backend: str) -> None:
+    """The KNOWN run of seed 7, given the time its slowest unit needs: every criterion."""
+    sc = scene("random7")
+    res = cq.simulate(sc, backend, duration=180.0)
+    missed = misses(sc, res, backend)
+    assert not missed, f"random7 / {backend}, 180 s: " + "; ".join(missed)

@@ -521,6 +521,70 @@ def test_the_sight_distance_is_the_path_distance_to_the_lit_set() -> None:
     assert np.all(u[side != 0, 1] * side[side != 0] > 0)  # toward the nearer edge
 
 
+class _Masks:
+    """Masks of a 5 x 5 x 5 grid for SightPool: every cell FREE, objective 0 lit on
+    x >= 3 at every level, objective 1 lit on x <= 1 at level 0 and on x <= 3 at level
+    1 (its narrower shadow); counts the lit masks asked for."""
+
+    levels = 2
+
+    def __init__(self) -> None:
+        self.asked: list[int] = []
+
+    def kind(self, points: np.ndarray) -> np.ndarray:
+        return np.zeros(points.shape[0], dtype=np.int8)
+
+    def lit(self, points: np.ndarray, level: int) -> np.ndarray:
+        self.asked.append(level)
+        x = points[:, 0]
+        return np.stack([x >= 3.0 - 1e-9, x <= (1.0 if level == 0 else 3.0) + 1e-9], axis=1)
+
+
+def test_the_sight_distance_narrows_the_shadows_only_when_no_cell_sees_all() -> None:
+    """Served {0, 1}: at the widening no cell is lit for both, so phi leads to the cells
+    lit for both at the narrower level (the plane x = 3, phi = |x - 3| along x); served
+    {0} alone: phi is the distance to x >= 3 at the widening, and the narrower mask is
+    never evaluated."""
+    from capswarm_qp.geometry.sight import SightPool
+
+    axis = np.arange(5.0)
+    P = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    for served, want_levels in (([True, False], [0]), ([True, True], [0, 1])):
+        masks = _Masks()
+        pool = SightPool([(np.zeros(3), np.full(3, 4.0))], [masks], 2, cells=64)
+        assert pool.dims[0].tolist() == [5, 5, 5]
+        entry = pool._entries(np.zeros(1, np.intp), np.array([served]))
+        phi, _ = pool._lookup(np.repeat(entry, P.shape[0]), np.zeros(P.shape[0], np.intp), P)
+        want = np.abs(P[:, 0] - 3.0) if all(served) else np.maximum(3.0 - P[:, 0], 0.0)
+        np.testing.assert_allclose(phi, want, atol=1e-12)
+        assert masks.asked == want_levels
+
+
+def test_the_narrowed_sight_target_sees_every_served_objective() -> None:
+    """random_scenario seed 7 (8 units, 3 objectives, 6 cylinders): no free cell lies
+    outside every shadow widened by 0.1 rad, so the sight distance of a unit serving all
+    three leads to the cells outside the shadows widened by 0.05 rad; each of those
+    targets (phi = 0) sees all three past the real cylinders by the segment test."""
+    from capswarm_qp.geometry import sight
+
+    cylinders = int(np.random.default_rng(7).integers(3, 7))
+    sc = cq.random_scenario(8, 3, cylinders, seed=7)
+    ctrl = cq.Controller(sc, backend="pinv")
+    pool = [f for f in ctrl.builder.fields if f.name == "line_of_sight"][0].sight
+    assert pool is not None
+    sw = pool._masks(0)
+    free = sw.kind == sight.FREE
+    assert not (free & pool._lit(0, 0).all(axis=1)).any()  # none at the widening
+    served = np.ones((1, 3), dtype=bool)
+    entry = pool._entries(np.zeros(1, np.intp), served)
+    phi = pool.grids[int(entry[0])]
+    target = free & (phi == 0.0)
+    assert 0 < target.sum() < free.sum() // 20
+    assert sorted(sw.lit) == [0, 1]
+    pts = sw.points()[target]
+    assert line_of_sight(pts, sc.objective_positions, sc.obstacles).all()
+
+
 def test_the_sight_look_up_interpolates_phi_and_its_central_differences() -> None:
     """phi and its gradient at points inside the grid, against the definition written out
     point by point: trilinear weights of a cell's 8 corners, at each corner phi and its

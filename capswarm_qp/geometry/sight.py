@@ -12,8 +12,11 @@ plus d_safe, BAND between; and *lit* for objective j when it lies in no widened 
 j (the shadow model of each shape: the test of the in-shadow mask of eq. 8). For a set S
 of objectives a unit serves, phi_S is the path length through free and band cells
 (Dijkstra over the 26-neighbour graph, a metre of band counting ``BAND_COST``) to the
-nearest free cell lit for every j in S; when no free cell is lit for all of S, to the
-free cells lit for the most of them. Inside blocked cells phi_S continues as the nearest
+nearest free cell lit for every j in S. When no free cell is lit for all of S, the
+shadows are narrowed (their widening times each of ``NARROWER`` in turn, down to a
+quarter of it: still past the real edge) and the first narrowing with such a cell is
+taken; when none has one, phi_S leads to the free cells lit for the most of S at the
+full widening. Inside blocked cells phi_S continues as the nearest
 known cell's value plus the straight distance to it, so that its gradient points out.
 
 A unit that serves objectives (serving weight w_ij > ``SERVES``, a share of V_j of 2.5 %
@@ -39,10 +42,13 @@ vectorised over the units and swarms, with one dictionary look-up per distinct
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from .shadows import ShadowField
 
 Array = NDArray[np.float64]
 
@@ -62,6 +68,10 @@ SERVES = 0.5
 #: Cost per metre of a path through the band near an obstacle, where its repulsion acts
 #: (a unit pressed there by the task still slides along the obstacle toward sight) [-].
 BAND_COST = 3.0
+#: Fractions of the shadows' widening tried in turn when no free cell is lit for every
+#: objective a unit serves (``random_scenario(8, 3, 6, seed=7)``: none at the widening
+#: 0.1 rad, 1,066 of 109,839 free cells at 0.05 rad) [-].
+NARROWER = (0.5, 0.25)
 #: Kinds of cell.
 FREE, BAND, BLOCKED = 0, 1, 2
 
@@ -90,7 +100,8 @@ class _Swarm:
         self.h = (hi - lo) / (dims - 1)
         self.dims = dims
         self.kind: NDArray[np.int8] | None = None  # FREE, BAND or BLOCKED per cell
-        self.lit: NDArray[np.bool_] | None = None  # (cells, m)
+        #: per narrowing level, the lit mask ``(cells, m)`` (built when first asked for)
+        self.lit: dict[int, NDArray[np.bool_]] = {}
 
     def points(self) -> Array:
         axes = [self.lo[a] + self.h[a] * np.arange(self.dims[a]) for a in range(3)]
@@ -102,7 +113,8 @@ class SightPool:
 
     Args:
         regions: Per swarm ``(lo (3,), hi (3,))`` of its grid [m].
-        masks: Per swarm a function ``points (k, 3) -> (free (k,), lit (k, m))``.
+        masks: Per swarm its :class:`SightMasks` (or an object with the same ``levels``,
+            ``kind(points)`` and ``lit(points, level)``).
         n_objectives: m.
         cells: Most cells per swarm.
     """
@@ -132,9 +144,17 @@ class SightPool:
     def _masks(self, b: int) -> _Swarm:
         sw = self.swarms[b]
         if sw.kind is None:
-            kind, lit = self.masks[b](sw.points())
-            sw.kind, sw.lit = np.asarray(kind, dtype=np.int8), np.asarray(lit, dtype=bool)
+            sw.kind = np.asarray(self.masks[b].kind(sw.points()), dtype=np.int8)
         return sw
+
+    def _lit(self, b: int, level: int) -> NDArray[np.bool_]:
+        """Swarm b's lit mask ``(cells, m)`` at narrowing ``level`` (0: the widening)."""
+        sw = self.swarms[b]
+        got = sw.lit.get(level)
+        if got is None:
+            got = sw.lit[level] = np.asarray(self.masks[b].lit(sw.points(), level),
+                                             dtype=bool)
+        return got
 
     def _graph(self, sw: _Swarm) -> Any:
         """The 26-neighbour graph of the cells a unit may cross: edge length times the
@@ -167,10 +187,16 @@ class SightPool:
         from scipy.sparse.csgraph import dijkstra
 
         sw = self._masks(b)
-        assert sw.kind is not None and sw.lit is not None
+        assert sw.kind is not None
         dims = tuple(int(d) for d in sw.dims)
         free = sw.kind == FREE
-        blind = (~sw.lit[:, served]).sum(axis=1)
+        blind = (~self._lit(b, 0)[:, served]).sum(axis=1)
+        if free.any() and blind[free].min() > 0:  # no free cell sees all: narrow
+            for level in range(1, self.masks[b].levels):
+                narrow = (~self._lit(b, level)[:, served]).sum(axis=1)
+                if narrow[free].min() == 0:
+                    blind = narrow
+                    break
         phi = np.full(blind.shape[0], np.inf)
         if free.any():
             best = int(blind[free].min())
@@ -304,37 +330,54 @@ def sight_region(starts: Array, objectives: Array, obstacles_xy: Array, ground: 
     return lo, hi
 
 
-def sight_masks(obstacles: Any, shadow_field: Any, clearance: float, body: float) -> Any:
-    """The mask function of one swarm for :class:`SightPool`: a cell is FREE where every
-    obstacle is farther than ``clearance`` [m] (exact distances only near them), BLOCKED
-    within ``body`` [m] (a unit's radius and margin), BAND between; lit where no widened
-    shadow of the objective holds the point (``shadow_field``:
-    :class:`~capswarm_qp.geometry.shadows.ShadowField` or a shape's shadow model)."""
+class SightMasks:
+    """The masks of one swarm for :class:`SightPool`: a cell is FREE where every obstacle
+    is farther than ``clearance`` [m] (exact distances only near them), BLOCKED within
+    ``body`` [m] (a unit's radius and margin), BAND between; lit at level l where no shadow
+    of the objective holds the point, ``shadow_fields[l]`` the shadow model at level l
+    (:class:`~capswarm_qp.geometry.shadows.ShadowField` or a shape's model; level 0 the
+    scenario's widening, the others narrower)."""
 
-    def masks(points: Array) -> tuple[NDArray[np.int8], NDArray[np.bool_]]:
+    def __init__(self, obstacles: Any, shadow_fields: Sequence[Any], clearance: float,
+                 body: float) -> None:
+        self.obstacles = obstacles
+        self.fields = list(shadow_fields)
+        self.levels = len(self.fields)
+        self.clearance = clearance
+        self.body = body
+
+    def kind(self, points: Array) -> NDArray[np.int8]:
+        """FREE, BAND or BLOCKED ``(k,)`` of ``points`` ``(k, 3)``."""
         kind = np.full(points.shape[0], FREE, dtype=np.int8)
-        if obstacles.count:
-            d, _ = obstacles.surface_distance(points, within=clearance + 1e-9)
+        if self.obstacles.count:
+            d, _ = self.obstacles.surface_distance(points, within=self.clearance + 1e-9)
             near = d.min(axis=1)
-            kind[near <= clearance] = BAND
-            kind[near <= body] = BLOCKED
-        _, in_shadow = shadow_field.field(points)
-        return kind, ~in_shadow.any(axis=-1)
+            kind[near <= self.clearance] = BAND
+            kind[near <= self.body] = BLOCKED
+        return kind
 
-    return masks
+    def lit(self, points: Array, level: int) -> NDArray[np.bool_]:
+        """Whether each point lies in no shadow of each objective at ``level``: ``(k, m)``."""
+        _, in_shadow = self.fields[level].field(points)
+        out: NDArray[np.bool_] = ~in_shadow.any(axis=-1)
+        return out
 
 
-def scenario_pool(scenarios: Sequence[Any], shadow_fields: Sequence[Any],
+def scenario_pool(scenarios: Sequence[Any], shadows: Sequence[Any],
                   clearances: Sequence[float]) -> SightPool:
-    """The :class:`SightPool` of scenarios (one per swarm) with their shadow fields and
-    free clearances [m] (the largest obstacle-repulsion range of their units)."""
+    """The :class:`SightPool` of scenarios (one per swarm) with their resolved shadow
+    settings (:class:`~capswarm_qp.settings.ShadowSettings`) and free clearances [m] (the
+    largest obstacle-repulsion range of their units); the narrower shadows of
+    ``NARROWER`` are built with them and evaluated only when a served set needs them."""
     regions, masks = [], []
-    for sc, field, clearance in zip(scenarios, shadow_fields, clearances, strict=True):
+    for sc, sh, clearance in zip(scenarios, shadows, clearances, strict=True):
         area = sc.work_area
         regions.append(sight_region(sc.initial_positions, sc.objective_positions,
                                     sc.obstacles.extent_xy(), area.ground,
                                     area.ceiling, area.box, float(sc.radius.max())))
-        masks.append(sight_masks(sc.obstacles, field, float(clearance),
-                                 float(sc.radius.max()) + sc.safety.d_safe))
+        fractions = (1.0,) + (NARROWER if sh.widening > 0.0 else ())
+        fields = [ShadowField(sc.objective_positions, sc.obstacles,
+                              replace(sh, widening=sh.widening * f)) for f in fractions]
+        masks.append(SightMasks(sc.obstacles, fields, float(clearance),
+                                float(sc.radius.max()) + sc.safety.d_safe))
     return SightPool(regions, masks, scenarios[0].n_objectives)
-

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..geometry.shadows import ShadowField, serving_weight
+from ..geometry.shadows import serving_weight
 from ..geometry.shapes.base import ShadowModel
 from ..geometry.shapes.vertical_cylinder import VerticalCylinders
 from ..geometry.sight import SightPool, scenario_pool
@@ -199,8 +199,7 @@ class BatchBuilder:
                 priority = float(sh.priority or 0.0)
                 if sh.escape == "geodesic":
                     self.sight = scenario_pool(
-                        scenarios, [ShadowField(sc.objective_positions, sc.obstacles, sh)
-                                    for sc in scenarios],
+                        scenarios, [sh] * self.B,
                         [float(self.obstacle_rho[b].max()) for b in range(self.B)])
         # the leash radius per swarm (B, 1) [m] (inf: off)
         radii = [leash_radius(st, sc.initial_positions, sc.objective_positions)

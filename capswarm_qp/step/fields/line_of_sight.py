@@ -59,7 +59,7 @@ class LineOfSight(SecondaryField):
         reach = obstacle_range(settings, scenario.radius, scenario.safety.d_safe)
         sight = None
         if shadows.escape == "geodesic":
-            sight = scenario_pool([scenario], [field], [float(np.max(reach))])
+            sight = scenario_pool([scenario], [shadows], [float(np.max(reach))])
         return cls(field, float(shadows.serving_share or 0.0), None if plain else rows,
                    shadows.escape in ("tangent", "geodesic"), sight, reach)
 
