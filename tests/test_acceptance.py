@@ -2,7 +2,8 @@
 ``.ci/run`` as a step of its own: ``pytest -m acceptance``).
 
 Both backends, the default (smooth) law, 60 s, on the shipped scenes with obstacles, the
-paper's five examples and ten random layouts with 3-6 cylinders. Each run must meet:
+paper's five examples and eleven random layouts with 3-6 cylinders (seeds 1-11: ten that
+meet every criterion in 60 s and seed 7, in KNOWN, which needs 180 s). Each run must meet:
 
 - |V - Vd| <= 1e-3 at the end;
 - every unit at rest (<= 0.02 m/s) at the end;
@@ -10,7 +11,7 @@ paper's five examples and ten random layouts with 3-6 cylinders. Each run must m
 - no body below the ground at any sample;
 - every unit holding >= 5 % of an objective's coverage sees that objective;
 - command sign changes <= 0.5 %, |a| <= a_max;
-- qp: every gap >= d_safe; pinv: no body inside an obstacle.
+- qp: every gap >= d_safe; pinv: no body inside an obstacle or another body.
 
 The runs that do not meet every criterion yet are listed in KNOWN with the criteria they
 miss, as strict expected failures: such a run fails the suite when it starts to pass
@@ -36,7 +37,7 @@ SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 SCENES = ("orchard", "urban", "site_mesh", "swarm_100", "example_1", "example_2",
           "example_3a", "example_3b", "example_4")
 #: seeds of the random layouts: 8 units, 3 objectives, 3-6 cylinders (drawn from the seed)
-SEEDS = tuple(range(1, 11))
+SEEDS = tuple(range(1, 12))
 
 #: (scene, backend) -> the criteria the run misses today (see the module docstring)
 KNOWN: dict[tuple[str, str], str] = {
@@ -89,7 +90,7 @@ def misses(sc: cq.Scenario, res: cq.Result, backend: str) -> list[str]:
         floor = sc.safety.d_safe - 1e-9 if backend == "qp" else 0.0
         if gap < floor:
             out.append(f"obstacle gap {gap:.3f} m < {floor:.3f}")
-    if backend == "qp" and sc.n_units > 1:
+    if sc.n_units > 1:  # qp: every gap >= d_safe; pinv: no two bodies overlap
         reach = 2.0 * float(sc.radius.max()) + sc.safety.d_safe
         worst = np.inf
         for p in res.positions:  # samples, not pairs: the pairs come from a KD-tree
@@ -98,8 +99,9 @@ def misses(sc: cq.Scenario, res: cq.Result, backend: str) -> list[str]:
                 d = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
                 gap = d - sc.radius[pairs[:, 0]] - sc.radius[pairs[:, 1]]
                 worst = min(worst, float(gap.min()))
-        if worst < sc.safety.d_safe - 1e-9:
-            out.append(f"unit gap {worst:.3f} m < d_safe")
+        floor = sc.safety.d_safe - 1e-9 if backend == "qp" else 0.0
+        if worst < floor:
+            out.append(f"unit gap {worst:.3f} m < {floor:.3f}")
     return out
 
 
