@@ -278,3 +278,13 @@ class StepWatcher:
         self.proc.wait(timeout=timeout)
         self._thread.join(timeout=10.0)
         return "".join(self.chunks)
+
+
+def law_excess(x: cq.StepSolution | cq.Result) -> float:
+    """The largest correction the final projection onto the velocity sets made to a
+    command [m/s]: a StepSolution's ``clip_correction``, or its largest over a Result's
+    steps. A limit is the law's own (not only the clip's) where this stays at the law's
+    tolerance: a command checked after the clip passes even with the law broken."""
+    if isinstance(x, cq.Result):
+        return float(np.max(x.diagnostics["clip_correction"], initial=0.0))
+    return float(x.clip_correction)

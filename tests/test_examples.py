@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cases import law_excess
 
 import capswarm_qp as cq
 from capswarm_qp.interfaces.report import Summary, summarize
@@ -36,6 +37,7 @@ def test_example_meets_the_papers_claims(name: str, backend: str) -> None:
     assert np.all(np.abs(s.final_V - s.final_Vd) <= 1e-3)
     speed = np.linalg.norm(res.velocities, axis=2)
     assert np.all(speed <= sc.max_speed * (1 + 1e-9))  # no unit above its own limit
+    assert law_excess(res) <= 1e-6 * sc.max_speed.max()  # by the law, not the final clip
     assert s.min_unit_distance >= 0.25
     assert s.min_obstacle_clearance > 0.0  # never inside the cylinder
     assert np.all(np.isfinite(res.positions)) and np.all(np.isfinite(res.velocities))

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cases import ALL, EXTRA, VALID, StepWatcher
+from cases import ALL, EXTRA, VALID, StepWatcher, law_excess
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
@@ -134,8 +134,9 @@ def test_coincident_units_during_a_run(scenarios_dir: Path) -> None:
     P[1] = P[0]
     for backend in ("pinv", "qp"):
         sol = cq.Controller(sc, backend).step_full(P, 0.0)
-        assert np.all(np.isfinite(sol.qdot))
+        assert np.all(np.isfinite(sol.qdot)) and sol.status == "ok"
         assert np.all(np.linalg.norm(sol.qdot, axis=1) <= sc.max_speed * (1 + 1e-12))
+        assert law_excess(sol) <= 1e-6 * sc.max_speed.max()
 
 
 def test_unit_on_the_obstacle_surface_is_rejected() -> None:
@@ -165,6 +166,11 @@ def test_property_commands_finite_and_within_limits(n: int, m: int, c: int, seed
     assert np.all(np.isfinite(res.velocities)) and np.all(np.isfinite(res.positions))
     speed = np.linalg.norm(res.velocities, axis=2)
     assert np.all(speed <= sc.max_speed * (1 + 1e-12))
+    # the law met the limits itself: the final clip corrected at most its tolerance on
+    # every step that reports convergence (a step that does not reports it)
+    d = res.diagnostics
+    trimmed = d["clip_correction"][d["converged"]]
+    assert np.all(trimmed <= 1e-6 * sc.max_speed.max())
 
 
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from cases import law_excess
 
 import capswarm_qp as cq
 from capswarm_qp.backends.pinv import solve_pinv
@@ -82,6 +83,7 @@ def test_all_units_far_away_gives_finite_command() -> None:
     sol = cq.Controller(sc).step_full(P, 0.0)
     assert np.all(np.isfinite(sol.qdot))
     assert np.all(np.linalg.norm(sol.qdot, axis=1) <= sc.max_speed * (1 + 1e-12))
+    assert law_excess(sol) <= 1e-6 * sc.max_speed.max()  # the law's limit, not the clip's
 
 
 def test_speed_correction_keeps_limits_and_task(rng: np.random.Generator) -> None:
@@ -97,6 +99,8 @@ def test_speed_correction_keeps_limits_and_task(rng: np.random.Generator) -> Non
         speed = np.linalg.norm(sol.qdot, axis=1)
         assert sol.iterations > 0
         assert np.all(speed <= prob.max_speed * (1 + 1e-12))
+        # the correction itself meets the limits (the final clip only trims its 1e-12)
+        assert law_excess(sol) <= 1e-12 * prob.max_speed.max() or not sol.converged
         if sol.converged:
             binding += 1
             # the correction moves only in the null space: the task velocity is kept

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cases import law_excess
 
 import capswarm_qp as cq
 from capswarm_qp.backends.pinv import solve_pinv
@@ -97,6 +98,7 @@ def test_cross_check_with_binding_cones() -> None:
         assert ex.stage == "stage2"
         speed = np.linalg.norm(ex.qdot, axis=1)
         assert np.all(speed <= prob.max_speed * (1 + 1e-8))
+        assert law_excess(ex) <= 1e-7 * prob.max_speed.max()  # Clarabel's own tolerance
         if it.converged:
             assert ex.task_residual <= 1e-7 * max(1.0, float(np.abs(prob.task).max()))
         d_it = float(np.linalg.norm(it.qdot - qd))
@@ -127,6 +129,7 @@ def test_example_3b_exact_against_iterative(scenarios_dir: Path) -> None:
         it = solve_pinv(prob, sc.controller)
         ex = ctrl.solve(prob)
         assert np.all(np.linalg.norm(ex.qdot, axis=1) <= prob.max_speed * (1 + 1e-8))
+        assert law_excess(ex) <= 1e-7 * prob.max_speed.max()
         tol = 1e-7 * max(1.0, float(np.abs(prob.task).max()))
         if it.converged and it.task_residual <= tol:
             assert ex.task_residual <= tol
@@ -211,6 +214,7 @@ def test_dense_start_no_distance_violation() -> None:
     unit_pinv, _ = surface_gaps(sc, cq.simulate(sc, backend="pinv", law="paper"))
     assert unit_pinv < sc.safety.d_safe
     assert np.all(np.linalg.norm(res.velocities, axis=2) <= sc.max_speed * (1 + 1e-9))
+    assert law_excess(res) <= 1e-7 * sc.max_speed.max()
 
 
 @pytest.mark.parametrize("fault", ["raise", "none", "nan"])

@@ -8,6 +8,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from cases import law_excess
 
 import capswarm_qp as cq
 from capswarm_qp.backends.balls import (
@@ -185,6 +186,7 @@ def test_closed_loop_commands_respect_the_rate_limit(backend: str,
     acc = np.linalg.norm(np.diff(v, axis=0), axis=2) / sc.dt
     assert np.all(acc <= a_max[None, :] * (1 + 1e-9) + 1e-12)
     assert np.all(np.linalg.norm(res.velocities, axis=2) <= sc.max_speed * (1 + 1e-9))
+    assert law_excess(res) <= 1e-6 * sc.max_speed.max()  # the law's sets, not the clip
     # the limit is reached (it binds), so the test is not vacuous
     assert acc.max() >= 0.99 * a_max.max()
 

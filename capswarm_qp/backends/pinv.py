@@ -179,6 +179,8 @@ class BatchSolution:
     clipped: NDArray[np.bool_]
     finite: NDArray[np.bool_]
     warm: WarmStart | None = None
+    #: the final clip's largest change to a unit's command ``(B,)`` [m/s]
+    clip_correction: NDArray[np.float64] | None = None
 
     def solution(self, b: int) -> StepSolution:
         """Swarm ``b``'s :class:`StepSolution`."""
@@ -188,6 +190,8 @@ class BatchSolution:
             null_ratio=float(self.null_ratio[b]), promoted=np.flatnonzero(self.promoted[b]),
             rank=int(self.rank[b]), inverse="cholesky" if self.cholesky[b] else "truncated",
             clipped=bool(self.clipped[b]),
+            clip_correction=(0.0 if self.clip_correction is None
+                             else float(self.clip_correction[b])),
             status=Status.OK if self.finite[b] else Status.NONFINITE)
 
 
@@ -268,6 +272,11 @@ def solve_pinv_batch(problem: StepProblem, settings: ControllerSettings,
         # projection): projecting it again would only move it by round-off
         q3 = np.where(solved[:, None, None], qdot.reshape(B, n, 3), q3)
         over &= ~solved[:, None]
+    with np.errstate(invalid="ignore"):
+        moved = q3 - qdot.reshape(B, n, 3)
+        clip_correction = np.sqrt(np.einsum("bna,bna->bn", moved, moved)).max(
+            axis=1, initial=0.0)
+    clip_correction = np.where(np.isfinite(clip_correction), clip_correction, 0.0)
     if m:
         r = (J @ q3.reshape(B, 3 * n, 1))[..., 0] - task
         residual = np.sqrt(np.einsum("bm,bm->b", r, r))
@@ -282,7 +291,8 @@ def solve_pinv_batch(problem: StepProblem, settings: ControllerSettings,
                          warm=nxt,
                          task_residual=residual, null_ratio=null_ratio, promoted=promoted,
                          rank=np.asarray(row_space.ranks), cholesky=row_space.cholesky,
-                         clipped=np.asarray(over.any(axis=1)), finite=finite)
+                         clipped=np.asarray(over.any(axis=1)), finite=finite,
+                         clip_correction=clip_correction)
 
 
 class PinvBackend:

@@ -19,6 +19,7 @@ DIAGNOSTIC_FIELDS: dict[str, type] = {
     "prioritised": np.int32,
     "rank": np.int32,
     "clipped": np.bool_,
+    "clip_correction": np.float64,
     "build_time": np.float64,
     "solve_time": np.float64,
     "stage": np.int8,
@@ -46,6 +47,11 @@ class StepSolution:
         rank: Numerical rank of J used by the pseudoinverse.
         inverse: ``"cholesky"`` or ``"truncated"``.
         clipped: Whether the final radial clip changed any unit's velocity.
+        clip_correction: The largest change that final projection onto the velocity sets
+            made to a unit's command [m/s]: 0 when the law or the solver met every limit
+            itself, a tolerance-level excess otherwise (the limits are the law's, not
+            the clip's, where it stays near 0; a non-finite command is reported by
+            ``status``, not here).
         build_time / solve_time: Wall time of building and solving the step [s].
         status: :class:`~capswarm_qp.enums.Status`: ``ok``, or what went wrong and how
             it was handled (``nonfinite``: the law produced a non-finite command,
@@ -69,6 +75,7 @@ class StepSolution:
     rank: int = 0
     inverse: str = "cholesky"
     clipped: bool = False
+    clip_correction: float = 0.0
     build_time: float = 0.0
     solve_time: float = 0.0
     status: Status = Status.OK
@@ -87,6 +94,7 @@ class StepSolution:
             "task_residual": self.task_residual, "null_ratio": self.null_ratio,
             "promoted": int(self.promoted.size), "prioritised": self.prioritised,
             "rank": self.rank, "clipped": self.clipped,
+            "clip_correction": self.clip_correction,
             "build_time": self.build_time, "solve_time": self.solve_time,
             "stage": Stage(self.stage).code, "rows": self.rows, "relaxed": self.relaxed,
             "max_relaxation": self.max_relaxation, "fallbacks": self.fallbacks,

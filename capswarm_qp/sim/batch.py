@@ -178,6 +178,7 @@ def _solve(problem: Any, settings: ControllerSettings, step: int,
         null_ratio=np.ones(B), promoted=np.zeros((B, n), dtype=bool),
         rank=np.zeros(B, dtype=np.intp), cholesky=np.zeros(B, dtype=bool),
         clipped=np.zeros(B, dtype=bool), finite=np.ones(B, dtype=bool),
+        clip_correction=np.zeros(B),
         warm=WarmStart(np.zeros((B, m)), np.zeros(B, dtype=bool)))
     assert sol.warm is not None
     for b in range(B):  # only after a fault: isolates the failing swarm
@@ -190,7 +191,8 @@ def _solve(problem: Any, settings: ControllerSettings, step: int,
                               "error": f"{type(exc).__name__}: {exc}"})
             continue
         for name in ("qdot", "iterations", "converged", "task_residual", "null_ratio",
-                     "promoted", "rank", "cholesky", "clipped", "finite"):
+                     "promoted", "rank", "cholesky", "clipped", "finite",
+                     "clip_correction"):
             getattr(sol, name)[b] = getattr(one, name)[0]
         if one.warm is not None:
             sol.warm.lam[b], sol.warm.penalised[b] = one.warm.lam[0], one.warm.penalised[0]
@@ -201,7 +203,9 @@ def _pinv_fields(sol: BatchSolution) -> dict[str, np.ndarray]:
     """The per-step diagnostics ``(B,)`` of a pinv batch step."""
     return {"iterations": sol.iterations, "converged": sol.converged,
             "task_residual": sol.task_residual, "null_ratio": sol.null_ratio,
-            "promoted": sol.promoted.sum(axis=1), "rank": sol.rank, "clipped": sol.clipped}
+            "promoted": sol.promoted.sum(axis=1), "rank": sol.rank, "clipped": sol.clipped,
+            "clip_correction": (np.zeros(sol.clipped.shape) if sol.clip_correction is None
+                                else sol.clip_correction)}
 
 
 def _run_batch(scenarios: list[Scenario], settings: list[ControllerSettings], dt: float,

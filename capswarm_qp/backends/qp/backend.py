@@ -147,7 +147,10 @@ class QPBackend:
         sol.task_residual = answer.residuals.task
         if not self._inside_balls:
             # remove the solver's tolerance-level cone excess (<= check_tolerance)
-            x3, over = clip_sets(x3, problem.sets)
+            clipped, over = clip_sets(x3, problem.sets)
+            sol.clipped = bool(over.any())
+            sol.clip_correction = float(np.linalg.norm(clipped - x3, axis=1).max(initial=0.0))
+            x3 = clipped
             if over.any():
                 sol.task_residual = float(np.linalg.norm(problem.J @ x3.reshape(-1)
                                                          - problem.task))

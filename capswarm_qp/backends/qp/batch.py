@@ -62,7 +62,8 @@ STEP_ERRORS = (np.linalg.LinAlgError, FloatingPointError, ValueError, Arithmetic
                CapswarmError)
 #: The per-step diagnostics a batched qp step fills, keyed as ``DIAGNOSTIC_FIELDS``.
 FIELDS = ("iterations", "converged", "task_residual", "null_ratio", "promoted", "rank",
-          "clipped", "stage", "rows", "relaxed", "max_relaxation", "fallbacks")
+          "clipped", "clip_correction", "stage", "rows", "relaxed", "max_relaxation",
+          "fallbacks")
 
 
 class HandedOver(DualNewtonAdapter):
@@ -139,7 +140,8 @@ class BatchQP:
             "iterations": np.zeros(B, dtype=np.int32), "converged": np.ones(B, dtype=bool),
             "task_residual": np.zeros(B), "null_ratio": np.ones(B),
             "promoted": np.zeros(B, dtype=np.int32), "rank": np.zeros(B, dtype=np.int32),
-            "clipped": np.zeros(B, dtype=bool), "stage": np.zeros(B, dtype=np.int8),
+            "clipped": np.zeros(B, dtype=bool), "clip_correction": np.zeros(B),
+            "stage": np.zeros(B, dtype=np.int8),
             "rows": np.zeros(B, dtype=np.int32), "relaxed": np.zeros(B, dtype=np.int32),
             "max_relaxation": np.zeros(B), "fallbacks": np.zeros(B, dtype=np.int8)}
         qdot = np.zeros((B, n, 3))
