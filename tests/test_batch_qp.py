@@ -252,3 +252,19 @@ def test_batched_arithmetic_fault_hands_every_swarm_over(
     assert len(calls) == 3 * 10  # every swarm, every step on its own backend
     for sc, res in zip(scenarios, results, strict=True):
         assert_same(res, cq.simulate(sc, "qp"))
+
+
+def test_a_backend_takes_a_first_adapter_of_its_own_solver_only() -> None:
+    """The batch gives each swarm's backend its HandedOver adapter through the
+    constructor (no edit of another object's chain); one of another solver is refused."""
+    from capswarm_qp.backends.qp.backend import QPBackend
+    from capswarm_qp.errors import OptionError
+
+    sc = qp_varied("cylinder", 1)
+    opts = cq.QPOptions()
+    first = qp_batch.HandedOver(opts, sc.n_units)
+    backend = QPBackend(sc.n_units, sc.controller, opts, first=first)
+    assert backend.chain[0] is first and [a.name for a in backend.chain] == [
+        a.name for a in QPBackend(sc.n_units, sc.controller, opts).chain]
+    with pytest.raises(OptionError, match="first solver given is 'dual-newton'"):
+        QPBackend(sc.n_units, sc.controller, cq.QPOptions(solver="clarabel"), first=first)

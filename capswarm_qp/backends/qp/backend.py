@@ -49,12 +49,15 @@ class QPBackend:
         n: Number of units.
         settings: Controller settings (rcond of the closed form, the pinv fallback).
         opts: The qp options.
+        first: An adapter to use in place of the chain's first (of the same solver), e.g.
+            a batch's, which hands over the answers it already has.
 
     Raises:
         OptionError: unknown formulation or solver, or an option a solver cannot honour.
     """
 
-    def __init__(self, n: int, settings: ControllerSettings, opts: QPOptions) -> None:
+    def __init__(self, n: int, settings: ControllerSettings, opts: QPOptions,
+                 first: SolverAdapter | None = None) -> None:
         if opts.formulation not in FORMULATIONS:
             raise OptionError(f"unknown formulation {opts.formulation!r} (expected one of: "
                               f"{', '.join(FORMULATIONS)})")
@@ -63,7 +66,13 @@ class QPBackend:
         self.opts = opts
         self.formulation: QPFormulation = FORMULATIONS[opts.formulation](opts)
         self.chain: list[SolverAdapter] = make_chain(opts, n)
-        self._last: NDArray[np.float64] | None = None
+        if first is not None:  # an adapter in place of the chain's first (a batch's)
+            if first.name != self.chain[0].name:
+                raise OptionError(f"the first solver given is {first.name!r}, the options "
+                                  f"ask {self.chain[0].name!r}")
+            self.chain[0] = first
+        #: the previous answer z, the next step's warm start (None: none)
+        self.last: NDArray[np.float64] | None = None
         self._inside_balls = False
 
     # -- one program down the chain ------------------------------------------------
@@ -133,13 +142,13 @@ class QPBackend:
             sol.qdot, sol.stage, sol.solver = cf.qdot, Stage.CLOSED_FORM, "closed_form"
             sol.task_residual = float(np.linalg.norm(problem.J @ cf.qdot.reshape(-1)
                                                      - problem.task))
-            self._last = None
+            self.last = None
             return sol
 
         self._inside_balls = False
         try:
             rows = least_relaxation(self._solve, problem, rows, opts, sol)
-            answer = self.formulation.solve(self._solve, problem, rows, sol, self._last)
+            answer = self.formulation.solve(self._solve, problem, rows, sol, self.last)
         except SolveFailure:
             return self._fallback(problem, sol, every_row)
         z = answer.z
@@ -160,7 +169,7 @@ class QPBackend:
             slack = np.maximum(rows.bound[relax] - rows.values(x3)[relax], 0.0)
             sol.relaxed = int((slack > RELAXED).sum())
             sol.max_relaxation = float(slack.max(initial=0.0))
-        self._last = z
+        self.last = z
         return sol
 
     def _fallback(self, problem: StepProblem, sol: StepSolution, rows: DistanceRows
@@ -186,7 +195,7 @@ class QPBackend:
         fb.solver, fb.rows = "pinv", rows.count
         fb.fallbacks = len(self.chain) + 1
         fb.status = Status.FALLBACK if fb.status == Status.OK else Status.FALLBACK_NONFINITE
-        self._last = None
+        self.last = None
         for adapter in self.chain:
             adapter.reset()
         return fb

@@ -251,8 +251,8 @@ class BatchQP:
         """Swarm b's own step builder and backend (made on first use)."""
         if b not in self._alone:
             sc, st = self.scenarios[b], self.settings[b]
-            backend = QPBackend(sc.n_units, st, self.opts)
-            backend.chain[0] = HandedOver(self.opts, sc.n_units)
+            backend = QPBackend(sc.n_units, st, self.opts,
+                                first=HandedOver(self.opts, sc.n_units))
             self._alone[b] = (StepBuilder(sc, st, distance_rows=self.rows, dt=self.dt,
                                           plant=self._plant(b)), backend)
         return self._alone[b]
@@ -267,8 +267,8 @@ class BatchQP:
         adapter = backend.chain[0]
         assert isinstance(adapter, HandedOver)
         adapter.answer = self._answers.pop(b, None)
-        adapter._lam = self.lam[b].copy()
-        backend._last = self.last[b].copy() if self.has_last[b] else None
+        adapter.multipliers = self.lam[b].copy()
+        backend.last = self.last[b].copy() if self.has_last[b] else None
         try:
             one = builder.build(problem.positions[b], problem.time, reference[b], velocity[b])
             sol = backend.solve(one)
@@ -285,10 +285,10 @@ class BatchQP:
             self.has_last[b] = False
             return
         adapter.answer = None  # unused when the swarm's own closed form was taken
-        self.lam[b] = 0.0 if adapter._lam is None else adapter._lam
-        self.has_last[b] = backend._last is not None
-        if backend._last is not None:
-            self.last[b] = backend._last[: 3 * problem.n]
+        self.lam[b] = 0.0 if adapter.multipliers is None else adapter.multipliers
+        self.has_last[b] = backend.last is not None
+        if backend.last is not None:
+            self.last[b] = backend.last[: 3 * problem.n]
         qdot[b] = sol.qdot
         record = sol.record()
         for name in FIELDS:

@@ -41,7 +41,9 @@ class DualNewtonAdapter(SolverAdapter):
 
     def __init__(self, opts: QPOptions, n: int) -> None:
         super().__init__(opts, n)
-        self._lam: NDArray[np.float64] | None = None
+        #: the last answer's multipliers ``(m,)``, the next solve's warm start (None:
+        #: a cold start); a batch hands each swarm's over between its steps
+        self.multipliers: NDArray[np.float64] | None = None
 
     def accepts(self, prog: Program) -> str | None:
         why = super().accepts(prog)
@@ -63,13 +65,13 @@ class DualNewtonAdapter(SolverAdapter):
                                 and prog.e_hessian == 2.0 * prog.weight)
 
     def reset(self) -> None:
-        self._lam = None
+        self.multipliers = None
 
     def _projection(self, prog: Program, sets: VelocitySets | None, deadline: float | None
                     ) -> DualNewtonResult:
         """The Newton solve of a program without rows (a hook: a batched step hands over
         the answer it already has, ``backends/qp/batch.py``)."""
-        return solve_dual_newton(prog.J, prog.task, prog.u, prog.vmax, lam0=self._lam,
+        return solve_dual_newton(prog.J, prog.task, prog.u, prog.vmax, lam0=self.multipliers,
                                  weight=prog.weight, sets=sets, deadline=deadline)
 
     def solve(self, prog: Program, x0: NDArray[np.float64] | None) -> QPSolution:
@@ -82,11 +84,11 @@ class DualNewtonAdapter(SolverAdapter):
             res: DualNewtonResult
             if prog.rows.count:
                 rr = solve_dual_newton_rows(prog.J, prog.task, prog.u, prog.vmax, prog.rows,
-                                            lam0=self._lam, weight=weight, sets=sets,
+                                            lam0=self.multipliers, weight=weight, sets=sets,
                                             deadline=deadline)
                 res = rr.result
                 if not rr.converged:
-                    self._lam = None
+                    self.multipliers = None
                     _check_deadline(deadline, limit)
                     raise Declined(f"active set on {prog.rows.count} rows did not settle in "
                                    f"{rr.outer} rounds")
@@ -98,16 +100,16 @@ class DualNewtonAdapter(SolverAdapter):
         except SolveFailure:
             raise
         except Exception as exc:  # never let a numerical failure escape the step
-            self._lam = None
+            self.multipliers = None
             raise SolveFailure(f"raised {type(exc).__name__}: {exc}") from None
         if res.infeasible:
-            self._lam = None
+            self.multipliers = None
             raise Declined(f"task unattainable under the limits after {res.iterations} steps")
         if not (res.converged and np.all(np.isfinite(res.x))):
-            self._lam = None
+            self.multipliers = None
             _check_deadline(deadline, limit)
             raise SolveFailure(f"no convergence after {res.iterations} steps")
-        self._lam = res.lam
+        self.multipliers = res.lam
         x = res.x.reshape(-1)
         z = x if prog.ne == 0 else np.concatenate([x, prog.J @ x - prog.task])
         return QPSolution(z, self.name, iterations=res.iterations, events=events)
