@@ -11,6 +11,8 @@ every setting once.
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -27,6 +29,10 @@ from .study import sweep
 from .values import real_array
 
 __version__ = "0.2.0"
+
+# the library logs on the "capswarm_qp" logger and prints nothing; the command line shows
+# its INFO records on stderr, an application configures logging as it likes
+logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 #: Formulation names of the qp backend (the registry's keys).
 FORMULATIONS = tuple(_FORMULATIONS)

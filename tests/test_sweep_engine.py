@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import collections
 import functools
+import logging
 import os
 import signal
 import socket
@@ -21,6 +22,7 @@ import pytest
 
 import capswarm_qp as cq
 from capswarm_qp import testing
+from capswarm_qp.interfaces.cli import main
 from capswarm_qp.study import expand, load_sweep, read_rows
 from capswarm_qp.study.metrics import TIMING
 from capswarm_qp.study.report import write_report
@@ -131,11 +133,23 @@ def test_row_metrics_match_an_independent_evaluation(
 
 
 def test_rerun_skips_everything(local: tuple[Path, Any, list[dict[str, Any]]],
-                                sweep_file: Path) -> None:
+                                sweep_file: Path, caplog: pytest.LogCaptureFixture,
+                                capfd: pytest.CaptureFixture[str]) -> None:
     out, _, rows = local
-    again = cq.sweep(sweep_file, out, workers=2, progress=False)
+    with caplog.at_level(logging.INFO, logger="capswarm_qp"):
+        again = cq.sweep(sweep_file, out, workers=2, progress=False)
     assert (again.skipped, again.ran, again.startup_time) == (24, 0, 0.0)  # no cluster
     assert read_rows(out).to_pylist() == rows
+    # the library logs what it did and prints nothing; the command line shows the record
+    said = [r for r in caplog.records if r.name == "capswarm_qp.study.engine"]
+    assert [r.levelno for r in said] == [logging.INFO] and "nothing to run" in said[0].message
+    assert capfd.readouterr().err == ""
+    assert main(["sweep", str(sweep_file), "--out", str(out), "--no-progress"]) == 0
+    err = capfd.readouterr().err
+    assert "capswarm: sweep " in err and "nothing to run" in err
+    assert logging.getLogger("capswarm_qp").handlers == [
+        h for h in logging.getLogger("capswarm_qp").handlers
+        if isinstance(h, logging.NullHandler)]  # the command's handler is gone
 
 
 def test_report_tables_agree_with_the_rows(

@@ -9,6 +9,7 @@ signal while it is written is held back) and exits with 128 + the signal number 
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import signal
 import sys
@@ -127,6 +128,14 @@ def _output_folder(path: Path, flag: str) -> Path:
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     warnings.showwarning = _show_warning  # one line, no source location
+    # the library's INFO records, one line each on stderr, while this command runs
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("capswarm: %(message)s"))
+    logger = logging.getLogger("capswarm_qp")
+    logger.addHandler(handler)
+    level = logger.level
+    if logger.getEffectiveLevel() > logging.INFO:
+        logger.setLevel(logging.INFO)
     try:
         with signals_as_interrupts():  # SIGTERM/SIGHUP unwind like Ctrl-C: no litter
             return _dispatch(args)
@@ -134,6 +143,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         signum = getattr(exc, "signum", signal.SIGINT)
         print(f"capswarm: interrupted by {signal_name(signum)}", file=sys.stderr)
         return exit_code(signum)
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
 
 
 def _dispatch(args: argparse.Namespace) -> int:

@@ -41,7 +41,8 @@ def sweep(sweep: str | Path | Sweep | Plan, out: str | Path, *, scheduler: str |
         dashboard: Start the LocalCluster's Dask dashboard (and the workers' profiler).
         retry_errors: Run again the runs stored with an error.
         progress: Show a progress bar (runs, rate, ETA).
-        **kwargs: ``connect_timeout`` [s], ``verbose``, ``on_row`` (called with each
+        **kwargs: ``connect_timeout`` [s], ``verbose`` (the plan's lines at INFO on the
+            ``capswarm_qp`` logger, else DEBUG), ``on_row`` (called with each
             row as it is stored), ``simulate_fn`` (replaces :func:`capswarm_qp.simulate`;
             must be importable on the workers).
 

@@ -19,7 +19,6 @@ import itertools
 import logging
 import os
 import signal
-import sys
 import threading
 import time
 import uuid
@@ -81,9 +80,13 @@ class SweepInterrupted(CapswarmError):
                          f"in {summary.out}; rerun the same command to resume")
 
 
+#: the sweep engine's logger (the command line shows its INFO records on stderr)
+log = logging.getLogger(__name__)
+
+
 def _say(verbose: bool, text: str) -> None:
-    if verbose:
-        print(f"capswarm: {text}", file=sys.stderr)
+    """Log a line of the sweep's plan: INFO when ``verbose``, else DEBUG."""
+    log.log(logging.INFO if verbose else logging.DEBUG, text)
 
 
 class LeaveCtrlCToTheClient(WorkerPlugin):
