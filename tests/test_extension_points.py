@@ -75,10 +75,32 @@ class GroundRepulsion(SecondaryField):
         return cls()
 
     def value(self, ctx: Any) -> np.ndarray:
-        z = ctx.positions[:, 2]
-        v = np.zeros_like(ctx.positions)
-        v[:, 2] = np.where(z < 0.5, (1.0 / np.maximum(z, 1e-6) - 2.0) ** 2, 0.0)
+        return self.push(ctx.positions)
+
+    @staticmethod
+    def push(positions: np.ndarray) -> np.ndarray:
+        z = positions[..., 2]
+        v = np.zeros_like(positions)
+        v[..., 2] = np.where(z < 0.5, (1.0 / np.maximum(z, 1e-6) - 2.0) ** 2, 0.0)
         return v
+
+
+class BatchedGround(GroundRepulsion):
+    """The same push, evaluated for B swarms at once."""
+
+    name: ClassVar[str] = "toy_ground_batched"
+    batched: ClassVar[bool] = True
+
+    @classmethod
+    def value_batch(cls, fields: Any, ctx: Any) -> np.ndarray:
+        return cls.push(ctx.positions)
+
+
+class BatchedLift(BatchedGround):
+    """The same, as a field that is not collision avoidance (summed with the shadows')."""
+
+    name: ClassVar[str] = "toy_lift_batched"
+    avoidance: ClassVar[bool] = False
 
 
 def test_a_new_field_is_one_class_and_one_registration() -> None:
@@ -98,24 +120,74 @@ def test_a_new_field_is_one_class_and_one_registration() -> None:
     np.testing.assert_allclose(after.u_avoid - before.u_avoid, after.u - before.u)
 
 
+class Breeze(SecondaryField):
+    """A constant push along x, not collision avoidance [rad^3 like the shadow field]."""
+
+    name: ClassVar[str] = "toy_breeze"
+    avoidance: ClassVar[bool] = False
+    order: ClassVar[int] = 45
+    batched: ClassVar[bool] = True
+
+    @classmethod
+    def create(cls, scenario: Any, settings: Any) -> Breeze:
+        return cls()
+
+    def value(self, ctx: Any) -> np.ndarray:
+        out = np.zeros_like(ctx.positions)
+        out[..., 0] = 2e-5
+        return out
+
+    @classmethod
+    def value_batch(cls, fields: Any, ctx: Any) -> np.ndarray:
+        return cls().value(ctx)
+
+
+def test_a_batched_field_beside_the_shadows_leaves_the_sight_priority_its_own_field(
+        ) -> None:
+    """Swarms with a cylinder, whose blind units the sight priority weighs: with a
+    batched field that is not avoidance registered, the batch gives each swarm what it
+    gets alone (1e-12) and the priority weighs the same units (it reads the shadow field
+    alone, not the sum with the new field)."""
+    from cases import varied
+
+    scenarios = [varied("cylinder", s, duration=1.0) for s in range(3)]
+    with FIELDS.registered(Breeze):
+        results = cq.simulate_batch(scenarios, "pinv")
+        alones = [cq.simulate(sc, "pinv") for sc in scenarios]
+    assert [r.meta.get("batch") for r in results] == [3, 3, 3]
+    for res, alone in zip(results, alones, strict=True):
+        np.testing.assert_allclose(res.positions, alone.positions, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(res.diagnostics["prioritised"],
+                                      alone.diagnostics["prioritised"])
+    assert sum(int(r.diagnostics["prioritised"].sum()) for r in alones) > 0  # it acts
+
+
 @pytest.mark.parametrize("backend", ["pinv", "qp"])
 def test_a_new_field_acts_in_batched_runs_too(backend: str) -> None:
-    """The batched step implements the built-in fields only: with another registered,
-    simulate_batch runs each scenario alone (no ``"batch"`` in its meta), so the field
-    acts there exactly as in simulate; unregistered, the same scenarios batch."""
+    """A registered field that evaluates a batch (batched = True) is batched: the swarms
+    of simulate_batch get what simulate gives each (1e-12), as avoidance and as another
+    field; one that does not keeps every scenario out of a batch (run alone, the same
+    bit for bit); unregistered, the same scenarios batch and the field's push is gone."""
     starts = [np.array([[0.0, 0.0, 0.25 + 0.01 * s], [3.0, 0.0, 2.0]]) for s in range(3)]
     scenarios = [cq.scenario_from_dict(make_doc(P, np.array([[1.5, 2.0, 1.0]]), 0.5,
                                                 sim={"duration": 0.5})) for P in starts]
     plain = cq.simulate_batch(scenarios, backend)
     assert [r.meta.get("batch") for r in plain] == [3, 3, 3]
-    with FIELDS.registered(GroundRepulsion):
-        results = cq.simulate_batch(scenarios, backend)
-        alones = [cq.simulate(sc, backend) for sc in scenarios]
-    assert [r.meta.get("batch") for r in results] == [None, None, None]
+    for field, batch in ((BatchedGround, 3), (BatchedLift, 3), (GroundRepulsion, None)):
+        with FIELDS.registered(field):
+            results = cq.simulate_batch(scenarios, backend)
+            alones = [cq.simulate(sc, backend) for sc in scenarios]
+        assert [r.meta.get("batch") for r in results] == [batch] * 3, field.name
+        for res, ref, alone in zip(results, plain, alones, strict=True):
+            if batch is None:
+                np.testing.assert_array_equal(res.positions, alone.positions)
+            else:
+                np.testing.assert_allclose(res.positions, alone.positions, rtol=0,
+                                           atol=1e-12)
+                np.testing.assert_allclose(res.velocities, alone.velocities, rtol=0,
+                                           atol=1e-12)
+            assert float(np.abs(res.positions - ref.positions).max()) > 1e-3  # it acts
     assert [r.meta.get("batch") for r in cq.simulate_batch(scenarios, backend)] == [3, 3, 3]
-    for res, ref, alone in zip(results, plain, alones, strict=True):
-        np.testing.assert_array_equal(res.positions, alone.positions)
-        assert float(np.abs(res.positions - ref.positions).max()) > 1e-3  # it acts
 
 
 # -- an obstacle shape: the ground as a half-space --------------------------------------

@@ -8,9 +8,10 @@ and the structural settings (law, rate limits, promotion, shadows, ...; see
 capability parameters, desired values, obstacle centres and radii). Each step calls the
 same kernels as :class:`~capswarm_qp.step.builder.StepBuilder` with a leading batch axis
 (coverage eq. 3-5, repulsion eq. 7, shadows eq. 8; :data:`BATCHED_FIELDS` and
-:data:`BATCHED_LIMITS`: with any other field or limit registered, :func:`batch_key` keeps
-every scenario out of a batch), so that swarm b of the batch gets the step problem it
-gets alone:
+:data:`BATCHED_LIMITS`), and each other registered field that evaluates a batch itself
+(``batched = True``: :meth:`~capswarm_qp.step.fields.base.SecondaryField.value_batch`);
+with any other field or limit registered, :func:`batch_key` keeps every scenario out of a
+batch. Swarm b of the batch gets the step problem it gets alone:
 
     task = K (Vd - V)                                   [1/s]   (constant Vd)
     u    = K_N (v_r + v_c + v_o + v_LOS)                [m/s]   (law = "paper")
@@ -44,6 +45,7 @@ from ..settings import (
 )
 from .area import AreaBraking, keep_in_area
 from .context import ONE_STEP_ETA
+from .fields.base import FIELDS, BatchContext, SecondaryField
 from .fields.repulsion import pair_repulsion, point_repulsion, slide_along, surface_repulsion
 from .leash import leash_radius
 from .occlusion import occlude
@@ -98,7 +100,7 @@ def registered_terms_batched() -> bool:
     read now: a field registered later counts) is one the batched step implements."""
     from . import builder
 
-    return (set(builder.FIELDS) <= BATCHED_FIELDS
+    return (all(name in BATCHED_FIELDS or cls.batched for name, cls in builder.FIELDS.items())
             and set(builder.LIMITS) <= BATCHED_LIMITS)
 
 
@@ -212,6 +214,15 @@ class BatchBuilder:
                    if any(r is not None for r in radii) else None),
             priority=priority, rcond=s0.rcond)
         self._no_shadow = np.zeros((self.B, self.n, self.m, self.c), dtype=bool)
+        #: the registered fields beyond the built-in ones (each evaluates a batch), with
+        #: each swarm's instance, in the order of the sum
+        self.scenarios, self.swarm_settings = list(scenarios), list(settings)
+        self.extra: list[tuple[type[SecondaryField], list[SecondaryField | None]]] = []
+        for cls in FIELDS.values():
+            if cls.name not in BATCHED_FIELDS:
+                made = [cls.create(sc, st) for sc, st in zip(scenarios, settings, strict=True)]
+                if any(f is not None for f in made):
+                    self.extra.append((cls, made))
         self._slope1, self._slope2 = self.slope(1.0), self.slope(2.0)  # static per batch
         self._rho2 = (self.rho * self.rho)[:, None]
         self._no_push = np.zeros((self.B, self.n, 3))
@@ -317,10 +328,20 @@ class BatchBuilder:
                                     where=self.K_N > 0.0)
             if self.slide and geometry is not None:
                 v_other = slide_along(v_other, geometry[0], geometry[1], self.obstacle_rho)
+        v_sight = v_other  # the shadow field alone (the sight priority reads it)
+        if self.extra:
+            ctx = BatchContext(positions, float(time), cov, self.scenarios,
+                               self.swarm_settings)
+            for cls, made in self.extra:
+                v = cls.value_batch(made, ctx)
+                if cls.avoidance:
+                    v_avoid = v_avoid + v
+                else:
+                    v_other = v if v_other is None else v_other + v
         u_avoid, u = secondary_velocity(v_avoid, v_other, self.paper_sum, self.K_N, self.K_R,
                                         self.max_speed if self.clip_shadow else None)
         u, weighed = self.shaping.apply(u_avoid, u, cov.J, task, cov.f, cov.diff, cov.dist,
-                                        v_other, v_pairs)
+                                        v_sight, v_pairs)
 
         clearance = _min_over_objectives(cov.dist)
         if geometry is not None:

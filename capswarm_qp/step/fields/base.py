@@ -13,7 +13,9 @@ III.B.1) may raise to the primary task. Adding a field is one file with a subcla
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import TYPE_CHECKING, ClassVar
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,6 +37,11 @@ class SecondaryField(ABC):
     avoidance: ClassVar[bool]
     #: Position in the sum (ascending): the order fixes the round-off of u.
     order: ClassVar[int]
+    #: Whether :meth:`value_batch` evaluates B swarms at once. A batch of swarms is built
+    #: only while every registered field either is one the batched step implements
+    #: (``step/batch.py``, ``BATCHED_FIELDS``) or says True here; with any other
+    #: registered, ``simulate_batch`` and the sweeps run each scenario on its own.
+    batched: ClassVar[bool] = False
 
     @classmethod
     @abstractmethod
@@ -47,6 +54,28 @@ class SecondaryField(ABC):
     def value(self, ctx: StepContext) -> NDArray[np.float64]:
         """The field at the step's positions, ``(n, 3)``, before the gain K_N (repulsion
         fields in [1/m^2], the shadow field in [rad^3])."""
+
+    @classmethod
+    def value_batch(cls, fields: Sequence[SecondaryField | None], ctx: BatchContext
+                    ) -> NDArray[np.float64]:
+        """The field of B swarms at once, ``(B, n, 3)``, from each swarm's instance
+        (``fields[b]``, made by :meth:`create`; None where it does not act): swarm b's
+        rows equal :meth:`value` of ``fields[b]`` on swarm b alone. Only for
+        ``batched = True``."""
+        raise NotImplementedError(f"{cls.__name__} does not evaluate a batch")
+
+
+@dataclass
+class BatchContext:
+    """What a batched field sees of B swarms' step: positions ``(B, n, 3)`` [m], the
+    time [s], the batch's coverage evaluation (``f``, ``diff``, ``dist``, ``J`` with a
+    leading axis B), and the swarms' scenarios and controller settings."""
+
+    positions: NDArray[np.float64]
+    time: float
+    coverage: Any
+    scenarios: Sequence[Scenario]
+    settings: Sequence[ControllerSettings]
 
 
 #: Field types by name, iterated in the order their vectors are summed (ascending
