@@ -25,6 +25,7 @@ def test_bench_smoke(tmp_path: Path) -> None:
         assert (out / name).stat().st_size > 0
     res = json.loads((out / "results.json").read_text())
     assert res["format"] == "capswarm-qp-bench/1" and res["settings"]["steps"] == 50
+    assert res["settings"]["steady_after"] == 1.0
     assert "blas" in res["machine"] and "numpy" in res["versions"]
     runs = res["runs"]
     assert {(r["n"], r["m"], r["backend"]) for r in runs} == {
@@ -36,6 +37,10 @@ def test_bench_smoke(tmp_path: Path) -> None:
         assert fields <= set(r) and r["error"] is None and r["steps"] == 50
         assert 0 < r["build_ms_median"] <= r["step_ms_median"] <= r["step_ms_p90"]
         assert r["max_speed_excess"] <= 1e-12  # no unit above its limit, ever
+        assert r["clip_correction_max"] <= 1e-9  # by the law itself, not the final clip
+        # the steady window: 50 steps from 1 s on, after the ramp-up from rest
+        assert r["steady_from"] == 100 and 0 < r["steady_ms_median"] <= r["steady_ms_p90"]
+        assert r["first_second_ms_max"] >= r["step_ms_median"]
         if r["backend"] == "qp":  # the distance constraints held over the whole run
             assert r["min_distance_margin"] >= 0.0
             assert r["success_rate"] == 1.0
@@ -147,3 +152,14 @@ def test_the_benchmark_functions_check_their_arguments_first() -> None:
         with pytest.raises(OptionError, match=named.replace("^", r"\^")):
             call()
         assert time.perf_counter() - start < 1.0, named
+
+
+@pytest.mark.parametrize("bad", ["-1", "nan", "inf"])
+def test_steady_after_is_checked_before_anything_is_written(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], bad: str) -> None:
+    from capswarm_qp.interfaces.cli import main
+
+    out = tmp_path / "bench"
+    assert main(["bench", "--sizes", "4x2", "--steady-after", bad, "--out", str(out)]) == 2
+    assert "--steady-after: expected a number of seconds >= 0" in capsys.readouterr().err
+    assert not out.exists()

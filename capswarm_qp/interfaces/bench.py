@@ -3,12 +3,16 @@
 For every size (n units, m objectives) one random scenario (:func:`random_scenario`,
 mixed speed limits so that cones bind, obstacles from 20 units on) is run for
 ``warmup + steps`` closed-loop steps by every configuration (backend x formulation x
-solver) from the same start. Warm-up steps are excluded from every figure.
+solver) from the same start, at rest. Warm-up steps are excluded from every figure.
+The loop then goes on to ``steady_after`` seconds (untimed) and times ``steps`` more
+steps: the steady step, once the ramp-up from rest under the rate limits is over.
 
-Per configuration: full-step latency median and p90, split into build (V, J, fields,
-distance rows) and solve; task residual; the largest speed over its limit; the smallest
-distance margin (surface gap minus d_safe, unit-unit and unit-obstacle); solver success
-rate and fallbacks; for pinv, the relative optimality gap of the iterative speed
+Per configuration: full-step latency from rest (the steps after the warm-up) median and
+p90, split into build (V, J, fields, distance rows) and solve; the steady step's median
+and p90, and the costliest timed step of the first second; task residual; the largest
+speed over its limit and the largest correction of the final clip; the smallest distance
+margin (surface gap minus d_safe, unit-unit and unit-obstacle); solver success rate and
+fallbacks; for pinv, the relative optimality gap of the iterative speed
 correction against the exact projection (strict qp, Clarabel, on the same step data).
 """
 
@@ -64,6 +68,15 @@ class BenchRun:
     optimality_gap_mean: float | None = None
     optimality_gap_max: float | None = None
     gap_steps: int = 0
+    #: the steady window: its first step's index, median and p90 [ms] (None: not run)
+    steady_from: int | None = None
+    steady_ms_median: float | None = None
+    steady_ms_p90: float | None = None
+    #: the costliest timed step (after the warm-up) of the first second [ms]
+    first_second_ms_max: float | None = None
+    #: the largest change the final clip made to a command from rest [m/s]: the limits
+    #: are the law's own where it is ~0 (``StepSolution.clip_correction``)
+    clip_correction_max: float = 0.0
     error: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -88,8 +101,10 @@ def _margins(sc: Scenario, q: np.ndarray) -> float:
 
 
 def run_config(sc: Scenario, backend: str, formulation: str, solver: str, steps: int,
-               warmup: int, gap_reference: bool) -> BenchRun:
-    """Run one configuration closed loop and measure it."""
+               warmup: int, gap_reference: bool, steady_after: float = 1.0) -> BenchRun:
+    """Run one configuration closed loop and measure it: from rest (``steps`` after
+    ``warmup``), and steady (``steps`` from ``steady_after`` [s] on, or from the end of
+    the first window if later; 0: no steady window)."""
     opts: dict[str, Any] = {}
     if backend == "qp":
         opts = {"formulation": formulation, "solver": solver}
@@ -104,7 +119,14 @@ def run_config(sc: Scenario, backend: str, formulation: str, solver: str, steps:
     fallbacks, ok = 0, 0
     stages: dict[str, int] = {}
     gaps: list[float] = []
-    for k in range(warmup + steps):
+    clip = 0.0
+    first = max(warmup + 1, round(1.0 / dt))  # the steps of the first second
+    steady_from = (max(warmup + steps, round(steady_after / dt)) if steady_after > 0.0
+                   else None)
+    steady: list[float] = []
+    early: list[float] = []
+    end = warmup + steps if steady_from is None else steady_from + steps
+    for k in range(end):
         t = k * dt
         t0 = time.perf_counter()
         problem = ctrl.build(q, t)
@@ -112,12 +134,22 @@ def run_config(sc: Scenario, backend: str, formulation: str, solver: str, steps:
         sol = ctrl.solve(problem)
         t2 = time.perf_counter()
         ctrl.accept(sol)
+        if warmup <= k < first:
+            early.append(t2 - t0)
+        if steady_from is not None and k >= steady_from:
+            steady.append(t2 - t0)
+            q = q + dt * sol.qdot
+            continue
+        if warmup + steps <= k:  # between the windows: untimed
+            q = q + dt * sol.qdot
+            continue
         if k >= warmup:
             build.append(t1 - t0)
             solve.append(t2 - t1)
             residual.append(sol.task_residual)
             commands.append(sol.qdot)
             excess.append(float(np.max(np.linalg.norm(sol.qdot, axis=1) / sc.max_speed - 1.0)))
+            clip = max(clip, sol.clip_correction)
             fallbacks += int(sol.fallbacks > 0)
             ok += int(sol.fallbacks == 0 and sol.status == "ok")
             stages[sol.stage] = stages.get(sol.stage, 0) + 1
@@ -154,6 +186,11 @@ def run_config(sc: Scenario, backend: str, formulation: str, solver: str, steps:
         optimality_gap_max=float(np.max(gaps)) if gaps else None,
         gap_steps=len(gaps), sign_changes=smooth.sign_changes, accel_p99=smooth.accel_p99,
         accel_max=smooth.accel_max, jerk_p99=smooth.jerk_p99,
+        steady_from=steady_from,
+        steady_ms_median=float(np.median(steady) * ms) if steady else None,
+        steady_ms_p90=float(np.percentile(steady, 90) * ms) if steady else None,
+        first_second_ms_max=float(np.max(early) * ms) if early else None,
+        clip_correction_max=clip,
     )
 
 
@@ -178,11 +215,14 @@ def run_bench(
     gap: bool = True,
     progress: Callable[[str], None] | None = None,
     scenarios: Sequence[Scenario] | None = None,
+    steady_after: float = 1.0,
 ) -> dict[str, Any]:
     """Run the benchmark; returns the JSON-ready results. ``scenarios`` (e.g. loaded from
-    files) replace the random scenarios of ``sizes``. Every argument is checked first
+    files) replace the random scenarios of ``sizes``; ``steady_after`` [s]: where the
+    steady window starts (0: none). Every argument is checked first
     (:func:`check_bench`)."""
     check_bench(sizes, backends, solvers, formulations, steps, warmup, seed, scenarios)
+    steady_after = steady_seconds(steady_after)
     configs = []
     for b in backends:
         if b == "pinv":
@@ -194,17 +234,29 @@ def run_bench(
     t_start = time.time()
     with threadpool_limits(1):  # one BLAS thread: 2-thread p90s are 50-100x worse here
         blas = _blas()
-        runs = _run_all(sizes, configs, steps, warmup, seed, gap, progress, scenarios)
+        runs = _run_all(sizes, configs, steps, warmup, seed, gap, progress, scenarios,
+                        steady_after)
     if scenarios is not None:
         sizes = [(sc.n_units, sc.n_objectives) for sc in scenarios]
     results = _results(runs, sizes, steps, warmup, seed, t_start)
+    results["settings"]["steady_after"] = steady_after
     results["machine"]["blas"] = blas
     return results
 
 
+def steady_seconds(value: float) -> float:
+    """``--steady-after`` checked: a finite number of seconds >= 0."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (
+            np.isfinite(value) and value >= 0.0):
+        raise OptionError(f"--steady-after: expected a number of seconds >= 0, got "
+                          f"{value!r}")
+    return float(value)
+
+
 def _run_all(sizes: Sequence[tuple[int, int]], configs: list[tuple[str, str, str]], steps: int,
              warmup: int, seed: int, gap: bool, progress: Callable[[str], None] | None,
-             given: Sequence[Scenario] | None = None) -> list[BenchRun]:
+             given: Sequence[Scenario] | None = None, steady_after: float = 1.0
+             ) -> list[BenchRun]:
     runs = []
     if given is not None:
         scenarios = list(given)
@@ -218,7 +270,8 @@ def _run_all(sizes: Sequence[tuple[int, int]], configs: list[tuple[str, str, str
                 progress(f"{n}x{m} {label} {backend} {form} {solver}")
             try:
                 run = run_config(sc, backend, form, solver, steps, warmup,
-                                 gap_reference=gap and backend == "pinv")
+                                 gap_reference=gap and backend == "pinv",
+                                 steady_after=steady_after)
             except OptionError as exc:  # e.g. cvxpy above its size limit
                 run = BenchRun(n=n, m=m, backend=backend, formulation=form, solver=solver,
                                steps=0, step_ms_median=float("nan"),
@@ -257,6 +310,7 @@ def _fmt(x: float | None, spec: str) -> str:
 def markdown_table(results: dict[str, Any]) -> str:
     """The runs as a Markdown table."""
     head = ("| n | m | backend | formulation | solver | step median [ms] | step p90 [ms] | "
+            "steady median / p90 [ms] | first second max [ms] | "
             "build [ms] | solve [ms] | task residual (median / max) | speed excess | "
             "min margin [m] | success | fallbacks | pinv gap (mean / max) | sign changes | "
             "accel p99 / max [m/s^2] |")
@@ -275,6 +329,9 @@ def markdown_table(results: dict[str, Any]) -> str:
         lines.append(
             f"| {r['n']} | {r['m']} | {r['backend']} | {r['formulation']} | {r['solver']} | "
             f"{_fmt(r['step_ms_median'], '.3f')} | {_fmt(r['step_ms_p90'], '.3f')} | "
+            f"{_fmt(r.get('steady_ms_median'), '.3f')} / "
+            f"{_fmt(r.get('steady_ms_p90'), '.3f')} | "
+            f"{_fmt(r.get('first_second_ms_max'), '.3f')} | "
             f"{_fmt(r['build_ms_median'], '.3f')} | {_fmt(r['solve_ms_median'], '.3f')} | "
             f"{_fmt(r['task_residual_median'], '.1e')} / {_fmt(r['task_residual_max'], '.1e')}"
             f" | {_fmt(r['max_speed_excess'], '.1e')} | "
@@ -286,8 +343,10 @@ def markdown_table(results: dict[str, Any]) -> str:
     lines.append("")
     lines.append(f"{results['date']}; {m['platform']}, {m['cpus']} CPUs; BLAS: {m['blas']}; "
                  f"{results['settings']['steps']} steps after "
-                 f"{results['settings']['warmup']} warm-up steps, seed "
-                 f"{results['settings']['seed']}.")
+                 f"{results['settings']['warmup']} warm-up steps from rest, and "
+                 f"{results['settings']['steps']} steady steps from "
+                 f"{results['settings'].get('steady_after', 0.0):g} s on (0: none), seed "
+                 f"{results['settings']['seed']}; build and solve are of the steps from rest.")
     return "\n".join(lines) + "\n"
 
 

@@ -81,6 +81,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--no-gap", action="store_true",
                    help="skip the pinv optimality gap (one exact solve per pinv step)")
     b.add_argument("--out", default="bench", help="output folder (default: bench)")
+    b.add_argument("--steady-after", type=float, default=None,
+                   help="seconds of closed loop before the steady window (default: 1; "
+                        "0: none; not with --batch)")
     b.add_argument("--scenarios", default="", help="comma-separated scenario files to run "
                    "instead of the random scenarios of --sizes")
     b.add_argument("--batch", default=None, metavar="B1,B2,...",
@@ -198,7 +201,7 @@ def _bench(args: argparse.Namespace) -> int:
     before anything is written or run."""
     from tqdm import tqdm
 
-    from .bench import markdown_table, run_bench, write_outputs
+    from .bench import markdown_table, run_bench, steady_seconds, write_outputs
     from .bench_args import check_bench, parse_sizes
 
     sizes = parse_sizes(args.sizes)
@@ -217,6 +220,7 @@ def _bench(args: argparse.Namespace) -> int:
              if args.scenarios else None)  # bad files fail before anything runs
     check_bench(sizes, backends, solvers, forms, args.steps, warmup, args.seed,
                 given or None)
+    steady_after = steady_seconds(1.0 if args.steady_after is None else args.steady_after)
     if given:
         sizes = [(sc.n_units, sc.n_objectives) for sc in given]
     out = _output_folder(Path(args.out), "--out")  # before the benchmark, not after it
@@ -230,7 +234,7 @@ def _bench(args: argparse.Namespace) -> int:
     try:
         results = run_bench(sizes, backends, solvers, forms, args.steps, warmup,
                             args.seed, gap=not args.no_gap, progress=progress,
-                            scenarios=given or None)
+                            scenarios=given or None, steady_after=steady_after)
     finally:
         bar.close()
     paths = write_outputs(results, out)
@@ -254,7 +258,8 @@ def _bench_batch(args: argparse.Namespace, sizes: list[tuple[int, int]]) -> int:
         raise OptionError("--scenarios: not with --batch (the batches are random "
                           "scenarios of --sizes)")
     for flag, value in (("--solvers", args.solvers), ("--formulations", args.formulations),
-                        ("--warmup", args.warmup), ("--no-gap", args.no_gap or None)):
+                        ("--warmup", args.warmup), ("--no-gap", args.no_gap or None),
+                        ("--steady-after", args.steady_after)):
         if value is not None:
             raise OptionError(f"{flag}: not with --batch (the batched benchmark times "
                               "whole runs of simulate_batch, best of its repeats, with "
