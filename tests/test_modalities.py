@@ -5,13 +5,14 @@ single-modality path bit for bit, the schema's errors and warnings, and closed-l
 from __future__ import annotations
 
 import copy
+import tomllib
 import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from cases import MODAL
+from cases import MODAL, MODAL_VALID
 
 import capswarm_qp as cq
 from capswarm_qp.model.coverage import evaluate_coverage
@@ -187,3 +188,26 @@ def test_record_round_trips_and_replace_validates(scenarios_dir: Path) -> None:
         with pytest.raises(cq.ScenarioError) as info:
             sc.replace(**changes)
         assert info.value.key == key and message in str(info.value)
+
+
+def test_the_coverage_grid_is_nan_exactly_where_a_pair_is_not_asked() -> None:
+    """Two objectives, camera and thermal asked of the first, camera only of the second:
+    the (T, m, K) grid of the run's per-pair series holds each pair's value in its cell
+    and NaN (a float) in the one pair not asked."""
+    text = (MODAL_VALID
+            + "[[objectives]]\nposition = [3.0, 0.0, 0.0]\ndesired = { camera = 0.7 }\n")
+    sc = cq.scenario_from_dict(tomllib.loads(text))
+    model = sc.capability_model
+    series = np.arange(2.0 * model.pair_objective.size).reshape(2, -1) + 1.0  # (T, P)
+    grid = model.grid(series, sc.n_objectives)
+    assert grid.shape == (2, 2, 2) and grid.dtype == np.float64
+    want = np.full((2, 2, 2), np.nan)
+    for p, (j, k) in enumerate(zip(model.pair_objective, model.pair_modality, strict=True)):
+        want[:, j, k] = series[:, p]
+    np.testing.assert_array_equal(grid, want)
+    assert np.isnan(grid[:, 1, 1]).all() and np.isfinite(grid[:, 0]).all()
+    # one sample (P,) and a stack of runs (R, T, P): the leading axes stay as they are
+    np.testing.assert_array_equal(model.grid(series[0], sc.n_objectives), want[0])
+    stack = np.stack([series, 2 * series])
+    np.testing.assert_array_equal(model.grid(stack, sc.n_objectives),
+                                  np.stack([want, 2 * want]))
