@@ -197,7 +197,7 @@ ALL = CATALOGUE + EXTRA + MODAL
 EXACT = ("iterations", "converged", "promoted", "rank", "clipped", "stage", "rows",
          "relaxed", "fallbacks")
 #: Per-step diagnostics compared to 1e-12.
-CLOSE = ("task_residual", "null_ratio", "max_relaxation")
+CLOSE = ("task_residual", "null_ratio", "max_relaxation", "clip_correction")
 
 
 def varied(kind: str, seed: int, duration: float = 0.3) -> cq.Scenario:

@@ -62,7 +62,7 @@ def test_outside_flags_the_units_beyond_either_ball_by_more_than_the_tolerance()
     s = np.array([0.5, 0.5, 0.5, 0.5])
     q = np.array([[1.0 + 5e-7, 0, 0],  # over the speed ball by 5e-7 relative
                   [0.0, 0.5 + 2e-6, 0],  # over the rate ball by 4e-6 relative
-                  [1.0, 0, 0],  # on both spheres
+                  [1.0, 0, 0],  # on the speed sphere, 0.1 from the rate centre
                   [0.0, 0, 0.3]])  # inside both
     sets = VelocitySets(r, c, s)
     assert outside(q, sets, 1e-6).tolist() == [False, True, False, False]

@@ -96,6 +96,13 @@ class BatchedGround(GroundRepulsion):
         return cls.push(ctx.positions)
 
 
+class EarlyGround(BatchedGround):
+    """The same, summed between the unit and the obstacle repulsion (order 15)."""
+
+    name: ClassVar[str] = "toy_ground_early"
+    order: ClassVar[int] = 15
+
+
 class BatchedLift(BatchedGround):
     """The same, as a field that is not collision avoidance (summed with the shadows')."""
 
@@ -173,13 +180,14 @@ def test_a_new_field_acts_in_batched_runs_too(backend: str) -> None:
                                                 sim={"duration": 0.5})) for P in starts]
     plain = cq.simulate_batch(scenarios, backend)
     assert [r.meta.get("batch") for r in plain] == [3, 3, 3]
-    for field, batch in ((BatchedGround, 3), (BatchedLift, 3), (GroundRepulsion, None)):
+    for field, batch in ((BatchedGround, 3), (EarlyGround, 3), (BatchedLift, 3),
+                         (GroundRepulsion, None)):
         with FIELDS.registered(field):
             results = cq.simulate_batch(scenarios, backend)
             alones = [cq.simulate(sc, backend) for sc in scenarios]
         assert [r.meta.get("batch") for r in results] == [batch] * 3, field.name
         for res, ref, alone in zip(results, plain, alones, strict=True):
-            if batch is None:
+            if batch is None or field is EarlyGround:  # summed in order: the same bits
                 np.testing.assert_array_equal(res.positions, alone.positions)
             else:
                 np.testing.assert_allclose(res.positions, alone.positions, rtol=0,

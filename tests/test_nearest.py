@@ -102,7 +102,7 @@ def test_binding_limits_give_the_exact_projection(binding_family: Family) -> Non
         worst = max(worst, float(np.abs(sol.qdot.reshape(-1) - exact).max()))
         worst_task = max(worst_task, sol.task_residual)
         assert np.all(np.linalg.norm(sol.qdot, axis=1) <= prob.max_speed * (1 + 1e-12))
-        assert law_excess(sol) == 0.0  # the projection lies in the balls: no clip
+        assert law_excess(sol) <= 1e-12 * prob.max_speed.max()  # in the balls itself
         # the paper's loop reaches a point of the same set, never a nearer one
         loop = solve_pinv(prob, settings(sc, speed_correction="alternating",
                                          max_iterations=20000, speed_tolerance=1e-12))
@@ -135,7 +135,7 @@ def test_rate_limits_meet_the_optimality_certificate(binding_family: Family) -> 
         q = sol.qdot
         assert np.all(np.linalg.norm(q, axis=1) <= prob.max_speed * (1 + 1e-12))
         assert np.all(np.linalg.norm(q - center, axis=1) <= rate * (1 + 1e-12))
-        assert law_excess(sol) == 0.0
+        assert law_excess(sol) <= 1e-12 * prob.max_speed.max()
         if sol.converged:
             assert np.linalg.norm(prob.J @ (q.reshape(-1) - x0)) <= 1e-10
         bound = kkt_distance(prob.J, x0, prob.max_speed, center, rate,
@@ -153,7 +153,7 @@ def test_unattainable_task_gives_the_penalised_command(infeasible_family: Family
         x0 = paper_command(prob)
         assert not sol.converged  # the task cannot be kept: reported, not hidden
         assert np.all(np.linalg.norm(sol.qdot, axis=1) <= prob.max_speed * (1 + 1e-12))
-        assert law_excess(sol) == 0.0  # the penalised command is in the balls itself
+        assert law_excess(sol) <= 1e-12 * prob.max_speed.max()  # in the balls itself
         ref = reference(prob.J, x0, prob.max_speed, None, None, NEAREST_WEIGHT)
         worst = max(worst, float(np.abs(sol.qdot.reshape(-1) - ref).max()
                                  / prob.max_speed.max()))

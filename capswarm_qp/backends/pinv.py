@@ -267,16 +267,18 @@ def solve_pinv_batch(problem: StepProblem, settings: ControllerSettings,
         iterations, converged = _correct(qdot, sets, row_space_eff, settings, n)
 
     q3, over = clip_sets(qdot.reshape(B, n, 3), sets)
+    # how far the law's own command lies from its projection onto the sets, per unit
+    # (a non-finite unit counts 0 here: the status reports it), also where the nearest
+    # command is sent as it is
+    with np.errstate(invalid="ignore"):
+        moved = q3 - qdot.reshape(B, n, 3)
+        gone = np.sqrt(np.einsum("bna,bna->bn", moved, moved))
+    clip_correction = np.where(np.isfinite(gone), gone, 0.0).max(axis=1, initial=0.0)
     if solved.any():
         # the nearest command lies in its sets by construction (the closed-form
         # projection): projecting it again would only move it by round-off
         q3 = np.where(solved[:, None, None], qdot.reshape(B, n, 3), q3)
         over &= ~solved[:, None]
-    with np.errstate(invalid="ignore"):
-        moved = q3 - qdot.reshape(B, n, 3)
-        clip_correction = np.sqrt(np.einsum("bna,bna->bn", moved, moved)).max(
-            axis=1, initial=0.0)
-    clip_correction = np.where(np.isfinite(clip_correction), clip_correction, 0.0)
     if m:
         r = (J @ q3.reshape(B, 3 * n, 1))[..., 0] - task
         residual = np.sqrt(np.einsum("bm,bm->b", r, r))

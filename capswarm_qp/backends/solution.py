@@ -47,11 +47,11 @@ class StepSolution:
         rank: Numerical rank of J used by the pseudoinverse.
         inverse: ``"cholesky"`` or ``"truncated"``.
         clipped: Whether the final radial clip changed any unit's velocity.
-        clip_correction: The largest change that final projection onto the velocity sets
-            made to a unit's command [m/s]: 0 when the law or the solver met every limit
-            itself, a tolerance-level excess otherwise (the limits are the law's, not
-            the clip's, where it stays near 0; a non-finite command is reported by
-            ``status``, not here).
+        clip_correction: The largest distance of a unit's command, as the law or the
+            solver gave it, from its projection onto the velocity sets [m/s] (the change
+            the final clip makes, or would make where the nearest command is sent as it
+            is): 0 or a tolerance-level excess when the law met every limit itself (a
+            non-finite command is reported by ``status``, not here).
         build_time / solve_time: Wall time of building and solving the step [s].
         status: :class:`~capswarm_qp.enums.Status`: ``ok``, or what went wrong and how
             it was handled (``nonfinite``: the law produced a non-finite command,

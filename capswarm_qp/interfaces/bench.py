@@ -120,7 +120,7 @@ def run_config(sc: Scenario, backend: str, formulation: str, solver: str, steps:
     stages: dict[str, int] = {}
     gaps: list[float] = []
     clip = 0.0
-    first = max(warmup + 1, round(1.0 / dt))  # the steps of the first second
+    first = round(1.0 / dt)  # the steps of the first second (after the warm-up)
     steady_from = (max(warmup + steps, round(steady_after / dt)) if steady_after > 0.0
                    else None)
     steady: list[float] = []
@@ -345,7 +345,8 @@ def markdown_table(results: dict[str, Any]) -> str:
                  f"{results['settings']['steps']} steps after "
                  f"{results['settings']['warmup']} warm-up steps from rest, and "
                  f"{results['settings']['steps']} steady steps from "
-                 f"{results['settings'].get('steady_after', 0.0):g} s on (0: none), seed "
+                 f"{results['settings'].get('steady_after', 0.0):g} s on or right after "
+                 f"those if later (0: none), seed "
                  f"{results['settings']['seed']}; build and solve are of the steps from rest.")
     return "\n".join(lines) + "\n"
 

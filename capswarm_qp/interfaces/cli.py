@@ -136,7 +136,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     handler.setFormatter(logging.Formatter("capswarm: %(message)s"))
     logger = logging.getLogger("capswarm_qp")
     logger.addHandler(handler)
-    level = logger.level
+    level, propagate = logger.level, logger.propagate
+    logger.propagate = False  # shown once, not again by an application's root handlers
     if logger.getEffectiveLevel() > logging.INFO:
         logger.setLevel(logging.INFO)
     try:
@@ -149,6 +150,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         logger.removeHandler(handler)
         logger.setLevel(level)
+        logger.propagate = propagate
 
 
 def _dispatch(args: argparse.Namespace) -> int:

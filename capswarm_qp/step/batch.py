@@ -218,6 +218,10 @@ class BatchBuilder:
         #: each swarm's instance, in the order of the sum
         self.scenarios, self.swarm_settings = list(scenarios), list(settings)
         self.extra: list[tuple[type[SecondaryField], list[SecondaryField | None]]] = []
+        #: the sum's order of the built-in terms: unit, obstacle and objective repulsion,
+        #: the shadow field
+        self._orders = tuple(FIELDS[name].order for name in (
+            "unit_repulsion", "obstacle_repulsion", "objective_repulsion", "line_of_sight"))
         for cls in FIELDS.values():
             if cls.name not in BATCHED_FIELDS:
                 made = [cls.create(sc, st) for sc, st in zip(scenarios, settings, strict=True)]
@@ -314,30 +318,34 @@ class BatchBuilder:
             v_avoid = self._no_push
         v_pairs = v_avoid
         geometry = self.surface_geometry(positions)
+        # the avoidance terms and the others, each summed in the fields' order as the
+        # single step sums them (the registered batched fields at their places)
+        avoid: list[tuple[int, NDArray[np.float64]]] = [(self._orders[0], v_pairs)]
         if geometry is not None:
-            v_avoid = v_avoid + surface_repulsion(geometry[0], geometry[1],
-                                                  self.obstacle_rho, slope1)
-        v_avoid = v_avoid + point_repulsion(cov.diff, cov.dist, self.objective_rho, slope1)
-        v_other, in_shadow = None, self._no_shadow
+            avoid.append((self._orders[1], surface_repulsion(geometry[0], geometry[1],
+                                                             self.obstacle_rho, slope1)))
+        avoid.append((self._orders[2], point_repulsion(cov.diff, cov.dist,
+                                                       self.objective_rho, slope1)))
+        other: list[tuple[int, NDArray[np.float64]]] = []
+        v_sight, in_shadow = None, self._no_shadow
         if self.shadows is not None:
             weight = serving_weight(capability, self.serving_share)
-            v_other, in_shadow = self.shadows.field(positions, weight)
+            v_sight, in_shadow = self.shadows.field(positions, weight)
             if self.sight is not None:  # [m/s] / K_N: the law multiplies by K_N
                 u = self.sight.escape(positions, weight, self.max_speed)
-                v_other = np.divide(u, self.K_N, out=np.zeros_like(u),
+                v_sight = np.divide(u, self.K_N, out=np.zeros_like(u),
                                     where=self.K_N > 0.0)
             if self.slide and geometry is not None:
-                v_other = slide_along(v_other, geometry[0], geometry[1], self.obstacle_rho)
-        v_sight = v_other  # the shadow field alone (the sight priority reads it)
+                v_sight = slide_along(v_sight, geometry[0], geometry[1], self.obstacle_rho)
+            other.append((self._orders[3], v_sight))
         if self.extra:
-            ctx = BatchContext(positions, float(time), cov, self.scenarios,
-                               self.swarm_settings)
+            ctx = BatchContext(positions, float(time), cov, capability, reference, self.dt,
+                               self.scenarios, self.swarm_settings)
             for cls, made in self.extra:
-                v = cls.value_batch(made, ctx)
-                if cls.avoidance:
-                    v_avoid = v_avoid + v
-                else:
-                    v_other = v if v_other is None else v_other + v
+                (avoid if cls.avoidance else other).append(
+                    (cls.order, cls.value_batch(made, ctx)))
+        v_avoid = _ordered_sum(avoid)
+        v_other = _ordered_sum(other) if other else None
         u_avoid, u = secondary_velocity(v_avoid, v_other, self.paper_sum, self.K_N, self.K_R,
                                         self.max_speed if self.clip_shadow else None)
         u, weighed = self.shaping.apply(u_avoid, u, cov.J, task, cov.f, cov.diff, cov.dist,
@@ -359,6 +367,16 @@ class BatchBuilder:
             clearance=clearance, f=cov.f, in_shadow=in_shadow, rate=rate,
             prioritised=weighed)
 
+
+
+def _ordered_sum(terms: list[tuple[int, NDArray[np.float64]]]) -> NDArray[np.float64]:
+    """The terms summed left to right by ascending order (a stable sort: the built-in
+    order among equals), as the single step's loop over the fields sums them."""
+    terms = sorted(terms, key=lambda t: t[0])
+    out = terms[0][1]
+    for _, v in terms[1:]:
+        out = out + v
+    return out
 
 
 def _min_over_objectives(dist: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -69,11 +69,17 @@ class SecondaryField(ABC):
 class BatchContext:
     """What a batched field sees of B swarms' step: positions ``(B, n, 3)`` [m], the
     time [s], the batch's coverage evaluation (``f``, ``diff``, ``dist``, ``J`` with a
-    leading axis B), and the swarms' scenarios and controller settings."""
+    leading axis B; occluded when the coverage is occlusion-aware), each unit's capability
+    before occlusion ``(B, m, n)``, the previous commands ``(B, n, 3)`` [m/s] (None: at
+    rest or no rate limit), the time step [s], and the swarms' scenarios and controller
+    settings."""
 
     positions: NDArray[np.float64]
     time: float
     coverage: Any
+    capability: NDArray[np.float64]
+    reference: NDArray[np.float64] | None
+    dt: float
     scenarios: Sequence[Scenario]
     settings: Sequence[ControllerSettings]
 

@@ -34,10 +34,6 @@ class Limit(ABC):
     name: ClassVar[str]
     #: The StepProblem attribute the limit fills.
     target: ClassVar[str]
-    #: Whether the batched step implements the limit. Only the built-in ones do
-    #: (``step/batch.py``, ``BATCHED_LIMITS``): with another registered, ``simulate_batch``
-    #: and the sweeps run each scenario on its own.
-    batched: ClassVar[bool] = False
 
     @classmethod
     @abstractmethod
