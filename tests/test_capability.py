@@ -104,3 +104,37 @@ def test_batched_coverage_equals_each_swarm_bit_for_bit(rng: np.random.Generator
         one = evaluate_coverage(P[b], O[b], G[b, 0], A[b, 0], k[b, 0], float(M[b, 0, 0]))
         for name in ("V", "J", "f", "dist"):
             assert np.array_equal(getattr(batch, name)[b], getattr(one, name)), name
+
+
+def _closed_form(d: np.ndarray, G: np.ndarray, A: np.ndarray, k: np.ndarray,
+                 M: np.ndarray | float) -> np.ndarray:
+    """Eq. (1)-(2) written out, element by element (no shared code with capability)."""
+    out = np.empty(d.shape)
+    for i in np.ndindex(d.shape):
+        Mi = float(np.broadcast_to(M, d.shape)[i])
+        if d[i] < k[i]:
+            out[i] = G[i] * np.sin(0.5 * np.pi * d[i] / k[i]) ** Mi
+        else:
+            out[i] = G[i] * np.sin(0.5 * np.pi * np.exp(A[i] * (k[i] - d[i])))
+    return out
+
+
+@pytest.mark.parametrize("per_pair_M", [False, True])
+def test_large_arrays_take_the_masked_paths_to_the_same_values(per_pair_M: bool) -> None:
+    """From 256 pairs on, the near branch is evaluated only where d < k: with one
+    exponent (gathered) and with an exponent per pair (masked ufuncs). Both give eq. (1)-(2)
+    written out on every pair, near and far, and derivatives that match central
+    differences, for exponents other than 2 (where sin^(M-1) = sin)."""
+    rng = np.random.default_rng(11)
+    shape = (24, 16)  # 384 pairs
+    k = rng.uniform(0.5, 2.0, shape)
+    d = k * rng.uniform(0.05, 3.0, shape)  # about a third near (d < k)
+    G, A = rng.uniform(0.5, 2.0, shape), rng.uniform(0.1, 1.0, shape)
+    M = rng.uniform(1.5, 4.0, shape) if per_pair_M else 3.0
+    near = d < k
+    assert 50 < near.sum() < near.size - 50
+    f, df = capability(d, G, A, k, M)
+    np.testing.assert_allclose(f, _closed_form(d, G, A, k, M), rtol=1e-13, atol=1e-15)
+    h = 1e-6
+    fd = (_closed_form(d + h, G, A, k, M) - _closed_form(d - h, G, A, k, M)) / (2 * h)
+    np.testing.assert_allclose(df, fd, rtol=1e-6, atol=1e-8)
