@@ -67,8 +67,15 @@ def test_outside_flags_the_units_beyond_either_ball_by_more_than_the_tolerance()
     sets = VelocitySets(r, c, s)
     assert outside(q, sets, 1e-6).tolist() == [False, True, False, False]
     assert outside(q, sets, 1e-7).tolist() == [True, True, False, False]
-    # without rate balls only the speed ball counts
+    # without rate balls only the speed ball counts (centres without radii too)
     assert outside(q, VelocitySets(r), 1e-7).tolist() == [True, False, False, False]
+    assert outside(q, VelocitySets(r, c, None), 1e-7).tolist() == [True, False, False, False]
+    # on a sphere is not outside, at any tolerance; within half the tolerance neither
+    edge = np.array([[1.0, 0, 0], [0.0, 0.5, 0], [1.0 + 5e-7, 0, 0], [0.0, 0.5 + 2.5e-7, 0]])
+    zero = np.zeros((4, 3))
+    zero[[0, 2]] = [0.9, 0.0, 0.0]
+    assert outside(edge, VelocitySets(r, zero, s), 0.0).tolist() == [False, False, True, True]
+    assert not outside(edge, VelocitySets(r, zero, s), 1e-6).any()
     # a batch (B, n, 3): the same per swarm
     both = outside(np.stack([q, q]), VelocitySets(np.stack([r, r]), np.stack([c, c]),
                                                   np.stack([s, s])), 1e-7)
