@@ -51,7 +51,7 @@ from .leash import leash_radius
 from .occlusion import occlude
 from .plant_model import PlantModel
 from .problem import StepProblem
-from .secondary import secondary_velocity
+from .secondary import ordered_sum, secondary_velocity
 from .shaping import Shaping
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
@@ -344,8 +344,8 @@ class BatchBuilder:
             for cls, made in self.extra:
                 (avoid if cls.avoidance else other).append(
                     (cls.order, cls.value_batch(made, ctx)))
-        v_avoid = _ordered_sum(avoid)
-        v_other = _ordered_sum(other) if other else None
+        v_avoid = ordered_sum(avoid)
+        v_other = ordered_sum(other) if other else None
         u_avoid, u = secondary_velocity(v_avoid, v_other, self.paper_sum, self.K_N, self.K_R,
                                         self.max_speed if self.clip_shadow else None)
         u, weighed = self.shaping.apply(u_avoid, u, cov.J, task, cov.f, cov.diff, cov.dist,
@@ -367,16 +367,6 @@ class BatchBuilder:
             clearance=clearance, f=cov.f, in_shadow=in_shadow, rate=rate,
             prioritised=weighed)
 
-
-
-def _ordered_sum(terms: list[tuple[int, NDArray[np.float64]]]) -> NDArray[np.float64]:
-    """The terms summed left to right by ascending order (a stable sort: the built-in
-    order among equals), as the single step's loop over the fields sums them."""
-    terms = sorted(terms, key=lambda t: t[0])
-    out = terms[0][1]
-    for _, v in terms[1:]:
-        out = out + v
-    return out
 
 
 def _min_over_objectives(dist: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -35,3 +35,13 @@ def secondary_velocity(v_avoid: NDArray[np.float64], v_other: NDArray[np.float64
         scale: NDArray[np.float64] = clip_to / np.maximum(norm, clip_to)
         push = push * scale[..., None]
     return u_avoid, u_avoid + push
+
+
+def ordered_sum(terms: list[tuple[int, NDArray[np.float64]]]) -> NDArray[np.float64]:
+    """Fields ``(order, v)`` summed left to right by ascending order (a stable sort: the
+    given order among equals), as the single step's loop over the fields sums them."""
+    terms = sorted(terms, key=lambda t: t[0])
+    out = terms[0][1]
+    for _, v in terms[1:]:
+        out = out + v
+    return out
