@@ -43,6 +43,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import replace
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -336,7 +337,8 @@ class SightMasks:
     ``body`` [m] (a unit's radius and margin), BAND between; lit at level l where no shadow
     of the objective holds the point, ``shadow_fields[l]`` the shadow model at level l
     (:class:`~capswarm_qp.geometry.shadows.ShadowField` or a shape's model; level 0 the
-    scenario's widening, the others narrower)."""
+    scenario's widening, the others narrower), or a function that makes it, called when
+    the level is first asked for (most swarms never need a narrower level)."""
 
     def __init__(self, obstacles: Any, shadow_fields: Sequence[Any], clearance: float,
                  body: float) -> None:
@@ -358,7 +360,10 @@ class SightMasks:
 
     def lit(self, points: Array, level: int) -> NDArray[np.bool_]:
         """Whether each point lies in no shadow of each objective at ``level``: ``(k, m)``."""
-        _, in_shadow = self.fields[level].field(points)
+        model = self.fields[level]
+        if callable(model):  # built on first use
+            model = self.fields[level] = model()
+        _, in_shadow = model.field(points)
         out: NDArray[np.bool_] = ~in_shadow.any(axis=-1)
         return out
 
@@ -368,7 +373,7 @@ def scenario_pool(scenarios: Sequence[Any], shadows: Sequence[Any],
     """The :class:`SightPool` of scenarios (one per swarm) with their resolved shadow
     settings (:class:`~capswarm_qp.settings.ShadowSettings`) and free clearances [m] (the
     largest obstacle-repulsion range of their units); the narrower shadows of
-    ``NARROWER`` are built with them and evaluated only when a served set needs them."""
+    ``NARROWER`` are built and evaluated only when a served set needs them."""
     regions, masks = [], []
     for sc, sh, clearance in zip(scenarios, shadows, clearances, strict=True):
         area = sc.work_area
@@ -376,8 +381,9 @@ def scenario_pool(scenarios: Sequence[Any], shadows: Sequence[Any],
                                     sc.obstacles.extent_xy(), area.ground,
                                     area.ceiling, area.box, float(sc.radius.max())))
         fractions = (1.0,) + (NARROWER if sh.widening > 0.0 else ())
-        fields = [ShadowField(sc.objective_positions, sc.obstacles,
-                              replace(sh, widening=sh.widening * f)) for f in fractions]
+        fields = [ShadowField(sc.objective_positions, sc.obstacles, sh)] + [
+            partial(ShadowField, sc.objective_positions, sc.obstacles,
+                    replace(sh, widening=sh.widening * f)) for f in fractions[1:]]
         masks.append(SightMasks(sc.obstacles, fields, float(clearance),
                                 float(sc.radius.max()) + sc.safety.d_safe))
     return SightPool(regions, masks, scenarios[0].n_objectives)
