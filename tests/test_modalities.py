@@ -167,6 +167,26 @@ def test_unreachable_modality_warns_naming_the_pair() -> None:
         cq.scenario_from_dict(doc)  # every pair reachable: no warning
 
 
+def test_the_implicit_modality_is_carried_by_every_unit(scenarios_dir: Path) -> None:
+    """Without ``[[modalities]]`` every unit carries the one modality: the total capability
+    of each objective is sum(G) over all units, so a desired value at that sum loads
+    without a warning and one above it warns with the sum."""
+    sc = cq.load_scenario(scenarios_dir / "example_1.toml")
+    mdl = sc.capability_model
+    assert mdl.single and mdl.carries.shape == (1, sc.n_units) and mdl.carries.all()
+    np.testing.assert_array_equal(mdl.total_capability(), np.full(2, sc.G.sum()))
+    doc = sc.to_dict()
+    total = float(sc.G.sum())
+    doc["objectives"][0]["desired"] = total
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        cq.scenario_from_dict(doc)
+    doc["objectives"][0]["desired"] = 1.01 * total
+    with pytest.warns(cq.CapswarmWarning, match=r"objectives\[0\]\.desired: [0-9.]+ exceeds "
+                      rf"the swarm's total capability sum\(G\) = {total:g}"):
+        cq.scenario_from_dict(doc)
+
+
 def test_record_round_trips_and_replace_validates(scenarios_dir: Path) -> None:
     sc = cq.load_scenario(scenarios_dir / "multimodal.toml")
     assert sc.n_units >= 8 and sc.n_objectives == 3 and sc.obstacles.count == 1
