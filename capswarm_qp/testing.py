@@ -196,6 +196,16 @@ def simulate_failing(scenario: Scenario, backend: str = "pinv", *, fail_K: float
     return simulate(scenario, backend, **options)
 
 
+def simulate_briefly(scenario: Scenario, backend: str = "pinv", *, duration: float,
+                     **options: Any) -> Any:
+    """:func:`capswarm_qp.simulate` for at most 0.1 s of the asked ``duration``: a stub
+    run for the sweep tests that check which runs a sweep makes or resumes, not their
+    figures (importable on Dask workers)."""
+    from .sim.simulate import simulate
+
+    return simulate(scenario, backend, duration=min(duration, 0.1), **options)
+
+
 def dual_problems(B: int, seed: int) -> dict[str, Any]:
     """B random dual Newton problems of (n, m) = (5, 3) with rate-limited sets, half of
     them penalised and caps of 3 or 60 Newton steps (keyword arguments of

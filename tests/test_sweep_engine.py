@@ -279,8 +279,10 @@ def test_ctrl_c_keeps_completed_rows_and_a_rerun_completes(sweep_file: Path,
     assert "Traceback" not in err, err  # the workers leave Ctrl-C to the client
     stored = read_rows(out).to_pylist()
     assert 3 <= len(stored) < 24 and all(r["status"] == "ok" for r in stored)
-    summary = cq.sweep(path, out, workers=2, progress=False)
+    # the resume's runs are stubs of 0.1 s: what is checked is which runs it makes
+    summary = cq.sweep(path, out, workers=2, progress=False, simulate_fn=testing.simulate_briefly)
     assert summary.skipped == len(stored) and summary.ran == 24 - len(stored)
+    assert summary.errors == 0
     raw = pq.read_table(out / "rows").column("run_key").to_pylist()
     assert sorted(raw) == sorted(s.key for s in expand(load_sweep(path)).runs)
 
