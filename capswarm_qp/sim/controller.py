@@ -129,11 +129,6 @@ class Controller:
         #: the guard's braking floor for the plant in force (:meth:`retime` renews it)
         self._area_braking = self._braking()
 
-    @property
-    def qp_options(self) -> Any:
-        """The qp backend's options (None for other backends)."""
-        return self.backend_options
-
     def reset(self, velocity: NDArray[np.float64] | None = None) -> None:
         """Forget the previous command; ``velocity`` ``(n, 3)`` [m/s], the units' measured
         velocities, becomes the reference of the next step's rate limit (None: the units

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
 
 Array = NDArray[np.float64]
 
@@ -38,42 +39,11 @@ def unit_vectors(v: Array) -> Array:
 
 
 def quaternion_matrix(q: Array) -> Array:
-    """Rotations of unit quaternions ``(..., 4)`` in the order (w, x, y, z): ``(..., 3, 3)``."""
-    q = unit_vectors(np.asarray(q, dtype=float))
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    out = np.empty(q.shape[:-1] + (3, 3))
-    out[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    out[..., 0, 1] = 2 * (x * y - w * z)
-    out[..., 0, 2] = 2 * (x * z + w * y)
-    out[..., 1, 0] = 2 * (x * y + w * z)
-    out[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    out[..., 1, 2] = 2 * (y * z - w * x)
-    out[..., 2, 0] = 2 * (x * z - w * y)
-    out[..., 2, 1] = 2 * (y * z + w * x)
-    out[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return out
-
-
-def matrix_quaternion(R: Array) -> Array:
-    """Unit quaternions (w, x, y, z) ``(c, 4)`` of rotations ``(c, 3, 3)`` (w >= 0)."""
-    out = np.empty(R.shape[:-2] + (4,))
-    for k, Rk in enumerate(R.reshape(-1, 3, 3)):  # per member, at load and save only
-        tr = np.trace(Rk)
-        if tr > 0:
-            s = 2.0 * np.sqrt(1.0 + tr)
-            q = [0.25 * s, (Rk[2, 1] - Rk[1, 2]) / s, (Rk[0, 2] - Rk[2, 0]) / s,
-                 (Rk[1, 0] - Rk[0, 1]) / s]
-        else:
-            i = int(np.argmax(np.diag(Rk)))
-            j, m = (i + 1) % 3, (i + 2) % 3
-            s = 2.0 * np.sqrt(1.0 + Rk[i, i] - Rk[j, j] - Rk[m, m])
-            q = [0.0, 0.0, 0.0, 0.0]
-            q[0] = (Rk[m, j] - Rk[j, m]) / s
-            q[1 + i] = 0.25 * s
-            q[1 + j] = (Rk[j, i] + Rk[i, j]) / s
-            q[1 + m] = (Rk[m, i] + Rk[i, m]) / s
-        qa = np.array(q)
-        out.reshape(-1, 4)[k] = qa if qa[0] >= 0 else -qa
+    """Rotations of unit quaternions ``(..., 4)`` in the order (w, x, y, z): ``(..., 3, 3)``
+    (scipy's ``Rotation``, which takes them scalar last)."""
+    q = np.asarray(q, dtype=float)
+    flat = np.roll(q.reshape(-1, 4), -1, axis=-1)
+    out: Array = Rotation.from_quat(flat).as_matrix().reshape(q.shape[:-1] + (3, 3))
     return out
 
 
