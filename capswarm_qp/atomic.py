@@ -35,19 +35,11 @@ def write_atomic(path: str | Path, writer: Callable[[IO[Any]], object], binary: 
     """Call ``writer(fh)`` on a temporary file in the target's folder, then rename it."""
     path = Path(path)
     fd, tmp = _create_temporary(path)
-    try:
+    with _renamed_on_success(tmp, path):
         with os.fdopen(fd, "wb" if binary else "w") as fh:
             writer(fh)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    _sync_folder(path.parent)
 
 
 @contextmanager
@@ -58,10 +50,19 @@ def replaced_atomically(path: str | Path) -> Iterator[Path]:
     path = Path(path)
     fd, tmp = _create_temporary(path, path.suffix)
     os.close(fd)
-    try:
+    with _renamed_on_success(tmp, path):
         yield tmp
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
+
+
+@contextmanager
+def _renamed_on_success(tmp: Path, path: Path) -> Iterator[None]:
+    """Rename ``tmp`` to ``path`` (durably) when the body returns; on any exception,
+    including a signal that unwinds the stack, remove ``tmp`` and leave ``path`` as it
+    was."""
+    try:
+        yield
         os.replace(tmp, path)
     except BaseException:
         try:
