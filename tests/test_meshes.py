@@ -136,6 +136,27 @@ def test_the_broad_phase_only_queries_near_points(monkeypatch: pytest.MonkeyPatc
     np.testing.assert_array_equal(d[near], d_all[near])  # exact where it matters
     assert np.all(d[~near, 0] >= 1.5 - 1e-12) and np.all(d <= d_all + 1e-12)
     assert asked[0] < 60 and asked[1] == 500  # the broad phase skipped most points
+    # beyond the range, the bounding box's own distance and normal (closed form by clamping)
+    box = np.clip(P, mesh.lo, mesh.hi)
+    gap = np.linalg.norm(P - box, axis=1)
+    far = gap >= 1.5
+    assert far.sum() > 300
+    np.testing.assert_allclose(d[far, 0], gap[far], rtol=1e-12)
+    _, n = sc.obstacles.surface_distance(P, within=1.5)
+    np.testing.assert_allclose(n[far, 0], (P - box)[far] / gap[far, None], atol=1e-12)
+
+
+def test_a_mesh_without_near_points_does_not_end_the_query(tmp_path: Path) -> None:
+    """The first mesh of a group has no point in range: the next one is still queried
+    exactly (a point inside it is at a negative distance, not its box's zero)."""
+    trimesh.creation.box(extents=[2.0, 2.0, 2.0]).export(str(tmp_path / "b.stl"))
+    sc = with_obstacles([{"type": "mesh", "file": "b.stl", "translation": [20.0, 0.0, 2.0]},
+                         {"type": "mesh", "file": "b.stl", "translation": [0.0, 0.0, 2.0]}],
+                        tmp_path)
+    d, n = sc.obstacles.surface_distance(np.array([[0.0, 0.0, 2.5], [19.0, 0.0, 6.0]]),
+                                         within=1.5)
+    np.testing.assert_allclose(d, [[19.0, -0.5], [3.0, np.hypot(18.0, 3.0)]], atol=1e-9)
+    np.testing.assert_allclose(n[0, 1], [0.0, 0.0, 1.0], atol=1e-9)
 
 
 def test_mesh_line_of_sight_matches_sampling(rng: np.random.Generator) -> None:
