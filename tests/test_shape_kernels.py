@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from capswarm_qp.geometry.shapes.kernels import (
+    box_sdf,
     cylinder_sdf,
     segment_point_distance,
     segment_segment_distance,
@@ -137,3 +138,27 @@ def test_cylinder_normals_are_unit_and_the_gradient_of_the_distance() -> None:
     smooth &= ~inner | (np.abs(er - ez) > 1e-3)  # not on the medial surface
     assert smooth.sum() >= 300
     np.testing.assert_allclose(n[smooth], fd[smooth], atol=1e-6)
+
+
+def test_box_distance_and_normal_on_inside_and_outside_the_faces() -> None:
+    """A point on a face has distance 0 and that face's outward normal; just outside and
+    just inside, the same normal; the distance outside is the clamped point's."""
+    half = np.array([[1.0, 0.5, 2.0]])
+    faces = np.array([[1.0, 0.1, 0.3], [-1.0, 0.2, -1.0], [0.3, 0.5, 0.0], [0.1, -0.5, 1.5],
+                      [0.2, 0.1, 2.0], [-0.4, 0.0, -2.0]])
+    normals = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]],
+                       float)
+    for shift in (0.0, 1e-3, -1e-3):
+        d, n = box_sdf((faces + shift * normals)[:, None, :], half)
+        np.testing.assert_allclose(d[:, 0], shift, atol=1e-15)
+        np.testing.assert_array_equal(n[:, 0], normals)
+    rng = np.random.default_rng(10)
+    q = rng.uniform(-4.0, 4.0, (500, 1, 3))
+    d, n = box_sdf(q, half)
+    clamped = np.clip(q[:, 0], -half[0], half[0])
+    out = d[:, 0] > 0.0
+    assert out.sum() > 400
+    np.testing.assert_allclose(d[out, 0], np.linalg.norm(q[out, 0] - clamped[out], axis=1),
+                               rtol=1e-13)
+    np.testing.assert_allclose(n[out, 0], (q[out, 0] - clamped[out]) / d[out, 0][:, None],
+                               atol=1e-13)
