@@ -208,3 +208,67 @@ def test_a_deadline_after_k_steps_answers_like_a_cap_of_k(
         np.testing.assert_array_equal(getattr(timed, field), getattr(capped, field))
     np.testing.assert_allclose(timed.residual, _residual(timed, p["J"], p["task"]),
                                rtol=1e-12, atol=1e-14)
+
+
+def _hessian_reference(J, kk, a, bb, case, R, has_R, reg, ridge):
+    """(1/2) sum_i k_i J_i (I - a_i a_i^T - b_i b_i^T) J_i^T + R (or diag(reg)), plus
+    ridge * max(trace / m, 1e-300) I when a unit is not inside its sets (numpy)."""
+    m, n = J.shape[0], kk.shape[0]
+    H = np.zeros((m, m))
+    for i in range(n):
+        Ji = J[:, 3 * i:3 * i + 3]
+        D = kk[i] * (np.eye(3) - np.outer(a[i], a[i]) - np.outer(bb[i], bb[i]))
+        H += 0.5 * Ji @ D @ Ji.T
+    tr = np.trace(H)
+    H += R if has_R else np.diag(reg)
+    if np.any(case != kernel.INSIDE):
+        H += ridge * max(tr / m, 1e-300) * np.eye(m)
+    return H
+
+
+@pytest.mark.parametrize("has_R", [False, True])
+def test_the_hessian_equals_its_closed_form(rng: np.random.Generator, has_R: bool) -> None:
+    """The dual Hessian kernel against numpy, with and without units off their insides,
+    a trace below 1 and a zero one (the floor of the ridge)."""
+    n, m = 6, 4
+    checked = 0
+    for scale, clipped in ((1.0, False), (1.0, True), (0.05, True), (0.0, True)):
+        J = scale * rng.normal(size=(m, 3 * n))
+        kk = rng.uniform(0.2, 1.0, n)
+        a = rng.normal(size=(n, 3))
+        a /= np.linalg.norm(a, axis=1, keepdims=True)
+        bb = np.cross(a, rng.normal(size=(n, 3)))
+        bb /= np.linalg.norm(bb, axis=1, keepdims=True)
+        bb[::2] = 0.0  # sphere cases have one direction removed, circles two
+        case = np.zeros(n, dtype=np.int64)
+        if clipped:
+            case[2] = kernel.SPEED
+        R = np.diag(rng.uniform(0.0, 0.1, m))
+        reg = rng.uniform(0.0, 0.1, m)
+        H = np.empty((m, m))
+        kernel._hessian(J, kk, a, bb, case, R, has_R, reg, 0.3, H, np.empty(m), np.empty(m))
+        ref = _hessian_reference(J, kk, a, bb, case, R, has_R, reg, 0.3)
+        np.testing.assert_allclose(H, ref, rtol=1e-13, atol=1e-300)
+        checked += 1
+    assert checked == 4
+
+
+def test_the_linear_solve_equals_numpy_and_refuses_a_singular_matrix(
+        rng: np.random.Generator) -> None:
+    for m in (1, 2, 3, 5, 8):
+        for H in (rng.normal(size=(m, m)) + m * np.eye(m), rng.normal(size=(m, m))):
+            g = rng.normal(size=m)
+            d = np.empty(m)
+            assert kernel._solve(H, g, d, np.empty((m, m + 1)))
+            np.testing.assert_allclose(d, np.linalg.solve(H, g), rtol=1e-9, atol=1e-12)
+    # a zero on the diagonal that only a row exchange resolves, below the next row too
+    for P in (np.array([[0.0, 1.0], [1.0, 0.0]]), np.eye(3)[[1, 2, 0]], np.eye(4)[[2, 0, 3, 1]]):
+        g = np.arange(1.0, P.shape[0] + 1)
+        d = np.empty(P.shape[0])
+        assert kernel._solve(P, g, d, np.empty((P.shape[0], P.shape[0] + 1)))
+        np.testing.assert_allclose(d, np.linalg.solve(P, g), rtol=1e-15)
+    S = np.array([[1.0, 2.0, 0.0], [2.0, 4.0, 0.0], [0.0, 0.0, 1.0]])  # rank 2
+    assert not kernel._solve(S, np.ones(3), np.empty(3), np.empty((3, 4)))
+    assert not kernel._solve(np.zeros((2, 2)), np.ones(2), np.empty(2), np.empty((2, 3)))
+    big = np.array([[1e-300, 0.0], [0.0, 1.0]])  # a finite system whose answer overflows
+    assert not kernel._solve(big, np.array([1e10, 1.0]), np.empty(2), np.empty((2, 3)))
