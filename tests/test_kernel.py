@@ -272,3 +272,89 @@ def test_the_linear_solve_equals_numpy_and_refuses_a_singular_matrix(
     assert not kernel._solve(np.zeros((2, 2)), np.ones(2), np.empty(2), np.empty((2, 3)))
     big = np.array([[1e-300, 0.0], [0.0, 1.0]])  # a finite system whose answer overflows
     assert not kernel._solve(big, np.array([1e10, 1.0]), np.empty(2), np.empty((2, 3)))
+
+
+def test_dot_and_maxabs_equal_numpy(rng: np.random.Generator) -> None:
+    for m in (1, 2, 7):
+        p, q = rng.normal(size=m), rng.normal(size=m)
+        assert kernel._dot(p, q) == pytest.approx(float(p @ q), rel=1e-14, abs=1e-15)
+        assert kernel._maxabs(-np.abs(p)) == np.max(np.abs(p))
+    assert np.isnan(kernel._maxabs(np.array([1.0, np.nan, 5.0])))
+    assert kernel._maxabs(np.zeros(3)) == 0.0
+
+
+def test_the_direction_is_newton_then_ridged_then_the_gradient(
+        rng: np.random.Generator) -> None:
+    """H d = g when that is an ascent direction (g.d >= ASCENT |g|^2 / trace H); else
+    (H + mu I) d = g with mu = ridge * trace / m when that one is; else d = g."""
+    m, ridge = 4, 0.3
+    A, d = np.empty((m, m + 1)), np.empty(m)
+    B = rng.normal(size=(m, m))
+    H = B @ B.T + 0.5 * np.eye(m)
+    g = rng.normal(size=m)
+    kernel._direction(H, g, d, A, ridge)
+    np.testing.assert_allclose(d, np.linalg.solve(H, g), rtol=1e-10)
+    # singular: the ridged system
+    S = np.outer(B[0], B[0]) + np.outer(B[1], B[1])
+    mu = ridge * np.trace(S) / m
+    kernel._direction(S, g, d, A, ridge)
+    np.testing.assert_allclose(d, np.linalg.solve(S + mu * np.eye(m), g), rtol=1e-10)
+    # nonsingular but not an ascent direction (H indefinite), the ridged one is
+    w, V = np.linalg.eigh(H)
+    g2 = V[:, 0] + 0.05 * V[:, 1]
+    Hi = V @ np.diag(np.r_[-0.1 * w[0], w[1:]]) @ V.T  # negative along g2's main part
+    tr = np.trace(Hi)
+    newton = np.linalg.solve(Hi, g2)
+    assert g2 @ newton * tr < kernel.ASCENT * (g2 @ g2)
+    ridged = np.linalg.solve(Hi + ridge * tr / m * np.eye(m), g2)
+    assert g2 @ ridged * (tr + ridge * tr) >= kernel.ASCENT * (g2 @ g2)
+    kernel._direction(Hi, g2, d, A, ridge)
+    np.testing.assert_allclose(d, ridged, rtol=1e-10)
+    # neither: the gradient itself (too negative along g for the ridge to mend)
+    Hn = V @ np.diag([-5.0, 3.0, 3.0, 3.0]) @ V.T
+    kernel._direction(Hn, V[:, 0], d, A, ridge)
+    np.testing.assert_array_equal(d, V[:, 0])
+
+
+def _x_for_ratio(a: float, b: float, trace: float, y: float, t: float) -> float:
+    """x with (x^2/a + y^2/b) trace / (x^2 + y^2) = t: the ascent ratio g.d trace / |g|^2
+    of d = diag(a, b)^-1 g for g = (x, y), a < 0 < b (closed form in x^2)."""
+    return float(np.sqrt(y * y * (t - trace / b) / (trace / a - t)))
+
+
+@pytest.mark.parametrize("t", [2e-3, 0.5e-3])
+def test_the_newton_direction_is_kept_exactly_when_its_ascent_ratio_reaches_ascent(
+        t: float) -> None:
+    """H = diag(-1, 3) and g with g.H^-1 g trace(H) / |g|^2 = t, on either side of ASCENT;
+    |g|^2 ~ 1e4 and trace 2, so a threshold that divided by |g|^2 or by the trace would
+    move to the other side."""
+    ridge, H = 0.3, np.diag([-1.0, 3.0])
+    g = np.array([_x_for_ratio(-1.0, 3.0, 2.0, 100.0, t), 100.0])
+    newton = np.linalg.solve(H, g)
+    assert g @ newton * 2.0 / (g @ g) == pytest.approx(t, rel=1e-9)
+    d, A = np.empty(2), np.empty((2, 3))
+    kernel._direction(H, g, d, A, ridge)
+    if t >= kernel.ASCENT:
+        np.testing.assert_allclose(d, newton, rtol=1e-12)
+    else:
+        Hr = H + ridge * 2.0 / 2 * np.eye(2)
+        ridged = np.linalg.solve(Hr, g)
+        ok = g @ ridged * np.trace(Hr) >= kernel.ASCENT * (g @ g)
+        np.testing.assert_allclose(d, ridged if ok else g, rtol=1e-12)
+        assert not np.allclose(d, newton)
+
+
+@pytest.mark.parametrize("t", [1.5e-3, 0.5e-3])
+def test_the_ridged_direction_is_kept_exactly_when_its_ascent_ratio_reaches_ascent(
+        t: float) -> None:
+    """A singular H = diag(0, -1, 3) has no Newton direction; the ridged H + mu I with
+    mu = ridge trace(H) / m = 0.2 is diag(0.2, -0.8, 3.2), and g = (0, x, 100) puts its
+    ratio g.d trace(H + mu I) / |g|^2 at t: kept at 1.5e-3, replaced by g at 0.5e-3."""
+    ridge, H = 0.3, np.diag([0.0, -1.0, 3.0])
+    g = np.array([0.0, _x_for_ratio(-0.8, 3.2, 2.6, 100.0, t), 100.0])
+    Hr = np.diag([0.2, -0.8, 3.2])
+    ridged = np.linalg.solve(Hr, g)
+    assert g @ ridged * 2.6 / (g @ g) == pytest.approx(t, rel=1e-9)
+    d, A = np.empty(3), np.empty((3, 4))
+    kernel._direction(H, g, d, A, ridge)
+    np.testing.assert_allclose(d, ridged if t >= kernel.ASCENT else g, rtol=1e-12)
