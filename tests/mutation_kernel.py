@@ -12,6 +12,9 @@ trampoline (see ``tests/mutation.md``)::
     python tests/mutation_kernel.py /tmp/kernel-mutants
     cd /tmp/kernel-mutants && NUMBA_DISABLE_JIT=1 mutmut run --max-children 2
 
+``--fast`` selects only the kernel and ball tests (``FAST``): in pure Python the dual
+Newton, nearest and smoothness tests take minutes for each surviving mutant.
+
 The tests of the one compiled signature per kernel and of numba's cache are deselected
 there: they read numba's dispatcher, which a Python function does not have.
 """
@@ -25,6 +28,8 @@ from pathlib import Path
 MODULE = Path("capswarm_qp/backends/compiled.py")
 TESTS = ["tests/test_kernel.py", "tests/test_kernel_inputs.py", "tests/test_balls.py",
          "tests/test_nearest.py", "tests/test_dual_newton.py", "tests/test_smooth.py"]
+#: The fast selection: the kernels' own tests against numpy references.
+FAST = TESTS[:3]
 #: Tests of numba's dispatchers and cache, which a Python function does not have.
 DESELECTED = ["tests/test_kernel.py::test_one_compiled_variant_whatever_the_arguments",
               "tests/test_kernel_inputs.py::test_integer_ridge_or_tolerance_use_the_one_"
@@ -42,11 +47,11 @@ def rewrite_module(text: str) -> str:
     return f"{body.rstrip()}\n\n\n{tail}"
 
 
-def rewrite_config(text: str) -> str:
-    """``[tool.mutmut]`` over the kernel module and its tests."""
+def rewrite_config(text: str, tests_run: list[str] = TESTS) -> str:
+    """``[tool.mutmut]`` over the kernel module and the tests ``tests_run``."""
     only = f'only_mutate = ["{MODULE.as_posix()}"]\n'
     tests = "pytest_add_cli_args_test_selection = [" + ", ".join(
-        f'"{t}"' for t in TESTS) + "]\n"
+        f'"{t}"' for t in tests_run) + "]\n"
     deselect = "".join(f', "--deselect", "{t}"' for t in DESELECTED)
     args = f'pytest_add_cli_args = ["-n", "0", "-p", "no:cacheprovider", "-x", "-q"{deselect}]\n'
 
@@ -61,12 +66,14 @@ def rewrite_config(text: str) -> str:
 
 
 def main(argv: list[str]) -> None:
-    if len(argv) != 1:
-        raise SystemExit("usage: python tests/mutation_kernel.py CLONE")
-    root = Path(argv[0])
+    fast = "--fast" in argv
+    rest = [a for a in argv if a != "--fast"]
+    if len(rest) != 1:
+        raise SystemExit("usage: python tests/mutation_kernel.py [--fast] CLONE")
+    root = Path(rest[0])
     module, config = root / MODULE, root / "pyproject.toml"
     module.write_text(rewrite_module(module.read_text()))
-    config.write_text(rewrite_config(config.read_text()))
+    config.write_text(rewrite_config(config.read_text(), FAST if fast else TESTS))
     print(f"{root}: kernels of {MODULE} compiled after definition; run "
           "NUMBA_DISABLE_JIT=1 mutmut run there")
 
