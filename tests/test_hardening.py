@@ -16,6 +16,7 @@ import pytest
 from cases import ALL, EXTRA, VALID, StepWatcher, law_excess
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 import capswarm_qp as cq
 from capswarm_qp.backends.pinv import solve_pinv
@@ -173,21 +174,37 @@ def test_property_commands_finite_and_within_limits(n: int, m: int, c: int, seed
     assert np.all(trimmed <= 1e-6 * sc.max_speed.max())
 
 
+@st.composite
+def separated_layouts(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, list[float],
+                                                np.ndarray]:
+    """Units and objectives on distinct cells of a 1.5 m lattice in [-6, 6]^3, moved by at
+    most 0.02 m per axis (so every gap is >= 1.5 - 0.04 sqrt(3) > 1.4 m), levels in
+    [0.1, 1] and tasks u in [-3, 3]^3: drawn by hypothesis itself, so a failure shrinks to
+    few units on near cells with round numbers."""
+    n, m = draw(st.integers(2, 7)), draw(st.integers(1, 3))
+    cell = st.tuples(*[st.integers(-4, 4)] * 3)
+    cells = np.array(draw(st.lists(cell, min_size=n + m, max_size=n + m, unique=True)), float)
+    jitter = draw(arrays(float, (n + m, 3), elements=st.floats(-0.02, 0.02)))
+    at = 1.5 * cells + jitter
+    levels = draw(st.lists(st.floats(0.1, 1.0), min_size=m, max_size=m))
+    u = draw(arrays(float, (n, 3), elements=st.floats(-3.0, 3.0)))
+    return at[:n], at[n:], levels, u
+
+
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                   HealthCheck.filter_too_much])
-@given(seed=st.integers(0, 10**6), n=st.integers(2, 7), m=st.integers(1, 3))
-def test_property_strict_qp_equals_pinv_when_nothing_active(seed: int, n: int, m: int) -> None:
-    rng = np.random.default_rng(seed)
-    P = rng.uniform(-6, 6, (n, 3))
-    O = rng.uniform(-6, 6, (m, 3))
-    assume(min_pair_distance(P) >= 1.4)  # no pair within the detection distance
-    assume(np.linalg.norm(P[:, None] - O[None], axis=2).min() >= 1.4)
-    sc = cq.scenario_from_dict(make_doc(P, O, [float(v) for v in rng.uniform(0.1, 1, m)],
+@given(layout=separated_layouts())
+def test_property_strict_qp_equals_pinv_when_nothing_active(
+        layout: tuple[np.ndarray, np.ndarray, list[float], np.ndarray]) -> None:
+    P, O, levels, u = layout
+    assert min_pair_distance(P) >= 1.4  # no pair within the detection distance
+    assert np.linalg.norm(P[:, None] - O[None], axis=2).min() >= 1.4
+    sc = cq.scenario_from_dict(make_doc(P, O, levels,
                                         defaults={"max_speed": 40.0},
                                         controller={"rate_limit": False},
                                         safety={"detection": 1.0}))
     prob = StepBuilder(sc, distance_rows=True).build(P, 0.0)
-    prob.u = rng.normal(size=(n, 3))
+    prob.u = u.copy()
     ref = solve_pinv(prob, sc.controller)
     # nothing active includes the speed limits: eq. 9's command within them (a draw with
     # a unit at 40 m/s needs the correction, where Clarabel's answer is ~1e-6 off exact)
