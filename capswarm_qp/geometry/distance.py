@@ -20,7 +20,8 @@ surface distance from the unit centre c minus the unit radius, and n its outward
 (the gradient of the distance at c): closed forms for the primitives and the unbounded
 cylinder (exact at every altitude: the former python-fcl stand-in of height 1e4 m
 constrained nothing above 5 km), python-fcl in unsigned mode for meshes
-(``../shared/notes/python-fcl.md``: signed mode is inaccurate and can abort the process),
+(signed mode goes through GJK/EPA: witness errors up to 3.5e-3 m, and an uncaught C++
+error at exact touching that ends the process),
 with a broad phase so that only units within the detection range are queried. Inside a
 shape the gap is negative and the normal points out through the nearest surface.
 """

@@ -1,6 +1,6 @@
 """cvxpy with exact cones (its Clarabel interface), each problem shape compiled once with
 Parameters (DPP): the independent cross-check of the own-API adapters, limited in size
-(its compilation of a dense J explodes: ``../shared/notes/solvers.md``)."""
+(compiling a dense m x 3n J as a Parameter took 37-46 s and 11-15 GB at n = 1000)."""
 
 from __future__ import annotations
 
