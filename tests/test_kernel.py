@@ -358,3 +358,44 @@ def test_the_ridged_direction_is_kept_exactly_when_its_ascent_ratio_reaches_asce
     d, A = np.empty(3), np.empty((3, 4))
     kernel._direction(H, g, d, A, ridge)
     np.testing.assert_allclose(d, ridged if t >= kernel.ASCENT else g, rtol=1e-12)
+
+
+@pytest.mark.parametrize("has_R", [False, True])
+@pytest.mark.parametrize("rates", [False, True])
+def test_the_primal_point_and_the_dual_gradient_equal_their_closed_form(
+        rng: np.random.Generator, rates: bool, has_R: bool) -> None:
+    """y = u - J^T lam / 2, x = Proj(y) and g = J x - task - R lam (or - reg lam): the
+    projection in closed form, onto speed balls alone, or onto rate balls that lie inside
+    far larger speed balls (x = c + s (y - c) / |y - c| outside them)."""
+    n, m = 6, 3
+    J, task, lam = rng.normal(size=(m, 3 * n)), rng.normal(size=m), rng.normal(size=m)
+    u = 2.0 * rng.normal(size=(n, 3))
+    c = 0.1 * rng.normal(size=(n, 3))
+    B = rng.normal(size=(m, m))
+    R, reg = B @ B.T, rng.uniform(0.1, 1.0, m)
+    y_ref = u - 0.5 * (J.T @ lam).reshape(n, 3)
+    centre = c if rates else np.zeros((n, 3))
+    far = np.linalg.norm(y_ref - centre, axis=1)
+    radius = far * np.tile([0.5, 2.0], n // 2)  # every other unit projected
+    r, s = (np.full(n, 50.0), radius) if rates else (radius, np.full(n, 0.8))
+    x_ref = centre + (y_ref - centre) * np.minimum(1.0, radius / far)[:, None]
+    g_ref = J @ x_ref.ravel() - task - (R @ lam if has_R else reg * lam)
+    y, x, a, bb = (np.empty((n, 3)) for _ in range(4))
+    kk, case, g = np.empty(n), np.empty(n, dtype=np.int8), np.empty(m)
+    kernel._point(J, task, u, r, c, s, rates, R, has_R, reg, lam, y, x, kk, a, bb, case, g)
+    np.testing.assert_allclose(y, y_ref, rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(x, x_ref, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(g, g_ref, rtol=1e-12, atol=1e-13)
+    np.testing.assert_array_equal(case, np.tile([RATE if rates else SPEED, INSIDE], n // 2))
+
+
+def test_the_linear_solve_eliminates_with_a_factor_of_one() -> None:
+    """Equal entries in a pivot column give the elimination factor 1 exactly (common in a
+    Hessian of units that serve the same objectives): that row is eliminated like any
+    other (g is not a column of H, so a skipped elimination shows)."""
+    for H in (np.array([[1.0, 1.0], [1.0, 2.0]]),
+              np.array([[2.0, 2.0, 1.0], [2.0, 3.0, 1.0], [1.0, 1.0, 4.0]])):
+        g = np.array([3.0, -1.0, 0.5])[:H.shape[0]]
+        d = np.empty(H.shape[0])
+        assert kernel._solve(H, g, d, np.empty((H.shape[0], H.shape[0] + 1)))
+        np.testing.assert_allclose(d, np.linalg.solve(H, g), rtol=1e-14)
