@@ -27,9 +27,10 @@ from pathlib import Path
 
 MODULE = Path("capswarm_qp/backends/compiled.py")
 TESTS = ["tests/test_kernel.py", "tests/test_kernel_inputs.py", "tests/test_balls.py",
-         "tests/test_nearest.py", "tests/test_dual_newton.py", "tests/test_smooth.py"]
+         "tests/test_newton_step.py", "tests/test_nearest.py", "tests/test_dual_newton.py",
+         "tests/test_smooth.py"]
 #: The fast selection: the kernels' own tests against numpy references.
-FAST = TESTS[:3]
+FAST = TESTS[:4]
 #: Tests of numba's dispatchers and cache, which a Python function does not have.
 DESELECTED = ["tests/test_kernel.py::test_one_compiled_variant_whatever_the_arguments",
               "tests/test_kernel_inputs.py::test_integer_ridge_or_tolerance_use_the_one_"

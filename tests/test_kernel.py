@@ -153,7 +153,9 @@ def test_deadline_stops_every_swarm_between_newton_steps() -> None:
     assert not past.converged.any()  # (its answers written by the one call of no step)
     np.testing.assert_allclose(past.residual, _residual(past, p["J"], p["task"]),
                                rtol=1e-12, atol=1e-14)
-    far = solve_dual_newton_batch(*args, deadline=time.perf_counter() + 60.0)
+    start = time.perf_counter()
+    far = solve_dual_newton_batch(*args, deadline=start + 60.0)
+    assert time.perf_counter() - start < 30.0  # it returns when every swarm is done
     # one Newton step per call, each starting from the point the last one left: the same
     # bits and the same evaluations as one call (the start point is not evaluated again)
     for field in ("x", "lam", "iterations", "converged", "infeasible", "residual",
