@@ -155,3 +155,18 @@ def test_evaluations_count_the_start_and_every_trial() -> None:
     np.testing.assert_array_equal(res.iterations, 1)
     np.testing.assert_array_equal(res.evaluations, 2)
     assert res.converged.all()
+
+
+def test_the_line_search_finds_the_root_faster_than_bisection() -> None:
+    """Regula falsi with the Illinois rule: on the searched steps of the one-step problems
+    the trials after the full step average under 7 (measured 3.8 strict, 3.0 weighted),
+    where bisection alone needs about log2(1 / SEARCH_TOLERANCE) ~ 10 halvings of [0, 1]
+    to bring phi'(s) within SEARCH_TOLERANCE phi'(0) of 0 (phi' about linear there)."""
+    p = problems(3, 40)
+    for kw in ({}, {"weight": 0.7}):
+        res = solve_dual_newton_batch(p["J"], p["task"], p["u"], VelocitySets(p["r"]),
+                                      lam0=p["lam0"], max_iter=1, tol=1e-14, **kw)
+        trials = res.evaluations - 1  # the start point is one evaluation
+        searched = trials[trials > 1]  # the full step is trial 0
+        assert searched.size >= 20
+        assert searched.mean() - 1 < 7.0, kw
