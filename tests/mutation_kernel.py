@@ -73,6 +73,9 @@ def main(argv: list[str]) -> None:
         raise SystemExit("usage: python tests/mutation_kernel.py [--fast] CLONE")
     root = Path(rest[0])
     module, config = root / MODULE, root / "pyproject.toml"
+    if not (module.is_file() and config.is_file()):
+        raise SystemExit(f"{root}: not a clone of the repository (no {MODULE} or "
+                         "pyproject.toml); usage: python tests/mutation_kernel.py [--fast] CLONE")
     module.write_text(rewrite_module(module.read_text()))
     config.write_text(rewrite_config(config.read_text(), FAST if fast else TESTS))
     print(f"{root}: kernels of {MODULE} compiled after definition; run "

@@ -135,22 +135,22 @@ def _point(J, task, u, r, c, s, rl, R, has_R, reg, lam, y, x, kk, a, bb, case, g
 
 
 @jit
-def _hessian(J, kk, a, bb, case, R, has_R, reg, ridge, H, Ja, Jb):
+def _hessian(J, kk, a, bb, case, R, has_R, reg, ridge, H, Jav, Jbv):
     """H = (1/2) J D J^T + R (+ the ridge where a unit is not inside), into ``H``
-    (``Ja``, ``Jb``: workspaces of length m)."""
+    (``Jav``, ``Jbv``: workspaces of length m for J_i a_i and J_i b_i)."""
     m, n = J.shape[0], kk.shape[0]
     H[:, :] = 0.0
     clipped = False
     for i in range(n):
         for j in range(m):
-            Ja[j] = J[j, 3 * i] * a[i, 0] + J[j, 3 * i + 1] * a[i, 1] + J[j, 3 * i + 2] * a[i, 2]
-            Jb[j] = (J[j, 3 * i] * bb[i, 0] + J[j, 3 * i + 1] * bb[i, 1]
+            Jav[j] = J[j, 3 * i] * a[i, 0] + J[j, 3 * i + 1] * a[i, 1] + J[j, 3 * i + 2] * a[i, 2]
+            Jbv[j] = (J[j, 3 * i] * bb[i, 0] + J[j, 3 * i + 1] * bb[i, 1]
                      + J[j, 3 * i + 2] * bb[i, 2])
         clipped = clipped or case[i] != INSIDE
         for j in range(m):
             for l in range(j + 1):
                 v = (J[j, 3 * i] * J[l, 3 * i] + J[j, 3 * i + 1] * J[l, 3 * i + 1]
-                     + J[j, 3 * i + 2] * J[l, 3 * i + 2] - Ja[j] * Ja[l] - Jb[j] * Jb[l])
+                     + J[j, 3 * i + 2] * J[l, 3 * i + 2] - Jav[j] * Jav[l] - Jbv[j] * Jbv[l])
                 H[j, l] += 0.5 * kk[i] * v
     tr = 0.0
     for j in range(m):
@@ -171,32 +171,33 @@ def _hessian(J, kk, a, bb, case, R, has_R, reg, ridge, H, Ja, Jb):
 
 
 @jit
-def _solve(H, g, d, A):
-    """d = H^-1 g by Gaussian elimination with partial pivoting (A: workspace); False
-    where a pivot is zero or the answer is not finite."""
+def _solve(H, g, d, aug):
+    """d = H^-1 g by Gaussian elimination with partial pivoting on the augmented matrix
+    ``aug`` ``(m, m + 1)``, a workspace that it fills with [H | g]; False where a pivot
+    is zero or the answer is not finite."""
     m = g.shape[0]
-    A[:, :m] = H
-    A[:, m] = g
+    aug[:, :m] = H
+    aug[:, m] = g
     for col in range(m):
         p = col
         for row in range(col + 1, m):
-            if abs(A[row, col]) > abs(A[p, col]):
+            if abs(aug[row, col]) > abs(aug[p, col]):
                 p = row
-        if not abs(A[p, col]) > 0.0:
+        if not abs(aug[p, col]) > 0.0:
             return False
         if p != col:
             for q in range(col, m + 1):
-                A[p, q], A[col, q] = A[col, q], A[p, q]
+                aug[p, q], aug[col, q] = aug[col, q], aug[p, q]
         for row in range(col + 1, m):
-            f = A[row, col] / A[col, col]
+            f = aug[row, col] / aug[col, col]
             if f != 0.0:
                 for q in range(col, m + 1):
-                    A[row, q] -= f * A[col, q]
+                    aug[row, q] -= f * aug[col, q]
     for row in range(m - 1, -1, -1):
-        acc = A[row, m]
+        acc = aug[row, m]
         for q in range(row + 1, m):
-            acc -= A[row, q] * d[q]
-        d[row] = acc / A[row, row]
+            acc -= aug[row, q] * d[q]
+        d[row] = acc / aug[row, row]
     for j in range(m):
         if not abs(d[j]) < np.inf:
             return False
@@ -224,21 +225,21 @@ def _maxabs(p):
 
 
 @jit
-def _direction(H, g, d, A, ridge):
+def _direction(H, g, d, aug, ridge):
     """The Newton direction, or the ridged one, or g (module docstring)."""
     m = g.shape[0]
     tr = 0.0
     for j in range(m):
         tr += H[j, j]
     gg = _dot(g, g)
-    if _solve(H, g, d, A) and _dot(g, d) * tr >= ASCENT * gg:
+    if _solve(H, g, d, aug) and _dot(g, d) * tr >= ASCENT * gg:
         return
     q = tr / m
     mu = ridge * (q if q > 1e-300 else 1e-300)
     Hr = H.copy()
     for j in range(m):
         Hr[j, j] += mu
-    if _solve(Hr, g, d, A) and _dot(g, d) * (tr + m * mu) >= ASCENT * gg:
+    if _solve(Hr, g, d, aug) and _dot(g, d) * (tr + m * mu) >= ASCENT * gg:
         return
     d[:] = g
 
@@ -286,15 +287,15 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
     y = np.empty((n, 3))
     xs = np.empty((2, n, 3))
     kks = np.empty((2, n))
-    As = np.empty((2, n, 3))
-    Bs = np.empty((2, n, 3))
+    avecs = np.empty((2, n, 3))
+    bvecs = np.empty((2, n, 3))
     cases = np.empty((2, n), dtype=np.int8)
     gs = np.empty((2, m))
     H = np.empty((m, m))
-    A = np.empty((m, m + 1))
+    aug = np.empty((m, m + 1))
     d = np.empty(m)
     lt = np.empty(m)
-    Ja, Jb_ = np.empty(m), np.empty(m)
+    Jav, Jbv = np.empty(m), np.empty(m)
     for b in range(B):
         if done[b]:
             continue
@@ -307,10 +308,10 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
         cur = 0
         if keep and held[b]:  # the point at lam[b], as the previous call left it
             xs[cur], gs[cur], kks[cur] = x_out[b], g_out[b], kk_h[b]
-            As[cur], Bs[cur], cases[cur] = a_h[b], b_h[b], case_h[b]
+            avecs[cur], bvecs[cur], cases[cur] = a_h[b], b_h[b], case_h[b]
         else:
             _point(Jb, tb, ub, radius[b], cb, sb, rate_limited, Rb, has_R, reg, lam[b], y,
-                   xs[cur], kks[cur], As[cur], Bs[cur], cases[cur], gs[cur])
+                   xs[cur], kks[cur], avecs[cur], bvecs[cur], cases[cur], gs[cur])
             evaluations[b] += 1
         taken = 0
         while True:
@@ -320,9 +321,9 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
                 break
             if taken >= steps:
                 break
-            _hessian(Jb, kks[cur], As[cur], Bs[cur], cases[cur], Rb, has_R, reg, ridge, H,
-                     Ja, Jb_)
-            _direction(H, g, d, A, ridge)
+            _hessian(Jb, kks[cur], avecs[cur], bvecs[cur], cases[cur], Rb, has_R, reg, ridge,
+                     H, Jav, Jbv)
+            _direction(H, g, d, aug, ridge)
             # the line search: the full step unless phi' turns negative there
             new = 1 - cur
             slope0 = _dot(g, d)
@@ -331,7 +332,7 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
                 for j in range(m):
                     lt[j] = lam[b, j] + s * d[j]
                 _point(Jb, tb, ub, radius[b], cb, sb, rate_limited, Rb, has_R, reg, lt, y,
-                       xs[new], kks[new], As[new], Bs[new], cases[new], gs[new])
+                       xs[new], kks[new], avecs[new], bvecs[new], cases[new], gs[new])
                 evaluations[b] += 1
                 ds = _dot(gs[new], d)
                 if trial == 0:
@@ -375,7 +376,7 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
         x_out[b] = xs[cur]
         g_out[b] = gs[cur]
         if keep:
-            kk_h[b], a_h[b], b_h[b], case_h[b] = kks[cur], As[cur], Bs[cur], cases[cur]
+            kk_h[b], a_h[b], b_h[b], case_h[b] = kks[cur], avecs[cur], bvecs[cur], cases[cur]
             held[b] = True
         if not (final or done[b]):
             continue
