@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .backends.pinv import clip_speeds
+from .backends.jit import jit
 from .backends.row_space import RowSpace
 from .scenario.generate import random_scenario
 from .scenario.loader import scenario_from_dict
@@ -170,17 +170,47 @@ def dykstra(J: NDArray[np.float64], task: NDArray[np.float64], v: NDArray[np.flo
             radius: NDArray[np.float64], iters: int = 200000) -> NDArray[np.float64]:
     """Euclidean projection of v ``(3n,)`` onto {J x = task} intersected with the balls
     of ``radius`` ``(n,)`` (Dykstra's alternating projection, an independent exact
-    method)."""
-    row_space = RowSpace(J)
-    x, p, q = v.copy(), np.zeros_like(v), np.zeros_like(v)
+    method: numpy's SVD pseudoinverse for the affine set, the radial clip for the balls;
+    compiled, since it needs thousands of sweeps). It stops when a sweep moves x by less
+    than 1e-15 (after 10), or after ``iters``."""
+    J = np.ascontiguousarray(J, dtype=float)
+    return _dykstra_sweeps(np.array(v, dtype=float), np.ascontiguousarray(radius, dtype=float),
+                           np.ascontiguousarray(np.linalg.pinv(J)), J,
+                           np.ascontiguousarray(task, dtype=float), iters)
+
+
+@jit
+def _dykstra_sweeps(v, radius, Jp, J, task, iters):  # type: ignore[no-untyped-def]
+    """:func:`dykstra`'s sweeps, with Jp = J^+ ``(3n, m)``."""
+    N, m = v.shape[0], J.shape[0]
+    x, p, q = v.copy(), np.zeros(N), np.zeros(N)
+    z, r = np.empty(N), np.empty(m)
     for k in range(iters):
-        y = clip_speeds((x + p).reshape(-1, 3), radius)[0].reshape(-1)
-        p = x + p - y
-        xn = y + q - row_space.pinv(J @ (y + q) - task)
-        q = y + q - xn
-        if k > 10 and np.abs(xn - x).max() < 1e-15:
-            return xn
-        x = xn
+        for i in range(N // 3):  # y = the clip of x + p onto the balls; p += x - y
+            s = 0.0
+            for a in range(3 * i, 3 * i + 3):
+                s += (x[a] + p[a]) ** 2
+            s = np.sqrt(s)
+            f = radius[i] / (s if s > radius[i] else radius[i])
+            for a in range(3 * i, 3 * i + 3):
+                w = x[a] + p[a]
+                p[a] = w - w * f
+                z[a] = w * f + q[a]  # z = y + q
+        for j in range(m):  # x' = z - J^+ (J z - task); q = z - x'
+            acc = -task[j]
+            for c in range(N):
+                acc += J[j, c] * z[c]
+            r[j] = acc
+        move = 0.0
+        for c in range(N):
+            acc = z[c]
+            for j in range(m):
+                acc -= Jp[c, j] * r[j]
+            q[c] = z[c] - acc
+            move = max(move, abs(acc - x[c]))
+            x[c] = acc
+        if k > 10 and move < 1e-15:
+            break
     return x
 
 

@@ -50,14 +50,23 @@ def test_double_integrator_accelerates_at_its_limit() -> None:
 
 
 def test_staircase_inverse_equals_brute_force(rng: np.random.Generator) -> None:
+    """w = S^-1(G) for the staircase S(w) = sum_i max(w - i q, 0) against a bisection of S
+    summed term by term (S is increasing on w >= 0)."""
     q = rng.uniform(0.005, 0.2, 500)
     G = rng.uniform(0.0, 30.0, 500)
     w = invert_staircase(G, q)
-    for gi, qi, wi in zip(G[:60], q[:60], w[:60], strict=True):
-        grid = np.linspace(0.0, 3 * wi + 1.0, 200001)
-        S = np.array([np.maximum(grid - i * qi, 0.0) for i in range(int(grid[-1] / qi) + 2)]
-                     ).sum(axis=0)
-        assert grid[S <= gi].max() == pytest.approx(wi, abs=2 * (grid[1] - grid[0]))
+
+    def S(x: float, qi: float) -> float:
+        return float(np.maximum(x - qi * np.arange(int(x / qi) + 2), 0.0).sum())
+
+    for gi, qi, wi in zip(G, q, w, strict=True):
+        lo, hi = 0.0, 1.0
+        while S(hi, qi) <= gi:
+            hi *= 2.0
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if S(mid, qi) <= gi else (lo, mid)
+        assert wi == pytest.approx(lo, rel=1e-12, abs=1e-12)
     assert np.all(invert_staircase(G, np.full(500, np.inf)) == G)
 
 
