@@ -92,6 +92,29 @@ def test_projection_meets_its_optimality_conditions(rate: bool) -> None:
 
 
 @pytest.mark.parametrize("rate", [False, True])
+def test_the_jacobian_data_is_a_scaled_projector(rate: bool) -> None:
+    """k >= 0 and a, b orthonormal or zero per case (inside: none; a sphere: a alone;
+    the circle: both), so that P = I - a a^T - b b^T is a projector, P P = P: the dual
+    Hessian kernel writes J_i P_i J_i^T as (J_i P_i)(J_i P_i)^T."""
+    rng = np.random.default_rng(9)
+    y, sets = units(rng, 4000)
+    if not rate:
+        sets = VelocitySets(sets.radius)
+    _, k, a, b, case = _project(y, sets)
+    assert np.all(k >= 0.0)
+    na, nb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
+    inside, circle = case == INSIDE, case == CIRCLE
+    np.testing.assert_array_equal(na[inside], 0.0)
+    np.testing.assert_allclose(na[~inside], 1.0, rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(nb[~circle], 0.0)
+    np.testing.assert_allclose(nb[circle], 1.0, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(np.einsum("ij,ij->i", a, b), 0.0, rtol=0, atol=1e-14)
+    assert circle.any() == rate and (~inside).any()
+    P = np.eye(3) - a[:, :, None] * a[:, None, :] - b[:, :, None] * b[:, None, :]
+    np.testing.assert_allclose(P @ P, P, rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("rate", [False, True])
 def test_projection_jacobian_matches_finite_differences(rate: bool) -> None:
     """D = k (I - a a^T - b b^T) equals the central difference of the projection for
     units away from a change of case."""
@@ -229,10 +252,13 @@ def _hessian_reference(J, kk, a, bb, case, R, has_R, reg, ridge):
 
 
 @pytest.mark.parametrize("has_R", [False, True])
-def test_the_hessian_equals_its_closed_form(rng: np.random.Generator, has_R: bool) -> None:
+@pytest.mark.parametrize(("n", "m"), [(6, 4), (60, 8)])
+def test_the_hessian_equals_its_closed_form(rng: np.random.Generator, has_R: bool, n: int,
+                                            m: int) -> None:
     """The dual Hessian kernel against numpy, with and without units off their insides,
-    a trace below 1 and a zero one (the floor of the ridge)."""
-    n, m = 6, 4
+    a trace below 1 and a zero one (the floor of the ridge); in loops and through BLAS
+    (3 n m^2 below and above ``GEMM_FROM``), exactly symmetric."""
+    assert (3 * n * m * m >= kernel.GEMM_FROM) == (n == 60)
     checked = 0
     for scale, clipped in ((1.0, False), (1.0, True), (0.05, True), (0.0, True)):
         J = scale * rng.normal(size=(m, 3 * n))
@@ -248,9 +274,10 @@ def test_the_hessian_equals_its_closed_form(rng: np.random.Generator, has_R: boo
         R = np.diag(rng.uniform(0.0, 0.1, m))
         reg = rng.uniform(0.0, 0.1, m)
         H = np.empty((m, m))
-        kernel._hessian(J, kk, a, bb, case, R, has_R, reg, 0.3, H, np.empty(m), np.empty(m))
+        kernel._hessian(J, kk, a, bb, case, R, has_R, reg, 0.3, H, np.empty((m, 3 * n)))
         ref = _hessian_reference(J, kk, a, bb, case, R, has_R, reg, 0.3)
         np.testing.assert_allclose(H, ref, rtol=1e-13, atol=1e-300)
+        np.testing.assert_array_equal(H, H.T)
         checked += 1
     assert checked == 4
 

@@ -3,8 +3,7 @@ iteration of a batch of swarms, every Newton step, projection and line-search
 evaluation of every swarm in one call.
 
 Every compiled function that a cached one calls lives in this file: numba's on-disk
-cache of a function is invalidated by its own file's timestamp only, so a callee in
-another module could change under a stale cached caller.
+cache of a function is invalidated by its own file's timestamp only.
 
 Formulation documents: ``formulations/smooth_commands.md`` ("Rate limits") and
 ``formulations/dual_newton.md``. A swarm's arithmetic depends on its own data only: the
@@ -14,11 +13,11 @@ Per swarm b, with multipliers lam ``(m,)``:
 
     y = u - J^T lam / 2,   x = Proj_{B_i (n R_i)}(y) per unit (balls.project's cases),
     g = J x - task - R lam                                   (the dual gradient)
-    H = (1/2) sum_i k_i (J_i J_i^T - (J_i a_i)(J_i a_i)^T - (J_i b_i)(J_i b_i)^T) + R
-        (+ ridge trace/m I where a unit is not inside its sets)
+    H = (1/2) sum_i J_i D_i J_i^T + R (+ ridge trace/m I where a unit is not inside)
 
 with J_i the ``(m, 3)`` block of unit i and D_i = k_i (I - a_i a_i^T - b_i b_i^T) the
-projection's generalised Jacobian. The direction solves H d = g (Gaussian elimination
+projection's generalised Jacobian (a projector scaled: :func:`_hessian` forms the sum as
+one product W W^T). The direction solves H d = g (Gaussian elimination
 with partial pivoting; m is the number of objectives plus active rows); it must be an
 ascent one (g.d >= ``ASCENT`` |g|^2 / trace H), else the ridged system's, else g. The
 step is 1 unless phi'(s) = g(lam + s d).d turns negative there without convergence; then
@@ -99,13 +98,15 @@ def project_units(y: F64, r: F64, c: F64, s: F64, rate_limited: bool, x: F64, kk
         bb[i, 0], bb[i, 1], bb[i, 2] = b0, b1, b2
 
 
-
 #: A Newton direction d is taken as an ascent direction of the concave dual where
 #: g . d >= ASCENT |g|^2 / trace(H): an exact solve of a positive definite H gives
 #: g . H^-1 g >= |g|^2 / lambda_max >= |g|^2 / trace(H) [-].
 ASCENT = 1e-3
 #: Evaluations of one line search at most (after the full step).
 SEARCH_TRIALS = 30
+#: W W^T of the Hessian through BLAS from 3 n m^2 products on (0.8 against 0.5 us in
+#: loops at (m, n) = (4, 8), 1.3 against 1.9 us at (8, 40)).
+GEMM_FROM = 4096
 
 
 @jit
@@ -135,23 +136,31 @@ def _point(J, task, u, r, c, s, rl, R, has_R, reg, lam, y, x, kk, a, bb, case, g
 
 
 @jit
-def _hessian(J, kk, a, bb, case, R, has_R, reg, ridge, H, Jav, Jbv):
-    """H = (1/2) J D J^T + R (+ the ridge where a unit is not inside), into ``H``
-    (``Jav``, ``Jbv``: workspaces of length m for J_i a_i and J_i b_i)."""
+def _hessian(J, kk, a, bb, case, R, has_R, reg, ridge, H, W):
+    """H = (1/2) sum_i k_i J_i P_i J_i^T + R (+ the ridge where a unit is not inside) into
+    ``H``: W W^T (BLAS from ``GEMM_FROM`` on; its lower triangle) with the workspace W
+    ``(m, 3n)`` of blocks sqrt(k_i / 2) J_i P_i, since P_i = I - a_i a_i^T - b_i b_i^T
+    is a projector (a_i, b_i orthonormal or zero)."""
     m, n = J.shape[0], kk.shape[0]
-    H[:, :] = 0.0
     clipped = False
     for i in range(n):
-        for j in range(m):
-            Jav[j] = J[j, 3 * i] * a[i, 0] + J[j, 3 * i + 1] * a[i, 1] + J[j, 3 * i + 2] * a[i, 2]
-            Jbv[j] = (J[j, 3 * i] * bb[i, 0] + J[j, 3 * i + 1] * bb[i, 1]
-                     + J[j, 3 * i + 2] * bb[i, 2])
+        w = np.sqrt(0.5 * kk[i])
         clipped = clipped or case[i] != INSIDE
         for j in range(m):
+            ja = J[j, 3 * i] * a[i, 0] + J[j, 3 * i + 1] * a[i, 1] + J[j, 3 * i + 2] * a[i, 2]
+            jb = (J[j, 3 * i] * bb[i, 0] + J[j, 3 * i + 1] * bb[i, 1]
+                  + J[j, 3 * i + 2] * bb[i, 2])
+            for q in range(3):
+                W[j, 3 * i + q] = w * (J[j, 3 * i + q] - ja * a[i, q] - jb * bb[i, q])
+    if 3 * n * m * m >= GEMM_FROM:
+        np.dot(W, W.T, H)
+    else:
+        for j in range(m):
             for l in range(j + 1):
-                v = (J[j, 3 * i] * J[l, 3 * i] + J[j, 3 * i + 1] * J[l, 3 * i + 1]
-                     + J[j, 3 * i + 2] * J[l, 3 * i + 2] - Jav[j] * Jav[l] - Jbv[j] * Jbv[l])
-                H[j, l] += 0.5 * kk[i] * v
+                acc = 0.0
+                for q in range(3 * n):
+                    acc += W[j, q] * W[l, q]
+                H[j, l] = acc
     tr = 0.0
     for j in range(m):
         tr += H[j, j]
@@ -247,8 +256,8 @@ def _direction(H, g, d, aug, ridge):
 @jit
 def _finite_data(task, c, s, rate_limited):
     """False where a task entry is not finite or, with rate limits, a centre is not
-    finite or a rate is NaN (an infinite task had passed |g|_inf <= inf at once; a
-    non-finite rate ball is dropped by the projection without a word)."""
+    finite or a rate is NaN (an infinite task passes |g|_inf <= inf; the projection
+    drops a non-finite rate ball)."""
     for j in range(task.shape[0]):
         if not abs(task[j]) < np.inf:
             return False
@@ -295,7 +304,7 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
     aug = np.empty((m, m + 1))
     d = np.empty(m)
     lt = np.empty(m)
-    Jav, Jbv = np.empty(m), np.empty(m)
+    W = np.empty((m, 3 * n))
     for b in range(B):
         if done[b]:
             continue
@@ -322,7 +331,7 @@ def newton_steps(J, task, u, radius, center, rate, rate_limited, R, has_R, reg,
             if taken >= steps:
                 break
             _hessian(Jb, kks[cur], avecs[cur], bvecs[cur], cases[cur], Rb, has_R, reg, ridge,
-                     H, Jav, Jbv)
+                     H, W)
             _direction(H, g, d, aug, ridge)
             # the line search: the full step unless phi' turns negative there
             new = 1 - cur
