@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .backends.jit import jit
 from .backends.row_space import RowSpace
+from .jit import jit
 from .scenario.generate import random_scenario
 from .scenario.loader import scenario_from_dict
 from .scenario.record import Scenario

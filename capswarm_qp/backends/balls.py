@@ -27,9 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ..jit import arg
 from ..step.velocity_sets import VelocitySets
 from .compiled import CIRCLE, INSIDE, RATE, SPEED, project_units
-from .jit import arg
 
 __all__ = ["CIRCLE", "INSIDE", "RATE", "SPEED", "Projection", "VelocitySets", "flat_sets",
            "outside", "project", "project_units", "subsets"]

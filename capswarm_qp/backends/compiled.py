@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from .jit import jit
+from ..jit import jit
 
 #: Case codes of :class:`~capswarm_qp.backends.balls.Projection`.
 INSIDE, SPEED, RATE, CIRCLE = 0, 1, 2, 3

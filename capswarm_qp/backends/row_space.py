@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .jit import arg, jit
+from ..jit import arg, jit
 
 
 def gram_inverse(gram: NDArray[np.float64], rcond: float

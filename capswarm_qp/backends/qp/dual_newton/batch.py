@@ -30,9 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ....jit import arg
 from ...balls import VelocitySets
 from ...compiled import newton_steps
-from ...jit import arg
 
 #: The line search ends where |phi'(s)| <= ``tolerance`` phi'(0) (a strong Wolfe
 #: curvature condition without a sufficient-increase test: the dual never fell in
