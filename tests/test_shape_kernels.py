@@ -6,7 +6,9 @@ and the cylinder's normals against finite differences of its distance."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
+from capswarm_qp.geometry import VerticalCylinders
 from capswarm_qp.geometry.shapes.kernels import (
     box_sdf,
     cylinder_sdf,
@@ -14,6 +16,7 @@ from capswarm_qp.geometry.shapes.kernels import (
     segment_segment_distance,
     slab_interval,
 )
+from capswarm_qp.geometry.shapes.vertical_cylinder import CylinderShadow
 
 
 def _edge_reference(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray
@@ -162,3 +165,59 @@ def test_box_distance_and_normal_on_inside_and_outside_the_faces() -> None:
                                rtol=1e-13)
     np.testing.assert_allclose(n[out, 0], (q[out, 0] - clamped[out]) / d[out, 0][:, None],
                                atol=1e-13)
+
+
+def _triples_reference(sh: CylinderShadow, positions: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The cone test and the in-cone geometry as numpy array expressions over every
+    (objective, cylinder, unit) triple: in-cone flat indices, along, cross, range, half
+    chord, entry, behind, and the mask cleared where not behind."""
+    n = positions.shape[-2]
+    c = sh.n_obstacles
+    opx = positions[..., None, :, 0] - sh.objectives_xy[..., :, 0:1]
+    opy = positions[..., None, :, 1] - sh.objectives_xy[..., :, 1:2]
+    rng = np.sqrt(opx * opx + opy * opy)
+    along = (opx[..., :, None, :] * sh.axis[..., 0, None]
+             + opy[..., :, None, :] * sh.axis[..., 1, None])
+    mask = along > rng[..., :, None, :] * sh.cos_beta[..., None]
+    hit = np.flatnonzero(mask)
+    ij = (hit // (c * n)) * n + hit % n
+    jk = hit // n
+    a = along.reshape(-1)[hit]
+    b = (opy.reshape(-1)[ij] * sh.axis[..., 0].reshape(-1)[jk]
+         - opx.reshape(-1)[ij] * sh.axis[..., 1].reshape(-1)[jk])
+    r = rng.reshape(-1)[ij]
+    D, r_w = sh.D.reshape(-1)[jk], sh.r_w.reshape(-1)[jk]
+    half = np.sqrt(np.maximum(r_w**2 - (D * (b / r)) ** 2, 0.0))
+    t_enter = D * (a / r) - half
+    behind = (r > t_enter) & (r > 0.0)
+    mask.reshape(-1)[hit[~behind]] = False
+    return hit, jk, ij, a, b, r, half, t_enter, behind, mask
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_the_compiled_cone_test_equals_the_array_expressions(rng: np.random.Generator,
+                                                             batched: bool) -> None:
+    """CylinderShadow's compiled cone test (``cone_hits``) against the same arithmetic
+    as numpy array expressions, bit for bit, one swarm and a batch of swarms with
+    objectives and cylinders of their own; no triple in a cone gives None."""
+    lead = (3,) if batched else ()
+    O = rng.uniform(-5, 5, lead + (4, 3))
+    cyl = VerticalCylinders(rng.uniform(-3, 3, lead + (5, 2)),
+                            rng.uniform(0.2, 0.9, lead + (5,)))
+    P = rng.uniform(-9, 9, lead + (700, 3))
+    P[..., :3, :2] = O[..., :1, :2]  # units on an objective: range 0
+    for widening, offset in ((0.1, 0.05), (0.0, -0.2)):
+        sh = CylinderShadow(O, cyl, widening, offset, 0.05)
+        got = sh._triples(P)
+        ref = _triples_reference(sh, P)
+        assert got is not None and ref[0].size > 200 and 0 < ref[8].sum() < ref[0].size
+        hit, jk, ij, a, b, r, half, t_enter, behind, _, _, mask = got
+        for x, y in zip((hit, jk, ij, a, b, r, half, t_enter, behind, mask), ref,
+                        strict=True):
+            np.testing.assert_array_equal(x, y)
+    # one objective, one cylinder east of it, units west: no triple in the cone
+    one = CylinderShadow(np.zeros(lead + (1, 3)), VerticalCylinders(
+        np.full(lead + (1, 2), [3.0, 0.0]), np.full(lead + (1,), 0.5)), 0.1, 0.0)
+    west = rng.uniform([-9.0, -9.0, 0.0], [-0.1, 9.0, 3.0], lead + (50, 3))
+    assert _triples_reference(one, west)[0].size == 0 and one._triples(west) is None
+    assert one._triples(-west) is not None

@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 
 from .angular import AngularExtents
 from .base import ObstacleShape, register
+from .cone_hits import cone_hits
 from .shadow_terms import combine_visibility, shallowest_first, triple_visibility
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
@@ -233,18 +234,16 @@ class CylinderShadow:
         self.dir_hi = np.stack([np.cos(a_hi), np.sin(a_hi)], axis=-1)
         self.axis = np.stack([np.cos(self.alpha_c), np.sin(self.alpha_c)], axis=-1)
         self.cos_beta = np.cos(self.beta)
-        # the objective-major layout of :meth:`field`: (m, 1) and (m, c, 1) columns, and
-        # the per-(objective, cylinder) values as flat rows
+        # the objective-major layout of :meth:`field`: (m, 1) columns, and the
+        # per-(objective, cylinder) values as flat rows
         self._ox = self.objectives_xy[..., :, 0:1].copy()
         self._oy = self.objectives_xy[..., :, 1:2].copy()
-        self._ax0 = self.axis[..., 0, None].copy()
-        self._ax1 = self.axis[..., 1, None].copy()
-        self._cos_beta = self.cos_beta[..., None].copy()
-        self._axis_x, self._axis_y = (self.axis[..., a].reshape(-1) for a in range(2))
+        # the cone test's (L, m, c) planes (:func:`cone_hits`)
+        self._planes = tuple(np.ascontiguousarray(v.reshape((-1,) + v.shape[-2:]))
+                             for v in (self.axis[..., 0], self.axis[..., 1], self.cos_beta,
+                                       self.D, self.r_w))
         self._lo_x, self._lo_y = (self.dir_lo[..., a].reshape(-1) for a in range(2))
         self._hi_x, self._hi_y = (self.dir_hi[..., a].reshape(-1) for a in range(2))
-        self._D_flat = self.D.reshape(-1)
-        self._r_w_flat = self.r_w.reshape(-1)
         self._beta_flat = self.beta.reshape(-1)
 
     def _triples(self, positions: NDArray[np.float64]) -> tuple[Any, ...] | None:
@@ -259,27 +258,18 @@ class CylinderShadow:
         opx = positions[..., None, :, 0] - self._ox  # (m, n): p_i - o_j along x, y
         opy = positions[..., None, :, 1] - self._oy
         rng = np.sqrt(opx * opx + opy * opy)
-        # components of the unit's offset along the objective->obstacle axis (m, c, n)
-        along = opx[..., :, None, :] * self._ax0 + opy[..., :, None, :] * self._ax1
-        shadow_t = along > rng[..., :, None, :] * self._cos_beta
-        hit = np.flatnonzero(shadow_t)
-        if hit.size == 0:
+        L = int(np.prod(opx.shape[:-2], dtype=np.int64))
+        planes = [p if p.shape[0] == L else np.ascontiguousarray(np.broadcast_to(
+            p, (L,) + p.shape[1:])) for p in self._planes]
+        out = cone_hits(*(np.ascontiguousarray(v).reshape(L, m, n) for v in (opx, opy, rng)),
+                        *planes)
+        if out is None:
             return None
+        hit, a, b, r, half_chord, t_enter, behind, inside = out
         i = hit % n
         jk = hit // n  # flat (batch, objective, cylinder)
         ij = (hit // (c * n)) * n + i  # flat (batch, objective, unit)
-        a = along.reshape(-1)[hit]
-        b = (opy.reshape(-1)[ij] * self._axis_x[jk]
-             - opx.reshape(-1)[ij] * self._axis_y[jk])  # cross(axis, offset)
-        r = rng.reshape(-1)[ij]
-        D, r_w = self._D_flat[jk], self._r_w_flat[jk]
-        # behind the widened disk: beyond the ray's entry point
-        # t = D cos - sqrt(r_w^2 - D^2 sin^2)
-        cos_d, sin_d = a / r, b / r
-        half_chord = np.sqrt(np.maximum(r_w**2 - (D * sin_d) ** 2, 0.0))
-        t_enter = D * cos_d - half_chord
-        behind = (r > t_enter) & (r > 0.0)
-        shadow_t.reshape(-1)[hit[~behind]] = False
+        shadow_t = inside.reshape(opx.shape[:-1] + (c, n))
         return hit, jk, ij, a, b, r, half_chord, t_enter, behind, opx, opy, shadow_t
 
     def visibility(self, positions: NDArray[np.float64]
@@ -299,8 +289,8 @@ class CylinderShadow:
             return None
         ray = np.stack([opx.reshape(-1)[ij], opy.reshape(-1)[ij]], axis=-1) / r[:, None]
         vis_t, grad_t = triple_visibility(
-            r, np.arctan2(b, a), b / r, a / r, self._D_flat[jk], self._r_w_flat[jk],
-            self._beta_flat[jk], self.widening, ray, None)
+            r, np.arctan2(b, a), b / r, a / r, self._planes[3].reshape(-1)[jk],
+            self._planes[4].reshape(-1)[jk], self._beta_flat[jk], self.widening, ray, None)
         size = int(np.prod(lead, dtype=np.int64)) * self.n_objectives * n
         vis, grad = combine_visibility(ij, vis_t, grad_t, size)
         return (vis.reshape(lead + (self.n_objectives, n)),
