@@ -214,6 +214,23 @@ def _dykstra_sweeps(v, radius, Jp, J, task, iters):  # type: ignore[no-untyped-d
     return x
 
 
+def parallel_rows(rng: np.random.Generator, B: int, n: int, consistent: bool
+                  ) -> tuple[NDArray[np.float64], ...]:
+    """Strict duals whose two rows are parallel (J J^T singular), every unit well inside
+    its speed ball: the task is met (``consistent``) or the rows contradict each other
+    (the qp backend's task row against a distance row along the same axis)."""
+    e = rng.normal(size=(B, 3 * n))
+    e /= np.linalg.norm(e, axis=1, keepdims=True)
+    a = rng.uniform(0.1, 2.0, B)
+    J = np.stack([a[:, None] * e, -e], axis=1)
+    x = 0.3 * rng.uniform(-1, 1, (B, 3 * n)) / np.sqrt(n)
+    task = (J @ x[..., None])[..., 0]
+    if not consistent:
+        task[:, 1] += rng.uniform(0.05, 0.3, B) * rng.choice([-1.0, 1.0], B)
+    u = np.zeros((B, n, 3))
+    return J, task, u, np.ones((B, n))
+
+
 def simulate_failing(scenario: Scenario, backend: str = "pinv", *, fail_K: float,
                      fail_speed: float, **options: Any) -> Any:
     """:func:`capswarm_qp.simulate`, except that it raises ``RuntimeError`` for a

@@ -13,7 +13,14 @@ from capswarm_qp.backends.pinv import solve_pinv
 from capswarm_qp.backends.qp.dual_newton import solve_dual_newton
 from capswarm_qp.backends.qp.solvers.osqp_ import OsqpAdapter
 from capswarm_qp.errors import SolveFailure
-from capswarm_qp.testing import Family, dense_start, dykstra, make_doc, paper_command
+from capswarm_qp.testing import (
+    Family,
+    dense_start,
+    dykstra,
+    make_doc,
+    paper_command,
+    parallel_rows,
+)
 
 
 def newton(sc: cq.Scenario, **opts: object) -> cq.Controller:
@@ -75,23 +82,6 @@ def test_infeasible_task_handed_to_clarabel(infeasible_family: Family) -> None:
         assert np.abs(sol.qdot - ref.qdot).max() <= 1e-5 * scale
 
 
-def _parallel_rows(rng: np.random.Generator, B: int, n: int, consistent: bool
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Strict duals whose two rows are parallel (J J^T singular), every unit well inside
-    its speed ball: the task is met (``consistent``) or the rows contradict each other
-    (the qp backend's task row against a distance row along the same axis)."""
-    e = rng.normal(size=(B, 3 * n))
-    e /= np.linalg.norm(e, axis=1, keepdims=True)
-    a = rng.uniform(0.1, 2.0, B)
-    J = np.stack([a[:, None] * e, -e], axis=1)
-    x = 0.3 * rng.uniform(-1, 1, (B, 3 * n)) / np.sqrt(n)
-    task = (J @ x[..., None])[..., 0]
-    if not consistent:
-        task[:, 1] += rng.uniform(0.05, 0.3, B) * rng.choice([-1.0, 1.0], B)
-    u = np.zeros((B, n, 3))
-    return J, task, u, np.ones((B, n))
-
-
 @pytest.mark.parametrize("consistent", [True, False])
 def test_singular_rows_stop_at_once(consistent: bool) -> None:
     """Parallel rows with no unit clipped (no ridge): the Newton direction of a singular
@@ -102,7 +92,7 @@ def test_singular_rows_stop_at_once(consistent: bool) -> None:
     still converge."""
     from capswarm_qp.backends.balls import VelocitySets
     from capswarm_qp.backends.qp.dual_newton.batch import solve_dual_newton_batch
-    J, task, u, r = _parallel_rows(np.random.default_rng(11), 40, 2, consistent)
+    J, task, u, r = parallel_rows(np.random.default_rng(11), 40, 2, consistent)
     res = solve_dual_newton_batch(J, task, u, VelocitySets(r))
     if consistent:
         assert res.converged.all() and not res.infeasible.any()

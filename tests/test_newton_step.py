@@ -13,6 +13,7 @@ import pytest
 
 from capswarm_qp.backends.qp.dual_newton.batch import SEARCH_TOLERANCE, solve_dual_newton_batch
 from capswarm_qp.step.velocity_sets import VelocitySets
+from capswarm_qp.testing import parallel_rows
 
 RIDGE = 1e-12  # solve_dual_newton_batch's default
 
@@ -170,3 +171,45 @@ def test_the_line_search_finds_the_root_faster_than_bisection() -> None:
         searched = trials[trials > 1]  # the full step is trial 0
         assert searched.size >= 20
         assert searched.mean() - 1 < 7.0, kw
+
+
+def _runaway_rule(lam: np.ndarray, g: np.ndarray, k: int) -> np.ndarray:
+    """The slow-runaway rule at Newton step k from the norms |lam_j|, |g_j| ``(K+1, B)``
+    after each step j: k >= 6, |lam_k| > 4 max(|lam_{k-5}|, 1e-300) and
+    |g_k| > |g_{k-5}| / 2."""
+    if k < 6:
+        return np.zeros(lam.shape[1], dtype=bool)
+    return (lam[k] > 4.0 * np.maximum(lam[k - 5], 1e-300)) & (g[k] > 0.5 * g[k - 5])
+
+
+@pytest.mark.parametrize("warm", [False, True])
+def test_a_runaway_stops_at_the_first_step_its_rule_holds(warm: bool) -> None:
+    """Parallel rows that contradict each other, every unit inside its ball: the
+    multipliers grow by the same step each Newton step and |g| stays. Each swarm ends
+    flagged infeasible and not converged either where the rule first holds (step 6: the
+    multipliers moved) or where the next iterate leaves the finite range (the last one
+    kept), read from runs capped at every step. Warm-started at 3/7 of the first step,
+    |lam_6| / |lam_1| = 4.5, just above the growth factor of 4 (6 from a cold start)."""
+    J, task, u, r = parallel_rows(np.random.default_rng(11), 40, 2, consistent=False)
+    sets = VelocitySets(r)
+    lam0 = None
+    if warm:
+        lam0 = 3.0 / 7.0 * solve_dual_newton_batch(J, task, u, sets, max_iter=1).lam
+    full = solve_dual_newton_batch(J, task, u, sets, lam0=lam0)
+    assert full.infeasible.all() and not full.converged.any()
+    K = full.iterations
+    capped = [solve_dual_newton_batch(J, task, u, sets, lam0=lam0, max_iter=j)
+              for j in range(K.max() + 1)]
+    lam = np.stack([np.linalg.norm(c.lam, axis=1) for c in capped])
+    g = np.stack([np.linalg.norm(np.einsum("bmk,bk->bm", J, c.x.reshape(40, -1)) - task,
+                                 axis=1) for c in capped])
+    b = np.arange(40)
+    moved = np.array([not np.array_equal(capped[k].lam[i], capped[k - 1].lam[i])
+                      for i, k in enumerate(K)])
+    rule = np.array([_runaway_rule(lam, g, k)[i] for i, k in enumerate(K)])
+    np.testing.assert_array_equal(rule, moved)  # the rule stopped exactly the moved ones
+    for i in np.flatnonzero(moved):
+        assert not any(_runaway_rule(lam, g, j)[i] for j in range(6, K[i]))
+    assert moved.sum() >= 20 and (~moved).sum() >= 10
+    ratio = lam[6, b[moved]] / lam[1, b[moved]]
+    np.testing.assert_allclose(ratio, 4.5 if warm else 6.0, rtol=1e-9)
