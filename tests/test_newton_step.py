@@ -8,6 +8,8 @@ condition on phi'(s) = g(lam + s d) . d, and the stop at the first iterate with
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -182,34 +184,49 @@ def _runaway_rule(lam: np.ndarray, g: np.ndarray, k: int) -> np.ndarray:
     return (lam[k] > 4.0 * np.maximum(lam[k - 5], 1e-300)) & (g[k] > 0.5 * g[k - 5])
 
 
-@pytest.mark.parametrize("warm", [False, True])
-def test_a_runaway_stops_at_the_first_step_its_rule_holds(warm: bool) -> None:
+@pytest.mark.parametrize("alpha", [None, 3.0 / 7.0, 1.0])
+def test_a_runaway_stops_at_the_first_step_its_rule_holds(alpha: float | None) -> None:
     """Parallel rows that contradict each other, every unit inside its ball: the
-    multipliers grow by the same step each Newton step and |g| stays. Each swarm ends
-    flagged infeasible and not converged either where the rule first holds (step 6: the
-    multipliers moved) or where the next iterate leaves the finite range (the last one
-    kept), read from runs capped at every step. Warm-started at 3/7 of the first step,
-    |lam_6| / |lam_1| = 4.5, just above the growth factor of 4 (6 from a cold start)."""
+    multipliers grow by the same step s each Newton step and |g| stays. Some swarms'
+    first iterates leave the finite range (infeasible at step 1 or 2, the last iterate
+    kept); the others stop where the rule first holds, read from runs capped at every
+    step. From rest |lam_6| / |lam_1| = 6: step 6. Warm-started at lam_0 = alpha s:
+    (alpha + 6) / (alpha + 1) = 4.5 at alpha = 3/7, just above the factor 4, again step
+    6; at alpha = 1, (1 + k) / (k - 4) <= 3.5 from step 6 on, so the rule never holds and
+    the swarm runs to its cap, not flagged. Under a deadline, the same answers, returned
+    as soon as every swarm is done."""
     J, task, u, r = parallel_rows(np.random.default_rng(11), 40, 2, consistent=False)
     sets = VelocitySets(r)
     lam0 = None
-    if warm:
-        lam0 = 3.0 / 7.0 * solve_dual_newton_batch(J, task, u, sets, max_iter=1).lam
+    if alpha is not None:
+        lam0 = alpha * solve_dual_newton_batch(J, task, u, sets, max_iter=1).lam
     full = solve_dual_newton_batch(J, task, u, sets, lam0=lam0)
-    assert full.infeasible.all() and not full.converged.any()
+    started = time.perf_counter()
+    timed = solve_dual_newton_batch(J, task, u, sets, lam0=lam0, deadline=started + 120.0)
+    assert time.perf_counter() - started < 30.0
+    for field in ("lam", "iterations", "infeasible", "converged"):
+        np.testing.assert_array_equal(getattr(timed, field), getattr(full, field))
+    assert not full.converged.any()
     K = full.iterations
+    top = int(min(K.max(), 12))
     capped = [solve_dual_newton_batch(J, task, u, sets, lam0=lam0, max_iter=j)
-              for j in range(K.max() + 1)]
+              for j in range(top + 1)]
     lam = np.stack([np.linalg.norm(c.lam, axis=1) for c in capped])
     g = np.stack([np.linalg.norm(np.einsum("bmk,bk->bm", J, c.x.reshape(40, -1)) - task,
                                  axis=1) for c in capped])
-    b = np.arange(40)
-    moved = np.array([not np.array_equal(capped[k].lam[i], capped[k - 1].lam[i])
-                      for i, k in enumerate(K)])
-    rule = np.array([_runaway_rule(lam, g, k)[i] for i, k in enumerate(K)])
-    np.testing.assert_array_equal(rule, moved)  # the rule stopped exactly the moved ones
-    for i in np.flatnonzero(moved):
-        assert not any(_runaway_rule(lam, g, j)[i] for j in range(6, K[i]))
-    assert moved.sum() >= 20 and (~moved).sum() >= 10
-    ratio = lam[6, b[moved]] / lam[1, b[moved]]
-    np.testing.assert_allclose(ratio, 4.5 if warm else 6.0, rtol=1e-9)
+    fast = K <= 2
+    assert fast.sum() >= 10 and (~fast).sum() >= 20
+    for i in range(40):
+        k = min(int(K[i]), top)
+        kept = np.array_equal(capped[k].lam[i], capped[k - 1].lam[i])
+        assert kept == bool(fast[i])  # the last iterate kept where lam left the range
+    assert full.infeasible[fast].all()
+    slow = ~fast
+    if alpha == 1.0:
+        assert np.all(K[slow] == 60) and not full.infeasible[slow].any()
+        assert not any(_runaway_rule(lam, g, j)[slow].any() for j in range(6, top + 1))
+    else:
+        assert np.all(K[slow] == 6) and full.infeasible[slow].all()
+        assert _runaway_rule(lam, g, 6)[slow].all()
+        np.testing.assert_allclose(lam[6, slow] / lam[1, slow], 6.0 if alpha is None else 4.5,
+                                   rtol=1e-9)
