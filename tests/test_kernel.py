@@ -276,7 +276,9 @@ def test_the_hessian_equals_its_closed_form(rng: np.random.Generator, has_R: boo
         H = np.empty((m, m))
         kernel._hessian(J, kk, a, bb, case, R, has_R, reg, 0.3, H, np.empty((m, 3 * n)))
         ref = _hessian_reference(J, kk, a, bb, case, R, has_R, reg, 0.3)
-        np.testing.assert_allclose(H, ref, rtol=1e-13, atol=1e-300)
+        # round-off of each entry is relative to the summands, not to the entry (an
+        # off-diagonal sum can cancel): 1e-14 of the largest entry besides rtol
+        np.testing.assert_allclose(H, ref, rtol=1e-13, atol=1e-14 * np.abs(ref).max())
         np.testing.assert_array_equal(H, H.T)
         checked += 1
     assert checked == 4

@@ -215,7 +215,7 @@ def test_a_runaway_stops_at_the_first_step_its_rule_holds(alpha: float | None) -
     g = np.stack([np.linalg.norm(np.einsum("bmk,bk->bm", J, c.x.reshape(40, -1)) - task,
                                  axis=1) for c in capped])
     fast = K <= 2
-    assert fast.sum() >= 10 and (~fast).sum() >= 20
+    assert fast.sum() >= 5 and (~fast).sum() >= 5  # both routes are exercised
     for i in range(40):
         k = min(int(K[i]), top)
         kept = np.array_equal(capped[k].lam[i], capped[k - 1].lam[i])

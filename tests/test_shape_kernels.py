@@ -221,3 +221,10 @@ def test_the_compiled_cone_test_equals_the_array_expressions(rng: np.random.Gene
     west = rng.uniform([-9.0, -9.0, 0.0], [-0.1, 9.0, 3.0], lead + (50, 3))
     assert _triples_reference(one, west)[0].size == 0 and one._triples(west) is None
     assert one._triples(-west) is not None
+    # no objective or no cylinder: no triple, and the field is zero
+    for m, c in ((0, 2), (2, 0)):
+        empty = CylinderShadow(np.zeros(lead + (m, 3)), VerticalCylinders(
+            np.zeros(lead + (c, 2)), np.full(lead + (c,), 0.5)), 0.1, 0.0)
+        assert empty._triples(west) is None
+        v, mask = empty.field(west)
+        assert not v.any() and mask.shape == lead + (50, m, c)

@@ -239,7 +239,8 @@ class CylinderShadow:
         self._ox = self.objectives_xy[..., :, 0:1].copy()
         self._oy = self.objectives_xy[..., :, 1:2].copy()
         # the cone test's (L, m, c) planes (:func:`cone_hits`)
-        self._planes = tuple(np.ascontiguousarray(v.reshape((-1,) + v.shape[-2:]))
+        lead = int(np.prod(self.D.shape[:-2], dtype=np.int64))  # (-1 fails on m or c = 0)
+        self._planes = tuple(np.ascontiguousarray(v.reshape((lead,) + v.shape[-2:]))
                              for v in (self.axis[..., 0], self.axis[..., 1], self.cos_beta,
                                        self.D, self.r_w))
         self._lo_x, self._lo_y = (self.dir_lo[..., a].reshape(-1) for a in range(2))
